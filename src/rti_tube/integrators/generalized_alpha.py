@@ -1,0 +1,233 @@
+"""Generalized-alpha time integration (eq. 11-13): parameters, stepper and transcription blocks.
+
+Arnold-Bruls convention, as in eq. (13): ``alpha_m`` and ``alpha_f`` weight the *old* values::
+
+    (11)  dq[k+1] = dq[k] + h [(1 - gamma) a[k] + gamma a[k+1]]
+    (12)   q[k+1] =  q[k] + h dq[k] + h^2 [(1/2 - beta) a[k] + beta a[k+1]]
+    (13)  (1 - alpha_m) a[k+1] + alpha_m a[k] = (1 - alpha_f) ddq[k+1] + alpha_f ddq[k]
+
+with the equation of motion enforced at every node, ``a`` the pseudo-acceleration (it never
+enters the equation of motion) and ``a[0] = ddq[0]`` (seed-math 1.4). The parameters follow
+from the spectral radius at infinite frequency ``rho_inf`` (Chung & Hulbert 1993)::
+
+    alpha_m = (2 rho - 1)/(rho + 1),  alpha_f = rho/(rho + 1),
+    gamma = 1/2 + alpha_f - alpha_m,   beta = (gamma + 1/2)^2 / 4.
+
+Codes such as OpenSees weight the *new* values (``alpha <- 1 - alpha``); do not mix them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from .._validate import as_vector, in_closed_interval, positive
+from ..errors import SolveError
+from ..models.base import MechanicalModel
+
+__all__ = ["GeneralizedAlpha", "GeneralizedAlphaStepper", "GenAlphaState"]
+
+
+@dataclass(frozen=True, slots=True)
+class GeneralizedAlpha:
+    """The four generalized-alpha parameters.
+
+    Build with :meth:`from_rho_inf`; the fields are then consistent (second order,
+    unconditionally stable for linear problems).
+    """
+
+    rho_inf: float
+    alpha_m: float
+    alpha_f: float
+    gamma: float
+    beta: float
+
+    @classmethod
+    def from_rho_inf(cls, rho_inf: float = 0.9) -> GeneralizedAlpha:
+        """Chung & Hulbert parameters for ``rho_inf`` in [0, 1] (seed-math 1.2)."""
+        rho = in_closed_interval(rho_inf, "rho_inf", 0.0, 1.0)
+        alpha_m = (2.0 * rho - 1.0) / (rho + 1.0)
+        alpha_f = rho / (rho + 1.0)
+        gamma = 0.5 + alpha_f - alpha_m
+        beta = 0.25 * (gamma + 0.5) ** 2
+        return cls(rho, alpha_m, alpha_f, gamma, beta)
+
+    # ------------------------------------------------------------ analysis
+    def amplification_matrix(self, omega_h: float) -> FloatArray:
+        """One-step map of ``(q, h dq, h^2 a)`` for ``ddq + omega^2 q = 0`` with ``Omega = omega h``.
+
+        Shape (3, 3). Its spectral radius tends to ``rho_inf`` as ``Omega -> oo``.
+        """
+        W2 = float(omega_h) ** 2
+        am, af, g, b = self.alpha_m, self.alpha_f, self.gamma, self.beta
+        # Unknowns at k+1: (Q, V, A) with ddq = -W2 Q (units: Q = q, V = h dq, A = h^2 a).
+        lhs = np.array([
+            [1.0, 0.0, -b],
+            [0.0, 1.0, -g],
+            [(1.0 - af) * W2, 0.0, 1.0 - am],
+        ])
+        rhs = np.array([
+            [1.0, 1.0, 0.5 - b],
+            [0.0, 1.0, 1.0 - g],
+            [-af * W2, 0.0, -am],
+        ])
+        return np.linalg.solve(lhs, rhs)
+
+    def spectral_radius(self, omega_h: float) -> float:
+        """Spectral radius of :meth:`amplification_matrix`."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.amplification_matrix(omega_h)))))
+
+    # ------------------------------------------------------- transcription
+    def constraint_blocks(self, h: float, n: int) -> tuple[FloatArray, FloatArray]:
+        """Linear blocks ``E_k, E_k1`` of ``A_intg chi - b_intg = 0`` for one interval (eq. 11-13).
+
+        The rows of one interval are ``E_k @ chi_k + E_k1 @ chi_k1 = 0`` (``b_intg = 0``), with the
+        node vector ``chi = (q, dq, ddq, a)`` of length ``4n``. Row blocks, each ``n`` rows:
+        velocity update (11), position update (12), pseudo-acceleration (13).
+
+        Returns
+        -------
+        E_k, E_k1 : ndarray, shape (3n, 4n)
+        """
+        hh = positive(h, "h", unit="s")
+        I = np.eye(n)
+        Z = np.zeros((n, n))
+        g, b, am, af = self.gamma, self.beta, self.alpha_m, self.alpha_f
+        E_k = np.block([
+            [Z, -I, Z, -hh * (1.0 - g) * I],                 # (11)
+            [-I, -hh * I, Z, -hh**2 * (0.5 - b) * I],        # (12)
+            [Z, Z, -af * I, am * I],                         # (13)
+        ])
+        E_k1 = np.block([
+            [Z, I, Z, -hh * g * I],
+            [I, Z, Z, -hh**2 * b * I],
+            [Z, Z, -(1.0 - af) * I, (1.0 - am) * I],
+        ])
+        return E_k, E_k1
+
+
+@dataclass(slots=True)
+class GenAlphaState:
+    """State of the stepper: node values ``(q, dq, ddq, a)`` at time ``t``."""
+
+    t: float
+    q: FloatArray
+    dq: FloatArray
+    ddq: FloatArray
+    a: FloatArray
+
+    @property
+    def x(self) -> FloatArray:
+        """``(q, dq)``."""
+        return np.concatenate([self.q, self.dq])
+
+
+class GeneralizedAlphaStepper:
+    """Generalized-alpha simulation of a :class:`MechanicalModel` (eq. 11-13 plus eq. 8 at every node).
+
+    Each step solves the equation of motion at the new node for ``ddq[k+1]`` by Newton's
+    method with the exact Jacobian of the model residual. The input is held constant over
+    the step (zero-order hold): at the start of a step ``ddq[k]`` is re-evaluated with the
+    new input, while the pseudo-acceleration ``a`` carries over.
+
+    Parameters
+    ----------
+    model : MechanicalModel
+    rho_inf : float
+        Spectral radius at infinity, in [0, 1] (default 0.9, seed-math 1.4; use <= 0.8 for a
+        stiff closed loop).
+    theta : array_like, optional
+        Model parameters (default: the model's).
+    tol : float
+        Newton tolerance on the residual's infinity norm [N or N m].
+    max_iter : int
+    """
+
+    def __init__(self, model: MechanicalModel, rho_inf: float = 0.9, *, theta: ArrayLike | None = None,
+                 tol: float = 1e-11, max_iter: int = 30) -> None:
+        self.model = model
+        self.params = GeneralizedAlpha.from_rho_inf(rho_inf)
+        self.theta = model.theta if theta is None else as_vector(theta, "theta", len(model.param_names))
+        self.tol = positive(tol, "tol")
+        self.max_iter = int(max_iter)
+        lay = model.layout
+        self._z = np.zeros(lay.size)
+        self._res = np.zeros(lay.n)
+        self._jac = np.zeros(model.kernels.res.nnz)
+        k = model.kernels.res
+        self._ddq_sel = (k.jac_cols >= lay.ddq.start) & (k.jac_cols < lay.ddq.stop)
+        self._sel_q = (k.jac_cols >= lay.q.start) & (k.jac_cols < lay.q.stop)
+        self._sel_dq = (k.jac_cols >= lay.dq.start) & (k.jac_cols < lay.dq.stop)
+
+    def _eval(self, q: FloatArray, dq: FloatArray, ddq: FloatArray, u: FloatArray, t: float,
+              delta: FloatArray | None, jac: bool) -> None:
+        lay = self.model.layout
+        z = self._z
+        z[lay.q], z[lay.dq], z[lay.ddq], z[lay.u] = q, dq, ddq, u
+        z[lay.dtil] = 0.0 if delta is None else delta
+        z[lay.t] = t
+        self.model.kernels.res.value_into(z, self.theta, self._res)
+        if jac:
+            self.model.kernels.res.jac_into(z, self.theta, self._jac)
+
+    def _dense(self, sel: np.ndarray, offset: int) -> FloatArray:
+        k = self.model.kernels.res
+        J = np.zeros((self.model.n, self.model.n))
+        J[k.jac_rows[sel], k.jac_cols[sel] - offset] = self._jac[sel]
+        return J
+
+    def consistent_acceleration(self, q: ArrayLike, dq: ArrayLike, u: ArrayLike, t: float = 0.0,
+                                delta: ArrayLike | None = None) -> FloatArray:
+        """``ddq`` solving eq. (8) at one node."""
+        n = self.model.n
+        return self._accel(as_vector(q, "q", n), as_vector(dq, "dq", n), as_vector(u, "u", self.model.m), float(t),
+                           None if delta is None else as_vector(delta, "delta", n))
+
+    def _accel(self, q: FloatArray, dq: FloatArray, u: FloatArray, t: float, delta: FloatArray | None) -> FloatArray:
+        zero = np.zeros(self.model.n)
+        self._eval(q, dq, zero, u, t, delta, jac=True)
+        Mq = self._dense(self._ddq_sel, self.model.layout.ddq.start)
+        return np.linalg.solve(Mq, -self._res)
+
+    def initialize(self, x0: ArrayLike, u0: ArrayLike, t0: float = 0.0, delta: ArrayLike | None = None) -> GenAlphaState:
+        """Start state with ``a[0] = ddq[0]`` (seed-math 1.4)."""
+        n = self.model.n
+        x = self.model.check_state(x0, "x0")
+        u = as_vector(u0, "u0", self.model.m)
+        d = None if delta is None else as_vector(delta, "delta", n)
+        ddq = self._accel(x[:n], x[n:], u, float(t0), d)
+        return GenAlphaState(float(t0), x[:n].copy(), x[n:].copy(), ddq, ddq.copy())
+
+    def step(self, state: GenAlphaState, u: ArrayLike, h: float, delta: ArrayLike | None = None) -> GenAlphaState:
+        """Advance by ``h`` [s] with the input ``u`` held over the step; returns a new state."""
+        hh = positive(h, "h", unit="s")
+        n = self.model.n
+        uu = as_vector(u, "u", self.model.m)
+        d = None if delta is None else as_vector(delta, "delta", n)
+        p = self.params
+        g, b, am, af = p.gamma, p.beta, p.alpha_m, p.alpha_f
+        q0, dq0, a0 = state.q, state.dq, state.a
+        ddq0 = self._accel(q0, dq0, uu, state.t, d)  # ZOH: the new input acts from t_k on
+        t1 = state.t + hh
+        ddq1 = ddq0.copy()
+        lay = self.model.layout
+        for _ in range(self.max_iter):
+            a1 = (af * ddq0 + (1.0 - af) * ddq1 - am * a0) / (1.0 - am)
+            dq1 = dq0 + hh * ((1.0 - g) * a0 + g * a1)
+            q1 = q0 + hh * dq0 + hh**2 * ((0.5 - b) * a0 + b * a1)
+            self._eval(q1, dq1, ddq1, uu, t1, d, jac=True)
+            if np.max(np.abs(self._res)) <= self.tol:
+                break
+            da = (1.0 - af) / (1.0 - am)  # d a1 / d ddq1
+            J = (self._dense(self._ddq_sel, lay.ddq.start) + self._dense(self._sel_dq, lay.dq.start) * (hh * g * da)
+                 + self._dense(self._sel_q, lay.q.start) * (hh**2 * b * da))
+            ddq1 = ddq1 - np.linalg.solve(J, self._res)
+        else:
+            raise SolveError(f"generalized-alpha Newton did not converge at t={t1:.6g} s "
+                             f"(residual {np.max(np.abs(self._res)):.3e}).")
+        a1 = (af * ddq0 + (1.0 - af) * ddq1 - am * a0) / (1.0 - am)
+        dq1 = dq0 + hh * ((1.0 - g) * a0 + g * a1)
+        q1 = q0 + hh * dq0 + hh**2 * ((0.5 - b) * a0 + b * a1)
+        return GenAlphaState(t1, q1, dq1, ddq1, a1)

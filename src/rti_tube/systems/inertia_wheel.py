@@ -1,0 +1,167 @@
+"""Inertia-wheel pendulum of Sect. 5.2: model (eq. 56), IDA-PBC design (eq. 57, 58), observer (eq. 59).
+
+Coordinates ``q = (q1, q2)`` [rad]: pendulum angle from the upright vertical and wheel angle
+relative to the pendulum; the torque ``u`` [N m] drives the wheel; the output is ``y = q2``.
+
+Paper errata handled here (``../docs/decisions.md``):
+
+* E9: gravity enters as ``- a3 sin q1`` (``V = a3 cos q1``, upright at ``q1 = 0``).
+* E10: every formula uses ``I1 := M11 = a1 + a2``, ``I2 := a2``, ``det M = a1 a2`` with
+  ``a1`` from Table 1 (the printed (57)/(58) are exact only if "a1" meant ``I1``).
+* E11: ``gamma3 = a1 (m1 m3 - m2^2)/(m1 - m2)`` (the printed one has the wrong sign and an
+  undefined ``eps``).
+* E12: ``m2 = m1 I2/I1 + psi`` (the printed numeric choice has a minus sign).
+* E13: ``V_d`` is normalised to ``V'_d(q*) = 0``.
+* E14/E15: the printed ``delta = (18, 0)`` is read at acceleration level by default: the
+  generalized force is ``M (18, 0)`` (see :func:`paper_disturbance`).
+
+``reading="printed"`` builds the literal formulas with Table-1 ``a1`` everywhere, the
+printed ``m2``, ``gamma0``, ``gamma3`` (with ``eps -> psi``) and an un-normalised ``V_d``;
+its matching residual (22) is not zero, which :mod:`rti_tube.ancillary.conditions` reports.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import sympy as sp
+
+from .._typing import FloatArray
+from .._validate import one_of
+from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.tube import TubeSettings
+from ..models.symbolic import SymbolicModel
+
+__all__ = ["inertia_wheel_pendulum", "inertia_wheel_design", "paper_disturbance", "PAPER_Q0", "PAPER_DQ0",
+           "PAPER_DELTA", "TABLE_1"]
+
+#: Table 1 of the paper.
+TABLE_1 = {"m_p": 0.2164, "l": 0.2346, "l_c1": 0.1173, "I_p": 2.233e-3, "m_w": 0.0850, "I_w": 2.495e-3,
+           "g": 9.81, "b1": 0.02, "b2": 0.02}
+TABLE_1_UNITS = {"m_p": "kg", "l": "m", "l_c1": "m", "I_p": "kg m^2", "m_w": "kg", "I_w": "kg m^2",
+                 "g": "m/s^2", "b1": "N m s/rad", "b2": "N m s/rad"}
+#: Initial configuration and velocity of Sect. 5.2 [rad, rad/s].
+PAPER_Q0 = (0.0, 0.01)
+PAPER_DQ0 = (0.1874, 0.1074)
+#: The printed disturbance (Sect. 5.2); its level is a matter of reading (E14, E15).
+PAPER_DELTA = (18.0, 0.0)
+
+
+def inertia_wheel_pendulum(**params: float) -> SymbolicModel:
+    """The model of eq. (56) with the sign of E9: ``M q'' + B_n q' - (a3 sin q1, 0) = (0, 1) u - delta``.
+
+    Keyword arguments override Table 1 (``m_p, l, l_c1, I_p, m_w, I_w, g, b1, b2``, SI units).
+    Derived parameters: ``a1 = m_p l_c1^2 + m_w l^2 + I_p``, ``a2 = I_w``,
+    ``a3 = g (m_p l_c1 + m_w l)`` (eq. 56), ``I1 = a1 + a2`` and ``det_M = a1 a2`` (E10).
+    """
+    values = dict(TABLE_1)
+    for k, v in params.items():
+        if k not in values:
+            raise ValueError(f"unknown inertia-wheel parameter `{k}`; known: {tuple(values)}.")
+        values[k] = v
+    P = {k: sp.Symbol(k, real=True) for k in values}
+    a1, a2, a3, I1 = sp.symbols("a1 a2 a3 I1", real=True)
+    derived = {
+        "a1": P["m_p"] * P["l_c1"] ** 2 + P["m_w"] * P["l"] ** 2 + P["I_p"],
+        "a2": P["I_w"],
+        "a3": P["g"] * (P["m_p"] * P["l_c1"] + P["m_w"] * P["l"]),
+        "I1": a1 + a2,
+        "det_M": a1 * a2,
+    }
+    q1, q2 = sp.symbols("q1 q2", real=True)
+    return SymbolicModel(
+        "inertia_wheel", q=(q1, q2), mass_matrix=sp.Matrix([[I1, a2], [a2, a2]]), potential=a3 * sp.cos(q1),
+        damping=sp.diag(P["b1"], P["b2"]), input_matrix=sp.Matrix([0, 1]), output=[q2],
+        params=values, derived=derived, positive=("m_p", "l", "l_c1", "I_p", "m_w", "I_w", "g"),
+        nonnegative=("b1", "b2"), units=TABLE_1_UNITS,
+    )
+
+
+def paper_disturbance(model: SymbolicModel, level: Literal["acceleration", "force"] = "acceleration",
+                      value: tuple[float, float] = PAPER_DELTA) -> FloatArray:
+    """Generalized force ``delta`` [N m] of the printed ``delta = (18, 0)``.
+
+    ``"acceleration"`` (default, E14/E15): the value is at acceleration level as in eq. (9),
+    so the force is ``M (18, 0) = (0.2229, 0.0449)`` N m and ``q1* = 0.525`` rad exists.
+    ``"force"``: the value is a torque, 40 times the maximal gravity torque: no equilibrium.
+    """
+    one_of(level, "level", ("acceleration", "force"))
+    v = np.asarray(value, dtype=np.float64)
+    if level == "force":
+        return v.copy()
+    return model.mass_matrix(np.zeros(2)) @ v
+
+
+def inertia_wheel_design(model: SymbolicModel, *, reading: Literal["corrected", "printed"] = "corrected",
+                         m1: float = 0.4, m3: float = 5.0, psi: float = 1.0, k_p: float = 2.0, k_v: float = 0.8,
+                         mu: float = 1.0, tau: float = 1e-3, q1_star_clip: float = 0.99,
+                         normalize: bool = True) -> IdaPbcDesign:
+    """IDA-PBC design of Sect. 5.2 with the adaptive term and the tube of eq. (36).
+
+    Parameters
+    ----------
+    model : SymbolicModel
+        From :func:`inertia_wheel_pendulum`.
+    reading : {"corrected", "printed"}
+        Corrected formulas (default) or the literal printed ones (module docstring).
+    m1, m3, psi : float
+        ``M_d = det(M) [[m1, m2], [m2, m3]]`` with ``m2 = m1 I2/I1 + psi`` (dimensionless).
+    k_p : float
+        Potential shaping gain (eq. 57).
+    k_v : float
+        Damping injection (eq. 20) [paper 0.8; E18: unstable under a ZOH at 1.3 ms].
+    mu : float
+        Bound of eq. (36) [1/s] (paper 1).
+    tau : float
+        Switch smoothing width [J].
+    q1_star_clip : float
+        ``q1* = asin(clip(dtil1/a3, -q1_star_clip, q1_star_clip))`` (assignability, |dtil1| <= a3).
+    normalize : bool
+        Normalise ``V_d`` so that ``V'_d(q*) = 0`` (E13; corrected reading only, the printed
+        reading is never normalised).
+    """
+    one_of(reading, "reading", ("corrected", "printed"))
+    S = model.symbols
+    q1, q2 = S.q
+    r = S.r[0]
+    d1 = S.dtil[0]
+    a1, a2, a3, I1, detM = sp.symbols("a1 a2 a3 I1 det_M", real=True)
+    I2 = a2
+    M1, M2, M3, PSI, KP, KV = sp.symbols("m1 m2 m3 psi k_p k_v", real=True)
+    G0, G2, G3 = sp.symbols("gamma0 gamma2 gamma3", real=True)
+    qs1, qs2 = sp.symbols("qs1 qs2", real=True)  # placeholders for q*
+    clip = sp.Float(q1_star_clip)
+    q1s_expr = sp.asin(sp.Min(sp.Max(d1 / a3, -clip), clip))
+    params = {"m1": m1, "m3": m3, "psi": psi, "k_p": k_p, "k_v": k_v}
+    tube = TubeSettings(kind="adaptive", bound=mu, eta=1e-6, tau=tau)
+    if reading == "corrected":
+        derived = {
+            "m2": M1 * I2 / I1 + PSI,                                   # E12
+            "gamma0": -PSI * I1 / ((M1 - M2) * I2),                     # (57) with I1 (E10)
+            "gamma2": a3 * (M2 - M3) / (M1 - M2),                       # printed, correct
+            "gamma3": a1 * (M1 * M3 - M2**2) / (M1 - M2),               # E11
+        }
+        Vd = a3 * sp.cos(q1) / ((M1 - M2) * I2) + KP / 2 * (q2 - qs2 + G0 * (q1 - qs1)) ** 2
+        return IdaPbcDesign(
+            model, M_d=detM * sp.Matrix([[M1, M2], [M2, M3]]), V_d=Vd, k_v=KV,
+            q_star=[q1s_expr, r], q_star_symbols=(qs1, qs2),
+            Lambda=[d1 / (I2 * (M1 - M2)), 0], params=params, derived=derived, tube=tube,
+            normalize=normalize, name="ida_pbc_corrected",
+        )
+    # The literal print: Table-1 a1 in (57)/(58), printed m2 (E12), gamma3 with eps -> psi (E11).
+    derived = {
+        "m2": -M1 * a2 / (a1 + a2) + PSI,
+        "gamma0": -(M2 * a1 - M1 * a2) / ((M1 - M2) * a2),
+        "gamma2": a3 * (M2 - M3) / (M1 - M2),
+        "gamma3": PSI * a1 * (M2 - M3) / (M1 - M2) - (M3 * a1 - M2 * a2),
+    }
+    e = q2 - r + G0 * q1
+    Vd = a3 * sp.cos(q1) / ((M1 - M2) * a2) + KP / 2 * e**2
+    # u_es + the q1*- and dtil1-terms of the printed u_adpt (58); the generic u_adpt adds dtil2.
+    ues = G2 * sp.sin(q1) - KP * G3 * e - d1 * (M2 - M3) / (M1 - M2) + KP * G3 * G0 * q1s_expr
+    return IdaPbcDesign(
+        model, M_d=(a1 * a2 - a2**2) * sp.Matrix([[M1, M2], [M2, M3]]), V_d=Vd, k_v=KV,
+        q_star=[q1s_expr, r], params=params, derived=derived, tube=tube, normalize=False, u_es=[ues],
+        name="ida_pbc_printed",
+    )
