@@ -35,6 +35,8 @@ class ModelKernels:
     momentum_rate : Kernel, n outputs
         ``-grad_q H - D grad_p H + G u`` (eq. 17 without ``delta``), i.e. ``dp/dt + delta``;
         the I&I observer (eq. 33) integrates it.
+    damping_force : Kernel, n outputs
+        ``D(q) dq`` (the paper's (59) omits it from the observer; seed-math E8).
 
     A hand-written model builds these with :meth:`rti_tube.codegen.Kernel.from_functions`
     from its own ``@njit`` functions of the same signatures.
@@ -46,6 +48,7 @@ class ModelKernels:
     momentum: Kernel
     energy: Kernel
     momentum_rate: Kernel
+    damping_force: Kernel
 
 
 class MechanicalModel:

@@ -147,10 +147,12 @@ class SymbolicModel(MechanicalModel):
             KernelSpec("momentum", tuple(p), jacobian=False),
             KernelSpec("energy", (kin2 / 2, V), jacobian=False),
             KernelSpec("momentum_rate", tuple(F), jacobian=False),
+            KernelSpec("damping_force", tuple(D * dqv), jacobian=False),
         ]
         mod = compile_kernels(f"model_{name}", S.flat(), self.param_symbols, specs)
         kernels = ModelKernels(res=mod["res"], mass=mod["mass"], output=mod["output"], momentum=mod["momentum"],
-                               energy=mod["energy"], momentum_rate=mod["momentum_rate"])
+                               energy=mod["energy"], momentum_rate=mod["momentum_rate"],
+                               damping_force=mod["damping_force"])
         super().__init__(name, layout, pset, kernels, positive=positive, nonnegative=nonnegative, units=units)
 
     def _check_theta(self, theta: np.ndarray) -> np.ndarray:

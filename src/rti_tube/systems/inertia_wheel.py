@@ -33,7 +33,7 @@ from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.tube import TubeSettings
 from ..models.symbolic import SymbolicModel
 
-__all__ = ["inertia_wheel_pendulum", "inertia_wheel_design", "paper_disturbance", "PAPER_Q0", "PAPER_DQ0",
+__all__ = ["inertia_wheel_pendulum", "inertia_wheel_design", "paper_disturbance", "max_tube_width", "PAPER_Q0", "PAPER_DQ0",
            "PAPER_DELTA", "TABLE_1"]
 
 #: Table 1 of the paper.
@@ -165,3 +165,10 @@ def inertia_wheel_design(model: SymbolicModel, *, reading: Literal["corrected", 
         q_star=[q1s_expr, r], params=params, derived=derived, tube=tube, normalize=False, u_es=[ues],
         name="ida_pbc_printed",
     )
+
+
+def max_tube_width(design: IdaPbcDesign) -> float:
+    """``c_max = 2 a3 / ((m2 - m1) I2)`` [J]: above it ``{H_d < c}`` is no longer a bounded
+    neighbourhood of ``q*``, because ``V_d`` is periodic in ``q1`` (seed-math E13, 9.3)."""
+    p = design.params
+    return 2.0 * p["a3"] / ((p["m2"] - p["m1"]) * p["a2"])

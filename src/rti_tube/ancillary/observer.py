@@ -1,0 +1,153 @@
+"""Adaptive I&I disturbance estimate (eq. 33, 59 as corrected in seed-math 5.1, E7, E8).
+
+The estimate is ``dtil = dhat + beta(p)`` with ``beta(p) = -Gamma p``; the paper's printed
+"dhat = ..." is the *time derivative* of the observer state (E7)::
+
+    d dhat/dt = Gamma ( -grad_q H - D grad_p H + G u_applied - dtil )
+
+so that the estimation error ``z = dtil - delta`` obeys ``z' = -Gamma z - delta'`` exactly,
+for any constant symmetric positive definite ``Gamma``. ``Gamma = gamma I`` is eq. (33) and
+Proposition 2; ``Gamma = gamma adj(M) = gamma det(M) M^-1`` reproduces the printed (59)
+(which, in addition, omits the damping term ``D grad_p H``: ``include_damping=False``).
+
+``u_applied`` must be the input the plant actually receives (the policy, or ``u_ff`` while
+the MPC is off), otherwise ``z`` settles at ``G (u_ida - u_applied)``.
+
+Two ways to run it:
+
+* :meth:`DisturbanceObserver.derivative` -- the continuous right-hand side, integrated with
+  the plant (``Plant.step_continuous``);
+* :meth:`DisturbanceObserver.update` -- the sampled controller's update over one period with
+  the input held: trapezoidal in ``F`` and implicit in ``dtil`` (Crank-Nicolson on the
+  linear error dynamics, so ``z_{k+1} = (I + h Gamma/2)^-1 (I - h Gamma/2) z_k`` up to the
+  quadrature error of ``F``). Allocation-free.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from .._validate import as_matrix, as_vector, one_of, positive
+from ..errors import ModelError
+from ..models.base import MechanicalModel
+
+__all__ = ["DisturbanceObserver", "observer_gain"]
+
+
+def observer_gain(model: MechanicalModel, gamma: float, kind: Literal["identity", "adjugate"] = "identity") -> FloatArray:
+    """``Gamma = gamma I`` (eq. 33) or ``gamma adj(M)`` (eq. 59; constant ``M`` taken at q = 0)."""
+    one_of(kind, "kind", ("identity", "adjugate"))
+    g = positive(gamma, "gamma")
+    n = model.n
+    if kind == "identity":
+        return g * np.eye(n)
+    M = model.mass_matrix(np.zeros(n))
+    return g * np.linalg.det(M) * np.linalg.inv(M)
+
+
+class DisturbanceObserver:
+    """The I&I estimate ``dtil`` of a constant disturbance force ``delta``, carried by a controller.
+
+    Parameters
+    ----------
+    model : MechanicalModel
+        The nominal model (its ``momentum_rate`` and ``momentum`` kernels are used).
+    Gamma : array_like, shape (n, n)
+        Symmetric positive definite gain [1/s]; see :func:`observer_gain`.
+    include_damping : bool
+        Include ``D grad_p H`` (default, seed-math E8); ``False`` is the printed (59).
+    """
+
+    def __init__(self, model: MechanicalModel, Gamma: ArrayLike, *, include_damping: bool = True) -> None:
+        n = model.n
+        G = as_matrix(Gamma, "Gamma", (n, n))
+        if not np.allclose(G, G.T, rtol=1e-12, atol=1e-15):
+            raise ModelError("`Gamma` must be symmetric.")
+        if not np.all(np.linalg.eigvalsh(G) > 0.0):
+            raise ModelError(f"`Gamma` must be positive definite, got eigenvalues {np.linalg.eigvalsh(G)}.")
+        self.model = model
+        self.Gamma = G
+        self.include_damping = bool(include_damping)
+        self.delta_hat = np.zeros(n)
+        self._z = np.zeros(model.layout.size)
+        self._F0 = np.zeros(n)
+        self._F1 = np.zeros(n)
+        self._p = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._dtil = np.zeros(n)
+        self._h = -1.0
+        self._lhs_inv = np.eye(n)
+
+    # ---------------------------------------------------------------- pieces
+    def _force(self, x: FloatArray, u: FloatArray, out: FloatArray) -> None:
+        """``F = -grad_q H - D grad_p H + G u`` (or without the damping term) into ``out``."""
+        lay = self.model.layout
+        n = self.model.n
+        z = self._z
+        z[lay.q] = x[:n]
+        z[lay.dq] = x[n:]
+        z[lay.u] = u
+        k = self.model.kernels
+        k.momentum_rate.value_into(z, self.model.theta, out)
+        if not self.include_damping:
+            k.damping_force.value_into(z, self.model.theta, self._tmp)
+            out += self._tmp
+
+    def _momentum(self, x: FloatArray, out: FloatArray) -> None:
+        lay = self.model.layout
+        n = self.model.n
+        self._z[lay.q] = x[:n]
+        self._z[lay.dq] = x[n:]
+        self.model.kernels.momentum.value_into(self._z, self.model.theta, out)
+
+    # ------------------------------------------------------------------- API
+    def reset(self, x0: ArrayLike, dtil0: ArrayLike | None = None) -> FloatArray:
+        """Start the observer so that ``dtil(0) = dtil0`` (default 0, seed-math 5.1). Returns ``dtil``."""
+        x = self.model.check_state(x0, "x0")
+        d0 = np.zeros(self.model.n) if dtil0 is None else as_vector(dtil0, "dtil0", self.model.n)
+        self._momentum(x, self._p)
+        self.delta_hat[:] = d0 + self.Gamma @ self._p
+        return self.estimate(x)
+
+    def estimate(self, x: ArrayLike, out: FloatArray | None = None) -> FloatArray:
+        """``dtil = dhat - Gamma p(x)`` at state ``x``."""
+        xv = np.asarray(x, dtype=np.float64)
+        self._momentum(xv, self._p)
+        res = self._dtil if out is None else out
+        np.dot(self.Gamma, self._p, out=self._tmp)
+        np.subtract(self.delta_hat, self._tmp, out=res)
+        return res if out is not None else res.copy()
+
+    def derivative(self, x: FloatArray, u_applied: FloatArray, delta_hat: FloatArray) -> FloatArray:
+        """``d dhat/dt`` for the given observer state (continuous form, allocates its result)."""
+        self._force(np.asarray(x, dtype=np.float64), np.asarray(u_applied, dtype=np.float64), self._F0)
+        self._momentum(np.asarray(x, dtype=np.float64), self._p)
+        dtil = delta_hat - self.Gamma @ self._p
+        return self.Gamma @ (self._F0 - dtil)
+
+    def update(self, x_prev: FloatArray, u_applied: FloatArray, x_next: FloatArray, h: float) -> FloatArray:
+        """Advance ``dhat`` over one period ``h`` [s] in which ``u_applied`` was held; returns ``dtil(x_next)``.
+
+        Trapezoidal in ``F``, implicit in ``dtil``::
+
+            (I + h Gamma/2) dhat+ = (I - h Gamma/2) dhat + h Gamma/2 (F(x, u) + Gamma p + F(x+, u) + Gamma p+)
+        """
+        if h != self._h:
+            positive(h, "h", unit="s")
+            self._h = float(h)
+            self._lhs_inv = np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma)
+            self._rhs_mat = np.eye(self.model.n) - 0.5 * h * self.Gamma
+        G = self.Gamma
+        self._force(x_prev, u_applied, self._F0)
+        self._momentum(x_prev, self._p)
+        self._F0 += G @ self._p
+        self._force(x_next, u_applied, self._F1)
+        self._momentum(x_next, self._p)
+        self._F1 += G @ self._p
+        self._F0 += self._F1
+        rhs = self._rhs_mat @ self.delta_hat + (0.5 * h) * (G @ self._F0)
+        np.dot(self._lhs_inv, rhs, out=self.delta_hat)
+        return self.estimate(x_next)
