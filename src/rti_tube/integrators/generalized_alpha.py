@@ -24,7 +24,7 @@ import numpy as np
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, in_closed_interval, positive
-from ..errors import SolveError
+from ..errors import SettingsError, SolveError
 from ..models.base import MechanicalModel
 
 __all__ = ["GeneralizedAlpha", "GeneralizedAlphaStepper", "GenAlphaState"]
@@ -200,34 +200,69 @@ class GeneralizedAlphaStepper:
         ddq = self._accel(x[:n], x[n:], u, float(t0), d)
         return GenAlphaState(float(t0), x[:n].copy(), x[n:].copy(), ddq, ddq.copy())
 
+    def _newton(self, q0: FloatArray, dq0: FloatArray, ddq0: FloatArray, a0: FloatArray, u1: FloatArray,
+                t1: float, h: float, delta: FloatArray | None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Solve eq. (8) at the new node with (11)-(13) substituted; returns ``(q1, dq1, ddq1, a1)``."""
+        p = self.params
+        g, b, am, af = p.gamma, p.beta, p.alpha_m, p.alpha_f
+        lay = self.model.layout
+        ddq1 = ddq0.copy()
+        da = (1.0 - af) / (1.0 - am)  # d a1 / d ddq1
+        for _ in range(self.max_iter):
+            a1 = (af * ddq0 + (1.0 - af) * ddq1 - am * a0) / (1.0 - am)
+            dq1 = dq0 + h * ((1.0 - g) * a0 + g * a1)
+            q1 = q0 + h * dq0 + h**2 * ((0.5 - b) * a0 + b * a1)
+            self._eval(q1, dq1, ddq1, u1, t1, delta, jac=True)
+            if np.max(np.abs(self._res)) <= self.tol:
+                return q1, dq1, ddq1, a1
+            J = (self._dense(self._ddq_sel, lay.ddq.start) + self._dense(self._sel_dq, lay.dq.start) * (h * g * da)
+                 + self._dense(self._sel_q, lay.q.start) * (h**2 * b * da))
+            ddq1 = ddq1 - np.linalg.solve(J, self._res)
+        raise SolveError(f"generalized-alpha Newton did not converge at t={t1:.6g} s "
+                         f"(residual {np.max(np.abs(self._res)):.3e}).")
+
     def step(self, state: GenAlphaState, u: ArrayLike, h: float, delta: ArrayLike | None = None) -> GenAlphaState:
         """Advance by ``h`` [s] with the input ``u`` held over the step; returns a new state."""
         hh = positive(h, "h", unit="s")
         n = self.model.n
         uu = as_vector(u, "u", self.model.m)
         d = None if delta is None else as_vector(delta, "delta", n)
-        p = self.params
-        g, b, am, af = p.gamma, p.beta, p.alpha_m, p.alpha_f
-        q0, dq0, a0 = state.q, state.dq, state.a
-        ddq0 = self._accel(q0, dq0, uu, state.t, d)  # ZOH: the new input acts from t_k on
-        t1 = state.t + hh
-        ddq1 = ddq0.copy()
-        lay = self.model.layout
-        for _ in range(self.max_iter):
-            a1 = (af * ddq0 + (1.0 - af) * ddq1 - am * a0) / (1.0 - am)
-            dq1 = dq0 + hh * ((1.0 - g) * a0 + g * a1)
-            q1 = q0 + hh * dq0 + hh**2 * ((0.5 - b) * a0 + b * a1)
-            self._eval(q1, dq1, ddq1, uu, t1, d, jac=True)
-            if np.max(np.abs(self._res)) <= self.tol:
-                break
-            da = (1.0 - af) / (1.0 - am)  # d a1 / d ddq1
-            J = (self._dense(self._ddq_sel, lay.ddq.start) + self._dense(self._sel_dq, lay.dq.start) * (hh * g * da)
-                 + self._dense(self._sel_q, lay.q.start) * (hh**2 * b * da))
-            ddq1 = ddq1 - np.linalg.solve(J, self._res)
-        else:
-            raise SolveError(f"generalized-alpha Newton did not converge at t={t1:.6g} s "
-                             f"(residual {np.max(np.abs(self._res)):.3e}).")
-        a1 = (af * ddq0 + (1.0 - af) * ddq1 - am * a0) / (1.0 - am)
-        dq1 = dq0 + hh * ((1.0 - g) * a0 + g * a1)
-        q1 = q0 + hh * dq0 + hh**2 * ((0.5 - b) * a0 + b * a1)
-        return GenAlphaState(t1, q1, dq1, ddq1, a1)
+        ddq0 = self._accel(state.q, state.dq, uu, state.t, d)  # ZOH: the new input acts from t_k on
+        q1, dq1, ddq1, a1 = self._newton(state.q, state.dq, ddq0, state.a, uu, state.t + hh, hh, d)
+        return GenAlphaState(state.t + hh, q1, dq1, ddq1, a1)
+
+    def march(self, x0: ArrayLike, U: ArrayLike, h: float, t0: float = 0.0,
+              delta: ArrayLike | None = None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Node values of a transcription (eq. 8 at every node with ``u_i``, eq. 11-13 between nodes).
+
+        Unlike :meth:`step` (zero-order hold), node ``i`` uses its own input ``u_i``: this is the
+        discrete model of P1-P3, used to build consistent initial guesses.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (2n,)
+        U : array_like, shape (N, m)
+            Node inputs.
+        h : float
+            Step [s].
+
+        Returns
+        -------
+        q, dq, ddq, a : ndarray, shape (N, n)
+        """
+        hh = positive(h, "h", unit="s")
+        n, m = self.model.n, self.model.m
+        x = self.model.check_state(x0, "x0")
+        Uv = np.asarray(U, dtype=np.float64).reshape(-1, m)
+        if not np.all(np.isfinite(Uv)):
+            raise SettingsError("`U` must be finite.")
+        N = Uv.shape[0]
+        d = None if delta is None else as_vector(delta, "delta", n)
+        Q, DQ, DDQ, A = (np.zeros((N, n)) for _ in range(4))
+        Q[0], DQ[0] = x[:n], x[n:]
+        DDQ[0] = self._accel(Q[0], DQ[0], Uv[0], float(t0), d)
+        A[0] = DDQ[0]
+        for i in range(N - 1):
+            Q[i + 1], DQ[i + 1], DDQ[i + 1], A[i + 1] = self._newton(
+                Q[i], DQ[i], DDQ[i], A[i], Uv[i + 1], float(t0) + (i + 1) * hh, hh, d)
+        return Q, DQ, DDQ, A

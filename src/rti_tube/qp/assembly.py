@@ -1,0 +1,264 @@
+"""QPAssembler: the RTI quadratic program of a SparseNLP, written in place every tick.
+
+At a linearization point ``xbar`` the (scaled) QP in the step ``dx = D dxt`` is::
+
+    min  1/2 dxt^T (s D P D) dxt + (s D grad J)^T dxt
+    s.t. E (lo - g(xbar)) <= E J_g(xbar) D dxt <= E (hi - g(xbar))
+
+with the Gauss-Newton Hessian ``P = 2 J_rho^T J_rho`` of the cost ``J = |w rho|^2``, the
+variable scale ``D`` (typical magnitudes per variable kind), a row scale ``E`` (one factor per
+constraint kind, fixed at setup) and an objective factor ``s``. The CSC patterns of ``P`` and
+``A = E J_g D`` are built once; :meth:`QPAssembler.linearize` evaluates every kernel block and
+writes values straight into the preallocated ``P.data``, ``A.data``, ``q``, ``l``, ``u`` through
+precomputed positions. No scipy.sparse object is built and nothing is allocated per tick.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sps
+
+from .._typing import FloatArray, IntArray
+from ..transcription import kernels as K
+from ..transcription.nlp import INF, KernelBlock, SparseNLP
+from .pattern import CSCPattern, build_coo_pattern, build_csc_pattern
+
+__all__ = ["QPAssembler"]
+
+
+def _block_coords(b: KernelBlock) -> tuple[IntArray, IntArray, FloatArray]:
+    """Row, column and coefficient of each Jacobian contribution of a block, shape (K, nnz, T)."""
+    jr, jc = b.kernel.jac_rows, b.kernel.jac_cols
+    rows = b.rows[:, jr][:, :, None] * np.ones(b.zidx.shape[2], dtype=np.int64)[None, None, :]
+    cols = b.zidx[:, jc, :]
+    coef = b.rcoef[:, jr][:, :, None] * b.zcoef[:, jc, :]
+    valid = (rows >= 0) & (cols >= 0)
+    return np.where(valid, rows, -1), np.where(valid, cols, -1), np.where(valid, coef, 0.0)
+
+
+class QPAssembler:
+    """Builds the QP patterns of ``nlp`` once and rewrites the values at each linearization.
+
+    Parameters
+    ----------
+    nlp : SparseNLP
+    reg : float
+        Proximal regularization added to the scaled Hessian diagonal (keeps the KKT matrix
+        well conditioned; it damps the step but leaves the SQP fixed points unchanged).
+
+    Attributes (read by the QP backend; written in place)
+    ----------
+    P : scipy.sparse.csc_matrix (upper triangle), A : scipy.sparse.csc_matrix
+    q, l, u : ndarray
+    g : ndarray
+        Unscaled constraint values at the last linearization.
+    rho : ndarray
+        Weighted residuals at the last linearization (cost = rho @ rho).
+    P_changed : bool
+        Whether the last linearization changed ``P``'s values.
+    """
+
+    def __init__(self, nlp: SparseNLP, *, reg: float = 0.0) -> None:
+        self.nlp = nlp
+        self.reg = float(reg)
+        nv, nc, nr = nlp.n_var, nlp.n_con, nlp.n_res
+        self.D = nlp.var_scale.copy()
+        # ---------------- constraint pattern
+        lr, lc, lv = nlp.con_lin.arrays()
+        coords_r = [lr]
+        coords_c = [lc]
+        blocks = []
+        for b in nlp.con_blocks:
+            br, bc, bcoef = _block_coords(b)
+            blocks.append((b, br, bc, bcoef))
+            ok = br >= 0
+            coords_r.append(br[ok])
+            coords_c.append(bc[ok])
+        pat, pos_all = build_csc_pattern(nc, nv, np.concatenate(coords_r), np.concatenate(coords_c))
+        self.A_pattern: CSCPattern = pat
+        self._lin_pos = pos_all[: lr.shape[0]]
+        self._lin_rows, self._lin_cols, self._lin_vals = lr, lc, lv
+        off = lr.shape[0]
+        self._con_blocks: list[tuple[KernelBlock, FloatArray]] = []  # (block, unscaled coef)
+        for b, br, bc, bcoef in blocks:
+            ok = br >= 0
+            cnt = int(ok.sum())
+            pos = np.full(br.shape, -1, dtype=np.int64)
+            pos[ok] = pos_all[off:off + cnt]
+            off += cnt
+            b.pos = pos
+            self._con_blocks.append((b, bcoef))
+        # ---------------- residual (cost) Jacobian pattern, COO
+        rr, rc, rv = nlp.res_lin.arrays()
+        coords_r, coords_c = [rr], [rc]
+        rblocks = []
+        for b in nlp.res_blocks:
+            br, bc, bcoef = _block_coords(b)
+            rblocks.append((b, br, bc, bcoef))
+            ok = br >= 0
+            coords_r.append(br[ok])
+            coords_c.append(bc[ok])
+        ur, uc, rpos_all = build_coo_pattern(np.concatenate(coords_r), np.concatenate(coords_c), nv)
+        self._J_rows, self._J_cols = ur, uc
+        self._J_const = np.zeros(ur.shape[0])
+        np.add.at(self._J_const, rpos_all[: rr.shape[0]], rv)
+        self._res_lin = (rr, rc, rv)
+        off = rr.shape[0]
+        self._res_blocks: list[KernelBlock] = []
+        for b, br, bc, bcoef in rblocks:
+            ok = br >= 0
+            cnt = int(ok.sum())
+            pos = np.full(br.shape, -1, dtype=np.int64)
+            pos[ok] = rpos_all[off:off + cnt]
+            off += cnt
+            b.pos = pos
+            b.mult = bcoef
+            self._res_blocks.append(b)
+        self._J = np.zeros(ur.shape[0])
+        # ---------------- Hessian pattern: pairs of residual-Jacobian entries in the same row
+        order = np.lexsort((uc, ur))
+        pa_l, pb_l = [], []
+        starts = np.searchsorted(ur[order], np.arange(nr + 1))
+        for row in range(nr):
+            ents = order[starts[row]:starts[row + 1]]
+            for i1 in range(len(ents)):
+                for i2 in range(i1, len(ents)):
+                    pa_l.append(ents[i1])
+                    pb_l.append(ents[i2])
+        pa = np.asarray(pa_l, dtype=np.int64)
+        pb = np.asarray(pb_l, dtype=np.int64)
+        ca, cb = uc[pa], uc[pb]
+        prow, pcol = np.minimum(ca, cb), np.maximum(ca, cb)
+        diag = np.arange(nv, dtype=np.int64)
+        Ppat, ppos_all = build_csc_pattern(nv, nv, np.concatenate([prow, diag]), np.concatenate([pcol, diag]))
+        self.P_pattern = Ppat
+        self._pa, self._pb = pa, pb
+        self._ppos = ppos_all[: pa.shape[0]]
+        self._reg_pos = ppos_all[pa.shape[0]:]
+        self._pscale_unit = self.D[ca] * self.D[cb]
+        # ---------------- buffers
+        self.A_data = np.zeros(pat.nnz)
+        self._A_const = np.zeros(pat.nnz)
+        self.P_data = np.zeros(Ppat.nnz)
+        self._P_new = np.zeros(Ppat.nnz)
+        self.q = np.zeros(nv)
+        self.l = np.zeros(nc)
+        self.u = np.zeros(nc)
+        self.g = np.zeros(nc)
+        self.rho = np.zeros(nr)
+        self._ones_res = np.ones(nr)
+        self.E = np.ones(nc)
+        self.obj_scale = 1.0
+        self._qscale = self.D.copy()
+        self._pscale = self._pscale_unit.copy()
+        self.P_changed = True
+        self._scaled = False
+        self.A = pat.matrix(self.A_data)
+        self.P = Ppat.matrix(self.P_data)
+
+    # ------------------------------------------------------------- scaling
+    def _apply_scales(self) -> None:
+        """Fold ``E`` and ``D`` into the constant data and the block multipliers."""
+        pat = self.A_pattern
+        self._A_const[:] = 0.0
+        np.add.at(self._A_const, self._lin_pos, self._lin_vals * self.E[self._lin_rows] * self.D[self._lin_cols])
+        for b, coef in self._con_blocks:
+            br = np.where(b.pos >= 0, pat.rows[np.maximum(b.pos, 0)], 0)
+            bc = np.where(b.pos >= 0, pat.cols[np.maximum(b.pos, 0)], 0)
+            b.mult = np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0)
+        self._pscale = self.obj_scale * self._pscale_unit
+        self._qscale = self.obj_scale * self.D
+
+    def calibrate(self, xbar: FloatArray) -> None:
+        """Fix the row and objective scales from a linearization at ``xbar`` (called once at setup).
+
+        Per constraint kind, ``E`` divides by the largest ``|J_ij D_j|`` of the kind's rows (unless
+        the NLP fixes the kind's factor); the objective factor makes the largest Hessian entry 1
+        (unless fixed by the problem's ``Scaling.objective``).
+        """
+        self.E[:] = 1.0
+        self.obj_scale = 1.0
+        self._apply_scales()
+        self.linearize(xbar)
+        absA = np.abs(self.A_data)
+        rowmax = np.zeros(self.nlp.n_con)
+        np.maximum.at(rowmax, self.A_pattern.rows, absA)
+        rows_layout = self.nlp.rows
+        for kind, fixed in self.nlp.row_kind_scale.items():
+            idx = rows_layout.index(kind).ravel()
+            if fixed is not None:
+                self.E[idx] = fixed
+            else:
+                mx = float(rowmax[idx].max()) if idx.size else 0.0
+                self.E[idx] = 1.0 / mx if mx > 0.0 else 1.0
+        obj = getattr(self.nlp, "objective_scale", None)
+        if obj is None:
+            pmax = float(np.max(np.abs(self.P_data))) if self.P_data.size else 0.0
+            self.obj_scale = 1.0 / pmax if pmax > 0.0 else 1.0
+        else:
+            self.obj_scale = float(obj)
+        self._apply_scales()
+        self._scaled = True
+        self.linearize(xbar)
+
+    # ------------------------------------------------------------- the tick
+    def linearize(self, xbar: FloatArray) -> None:
+        """Evaluate all kernel blocks at ``xbar`` and write ``P, q, A, l, u`` in place."""
+        nlp = self.nlp
+        g = self.g
+        g[:] = 0.0
+        K.coo_matvec_add(self._lin_rows, self._lin_cols, self._lin_vals, xbar, g)
+        np.copyto(self.A_data, self._A_const)
+        for b, _ in self._con_blocks:
+            K.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
+            b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
+            K.accumulate_rows(g, b.rows, b.rcoef, b.OUT)
+            if b.kernel.nnz:
+                b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
+                K.accumulate_entries(self.A_data, b.pos, b.mult, b.JOUT)
+        K.bounds_delta(nlp.lo, nlp.hi, g, self.E, INF, self.l, self.u)
+        # cost
+        rho = self.rho
+        np.copyto(rho, nlp.res_offset)
+        rr, rc, rv = self._res_lin
+        K.coo_matvec_add(rr, rc, rv, xbar, rho)
+        np.copyto(self._J, self._J_const)
+        for b in self._res_blocks:
+            K.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
+            b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
+            K.accumulate_rows(rho, b.rows, b.rcoef, b.OUT)
+            if b.kernel.nnz:
+                b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
+                K.accumulate_entries(self._J, b.pos, b.mult, b.JOUT)
+        rho *= nlp.res_weight
+        K.weight_entries(self._J, self._J_rows, nlp.res_weight)
+        K.gauss_newton_hessian(self._J, self._pa, self._pb, self._ppos, self._pscale, self._reg_pos, self.reg,
+                               self._P_new)
+        self.P_changed = bool(K.copy_if_changed(self._P_new, self.P_data))
+        K.gauss_newton_gradient(self._J_rows, self._J_cols, self._J, rho, self._qscale, self.q)
+
+    # ------------------------------------------------------------- helpers
+    def update_bounds(self) -> None:
+        """Rewrite ``l, u`` from the NLP bounds and the stored ``g`` (after a change of data only)."""
+        K.bounds_delta(self.nlp.lo, self.nlp.hi, self.g, self.E, INF, self.l, self.u)
+
+    def unscale_step(self, dxt: FloatArray, out: FloatArray) -> None:
+        """``out = D dxt``."""
+        K.scale_into(dxt, self.D, out)
+
+    def cost(self) -> float:
+        """Cost at the last linearization point."""
+        return float(self.rho @ self.rho)
+
+    def dense_qp(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(P_full, q, A, l, u)`` as dense arrays (for checks; allocates)."""
+        Pu = self.P.toarray()
+        Pf = Pu + np.triu(Pu, 1).T
+        return Pf, self.q.copy(), self.A.toarray(), self.l.copy(), self.u.copy()
+
+    def multipliers(self, y: FloatArray) -> FloatArray:
+        """NLP multipliers ``lambda = E y / s`` of ``g`` from the scaled QP dual ``y``."""
+        return self.E * y / self.obj_scale
+
+    def scaled_matrices(self) -> tuple[sps.csc_matrix, sps.csc_matrix]:
+        return self.P, self.A

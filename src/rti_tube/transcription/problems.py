@@ -1,0 +1,380 @@
+"""Descriptions of P1, P2 and P3 (eq. P1, P2, P3): frozen settings that never solve anything.
+
+* :class:`FeedforwardProblem` -- P1: offline feed-forward by optimal control (Sect. 3.3);
+* :class:`BaselineMPCProblem` -- P2: baseline MPC with tracking and input-rate cost (Sect. 3.4);
+* :class:`TubeMPCProblem` -- P3: dynamic tube-MPC (Sect. 4.4), literal by default, with a fixed
+  ``alpha`` for the paper's "tube-MPC with fixed alpha" comparison.
+
+The horizon conventions follow seed-math A9/A10: ``N`` nodes ``t_k + i h``, ``i = 0..N-1``.
+The shrinking horizon of the paper ends at the last grid point of the reference; the
+receding horizon keeps ``N`` fixed and ends at ``t_k + (N-1) h``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from .._validate import as_vector, in_closed_interval, nonnegative, one_of, positive
+from ..ancillary.ida_pbc import IdaPbcDesign
+from ..errors import SettingsError
+from ..models.base import MechanicalModel
+
+__all__ = ["Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Horizon:
+    """Transcription grid of P2/P3 (eq. 15, 51).
+
+    Attributes
+    ----------
+    N : int
+        Nodes in the prediction window (>= 2). For ``"shrinking"`` it is the window length at
+        the first tick; the window then ends at the reference's last grid point.
+    h : float
+        Sampling period and transcription step [s].
+    mode : {"receding", "shrinking"}
+    """
+
+    N: int
+    h: float
+    mode: Literal["receding", "shrinking"] = "receding"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.N, (int, np.integer)) or self.N < 2:
+            raise SettingsError(f"`N` must be an integer >= 2, got {self.N!r}.")
+        positive(self.h, "h", unit="s")
+        one_of(self.mode, "mode", ("receding", "shrinking"))
+
+
+class Reference:
+    """Output reference ``y_d`` sampled on the grid ``t0 + k h``, ``k = 0..K-1``.
+
+    Beyond the last sample the reference is held (rest-to-rest references end at rest).
+
+    Parameters
+    ----------
+    values : array_like, shape (K,) or (K, ny)
+        ``y_d(t0 + k h)`` [m or rad].
+    h : float
+        Grid step [s].
+    t0 : float
+        Time of the first sample [s].
+    """
+
+    def __init__(self, values: ArrayLike, h: float, t0: float = 0.0) -> None:
+        v = np.asarray(values, dtype=np.float64)
+        if v.ndim == 1:
+            v = v[:, None]
+        if v.ndim != 2 or v.shape[0] < 2:
+            raise SettingsError(f"`values` must have shape (K,) or (K, ny) with K >= 2, got {np.shape(values)}.")
+        if not np.all(np.isfinite(v)):
+            raise SettingsError("`values` of the reference must be finite.")
+        self.values = np.ascontiguousarray(v)
+        self.values.setflags(write=False)
+        self.h = positive(h, "h", unit="s")
+        self.t0 = float(t0)
+
+    @classmethod
+    def from_function(cls, f: Callable[[FloatArray], ArrayLike], *, t0: float, tf: float, h: float) -> Reference:
+        """Sample ``f(t)`` (vectorized) on ``t0, t0 + h, ..., tf``."""
+        hh = positive(h, "h", unit="s")
+        K = int(round((tf - t0) / hh)) + 1
+        if K < 2 or not math.isclose(t0 + (K - 1) * hh, tf, rel_tol=1e-9, abs_tol=1e-12):
+            raise SettingsError(f"(tf - t0)/h must be a positive integer, got ({tf} - {t0})/{hh}.")
+        t = t0 + hh * np.arange(K)
+        return cls(np.asarray(f(t), dtype=np.float64).reshape(K, -1), hh, t0)
+
+    @property
+    def K(self) -> int:
+        """Number of samples."""
+        return int(self.values.shape[0])
+
+    @property
+    def ny(self) -> int:
+        return int(self.values.shape[1])
+
+    @property
+    def t_end(self) -> float:
+        """Time of the last sample [s]."""
+        return self.t0 + (self.K - 1) * self.h
+
+    @property
+    def times(self) -> FloatArray:
+        return self.t0 + self.h * np.arange(self.K)
+
+    def index_of(self, t: float) -> int:
+        """Grid index nearest to ``t``."""
+        return int(round((float(t) - self.t0) / self.h))
+
+    def window_into(self, k0: int, out: FloatArray) -> None:
+        """``out[i] = y_d(t0 + (k0 + i) h)``, held beyond the end, shape (N, ny)."""
+        N = out.shape[0]
+        idx = np.minimum(np.arange(k0, k0 + N), self.K - 1)
+        np.take(self.values, np.maximum(idx, 0), axis=0, out=out)
+
+    def __call__(self, t: float | FloatArray) -> FloatArray:
+        """Linear interpolation of the samples (held outside)."""
+        tt = np.asarray(t, dtype=np.float64)
+        return np.stack([np.interp(tt, self.times, self.values[:, j]) for j in range(self.ny)], axis=-1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scaling:
+    """Variable and row scaling of the QP (seed-math; issue 3 item 5).
+
+    The QP solves for ``x / s_kind``, with ``s_kind`` the typical magnitude of each variable kind
+    (``q``, ``dq``, ``ddq``, ``a``, ``u``, ``c``, ``alpha``, ``dc``, ``dalpha``, ``u_aux``). Kinds not
+    listed get ``default``. Each constraint kind is divided by the largest entry of its scaled
+    Jacobian rows at the first linearization (``rows="auto"``) or not at all (``rows="none"``);
+    the cost is multiplied by ``objective`` (``None``: so that the largest Hessian entry is 1).
+    ``Scaling.identity()`` turns everything off (for checks).
+    """
+
+    variables: Mapping[str, float] = field(default_factory=dict)
+    default: float = 1.0
+    rows: Literal["auto", "none"] = "auto"
+    objective: float | None = None
+
+    def __post_init__(self) -> None:
+        for k, v in self.variables.items():
+            positive(v, f"variables[{k!r}]")
+        positive(self.default, "default")
+        one_of(self.rows, "rows", ("auto", "none"))
+        if self.objective is not None:
+            positive(self.objective, "objective")
+
+    @classmethod
+    def identity(cls) -> Scaling:
+        return cls(rows="none", objective=1.0)
+
+    def of(self, kind: str) -> float:
+        return float(self.variables.get(kind, self.default))
+
+
+def _check_weight(w: ArrayLike, name: str, size: int) -> FloatArray:
+    """A weight given as a scalar, a vector (diagonal) or a matrix; returns the PSD matrix."""
+    arr = np.asarray(w, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.eye(size) * float(arr)
+    elif arr.ndim == 1:
+        arr = np.diag(as_vector(arr, name, size, error=SettingsError))
+    if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
+        raise SettingsError(f"`{name}` must be a scalar, a length-{size} vector or a {size}x{size} matrix.")
+    if not np.allclose(arr, arr.T) or np.min(np.linalg.eigvalsh(arr)) < 0.0:
+        raise SettingsError(f"`{name}` must be symmetric positive semi-definite (a weight >= 0).")
+    return arr
+
+
+def _check_reference(ref: Reference, model: MechanicalModel, h: float) -> None:
+    if not isinstance(ref, Reference):
+        raise SettingsError("`reference` must be a Reference.")
+    if ref.ny != model.ny:
+        raise SettingsError(f"the reference has {ref.ny} outputs, the model {model.ny}.")
+    if not math.isclose(ref.h, h, rel_tol=1e-9):
+        raise SettingsError(f"the reference grid step {ref.h} differs from the transcription step {h}.")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FeedforwardProblem:
+    """P1: offline feed-forward over the whole reference (eq. P1, Sect. 3.3).
+
+    ``min sum_i [e_i^T Q e_i + u_i^T R u_i] h`` over all nodes (seed-math A9: every input is in
+    the cost, so none is left free), ``e_i = y_d(t_i) - y(q_i)``, subject to the equation of
+    motion at every node, generalized-alpha between nodes, ``a_0 = ddq_0`` (A2) and the terminal
+    output ``y(q_N) = y_d(t_N)``.
+
+    Attributes
+    ----------
+    model : MechanicalModel
+        Nominal model.
+    reference : Reference
+        ``y_d`` on the transcription grid; the problem has ``reference.K`` nodes (pre- and
+        post-actuation are simply reference samples before/after the motion).
+    Q : float or array
+        Tracking weight [1/m^2 s] (seed-math 6.1: ``Q/R >= 2e4`` to avoid the weak-form bias).
+    R : float or array
+        Effort weight [1/N^2 s].
+    ic : {"fixed", "free"}
+        Fix ``x(t_0) = x0`` (default, seed-math 6.1) or leave it to the optimizer (the paper).
+    x0 : array_like, shape (2n,), optional
+        Initial state for ``ic="fixed"``.
+    rho_inf : float
+        Generalized-alpha spectral radius (default 0.9).
+    scaling : Scaling
+    """
+
+    model: MechanicalModel
+    reference: Reference
+    Q: ArrayLike = 2e4
+    R: ArrayLike = 1.0
+    ic: Literal["fixed", "free"] = "fixed"
+    x0: ArrayLike | None = None
+    rho_inf: float = 0.9
+    scaling: Scaling = field(default_factory=Scaling)
+
+    def __post_init__(self) -> None:
+        _check_reference(self.reference, self.model, self.reference.h)
+        object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
+        object.__setattr__(self, "R", _check_weight(self.R, "R", self.model.m))
+        one_of(self.ic, "ic", ("fixed", "free"))
+        if self.ic == "fixed":
+            if self.x0 is None:
+                raise SettingsError("`x0` is required with ic='fixed'.")
+            object.__setattr__(self, "x0", self.model.check_state(self.x0, "x0"))
+        in_closed_interval(self.rho_inf, "rho_inf", 0.0, 1.0)
+
+    @property
+    def h(self) -> float:
+        return self.reference.h
+
+    @property
+    def N(self) -> int:
+        return self.reference.K
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BaselineMPCProblem:
+    """P2: baseline MPC (eq. P2, Sect. 3.4).
+
+    ``min sum_i e_i^T Q e_i h + sum_i du_i^T R du_i h``, ``du_i = u_{i+1} - u_i``, subject to the
+    equation of motion, generalized-alpha, the measured ``q`` *and* ``dq`` at the first node (A1),
+    ``a_0 = ddq_0`` (A2) and the terminal output. The terminal equality is replaced by a
+    penalty ``terminal_weight |e_N|^2`` when the window has fewer than ``min_hard_nodes`` nodes
+    (seed-math 6.2; not in the paper).
+
+    Attributes
+    ----------
+    model : MechanicalModel
+    reference : Reference
+    horizon : Horizon
+    Q, R : float or array
+        Tracking weight [1/m^2 s] and input-rate weight [1/N^2 s]. The paper gives neither.
+    terminal : {"hard", "soft"}
+    terminal_weight : float
+        Weight of the soft terminal penalty [1/m^2].
+    min_hard_nodes : int
+    rho_inf : float
+    scaling : Scaling
+    """
+
+    model: MechanicalModel
+    reference: Reference
+    horizon: Horizon
+    Q: ArrayLike = 1e3
+    R: ArrayLike = 0.5
+    terminal: Literal["hard", "soft"] = "hard"
+    terminal_weight: float = 1e4
+    min_hard_nodes: int = 5
+    rho_inf: float = 0.9
+    scaling: Scaling = field(default_factory=Scaling)
+
+    def __post_init__(self) -> None:
+        _check_reference(self.reference, self.model, self.horizon.h)
+        object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
+        object.__setattr__(self, "R", _check_weight(self.R, "R", self.model.m))
+        one_of(self.terminal, "terminal", ("hard", "soft"))
+        nonnegative(self.terminal_weight, "terminal_weight")
+        if int(self.min_hard_nodes) < 2:
+            raise SettingsError(f"`min_hard_nodes` must be >= 2, got {self.min_hard_nodes}.")
+        in_closed_interval(self.rho_inf, "rho_inf", 0.0, 1.0)
+
+    @property
+    def h(self) -> float:
+        return self.horizon.h
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TubeMPCProblem:
+    """P3: dynamic tube-MPC (eq. 51 and P3, Sect. 4.4), literal unless stated.
+
+    Per node ``q, dq, ddq, a, c, alpha, dc, dalpha, u, u_aux``; cost
+    ``sum_i [gamma_obj alpha_i^2 + u_i^T R u_i] h`` over all nodes. Constraints: equation of
+    motion with the MPC input ``u`` only (``c_mot``), generalized-alpha, the measured state at the
+    first node (A1), ``a_0 = ddq_0`` (A2), the terminal output, the tube rate ``c_tube`` (smooth
+    form), the backward-Euler integration of ``c`` (A3), ``c_0 = c_ctrl`` (A5), ``c_aux``
+    (``u_aux + u = u_ida(q, dq; alpha, c)``), ``c_alpha`` (forward difference, last node repeated),
+    ``alpha >= alpha_min > 0``, ``c >= 0``, ``alpha c <= k_v - kv_margin`` (A4) and, optionally,
+    ``c <= c_max`` (seed-math 9.3).
+
+    As printed, the problem decouples (A7): ``alpha* = alpha_min`` and ``u*`` does not depend on
+    the tube. That is the paper's mode and the default here.
+
+    Attributes
+    ----------
+    design : IdaPbcDesign
+        Ancillary law and tube (its model is the prediction model).
+    reference : Reference
+    horizon : Horizon
+    R : float or array
+        Input weight [1/N^2 s] (paper ``beta_obj``: 0.5 two-mass, 5 inertia wheel).
+    gamma_obj : float
+        Weight of ``alpha^2`` (paper 0.7).
+    alpha_min : float
+        Lower bound of ``alpha`` (A4; default 1e-3).
+    kv_margin : float
+        ``alpha c <= k_v - kv_margin`` (0: the paper; ``kappa_min`` keeps the inside-tube condition).
+    c_max : float, optional
+        Upper bound of ``c`` [J].
+    fixed_alpha : float, optional
+        Fix ``alpha`` to this value (tube-MPC with a fixed tube rate, Fig. 4, 10).
+    terminal : {"hard", "soft"}
+    terminal_weight, min_hard_nodes : as in :class:`BaselineMPCProblem`.
+    predict_disturbance : bool
+        Add the current estimate ``dtil`` to the prediction model's residual (not in the paper).
+    rho_inf : float
+    scaling : Scaling
+    """
+
+    design: IdaPbcDesign
+    reference: Reference
+    horizon: Horizon
+    R: ArrayLike = 0.5
+    gamma_obj: float = 0.7
+    alpha_min: float = 1e-3
+    kv_margin: float = 0.0
+    c_max: float | None = None
+    fixed_alpha: float | None = None
+    terminal: Literal["hard", "soft"] = "hard"
+    terminal_weight: float = 1e4
+    min_hard_nodes: int = 5
+    predict_disturbance: bool = False
+    rho_inf: float = 0.9
+    scaling: Scaling = field(default_factory=Scaling)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.design, IdaPbcDesign):
+            raise SettingsError("`design` must be an IdaPbcDesign.")
+        _check_reference(self.reference, self.design.model, self.horizon.h)
+        object.__setattr__(self, "R", _check_weight(self.R, "R", self.design.model.m))
+        nonnegative(self.gamma_obj, "gamma_obj")
+        positive(self.alpha_min, "alpha_min")
+        nonnegative(self.kv_margin, "kv_margin")
+        kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))
+        if self.kv_margin >= kv:
+            raise SettingsError(f"`kv_margin` ({self.kv_margin}) must be below min eig k_v ({kv}).")
+        if self.c_max is not None:
+            positive(self.c_max, "c_max", unit="J")
+        if self.fixed_alpha is not None:
+            a = positive(self.fixed_alpha, "fixed_alpha")
+            if a < self.alpha_min:
+                raise SettingsError(f"`fixed_alpha` ({a}) is below `alpha_min` ({self.alpha_min}).")
+        one_of(self.terminal, "terminal", ("hard", "soft"))
+        nonnegative(self.terminal_weight, "terminal_weight")
+        if int(self.min_hard_nodes) < 2:
+            raise SettingsError(f"`min_hard_nodes` must be >= 2, got {self.min_hard_nodes}.")
+        in_closed_interval(self.rho_inf, "rho_inf", 0.0, 1.0)
+
+    @property
+    def model(self) -> MechanicalModel:
+        return self.design.model
+
+    @property
+    def h(self) -> float:
+        return self.horizon.h

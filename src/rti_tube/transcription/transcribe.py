@@ -1,0 +1,411 @@
+"""Direct transcription of P1, P2 and P3 into a :class:`SparseNLP` with per-tick data setters.
+
+What the paper leaves implicit is decided here (seed-math 6, ``docs/decisions.md``):
+
+* A1: the first node's velocity is fixed with its position (``x_init``);
+* A2: ``a_0 = ddq_0`` (``a_init``);
+* A3: ``c_{i+1} = c_i + h dc_{i+1}`` (backward Euler, ``c_int``);
+* A4: ``alpha >= alpha_min > 0``, ``c >= 0``, ``alpha c <= k_v - kv_margin``;
+* A5: ``c_0 = c_ctrl`` (``c_init``), ``dalpha`` by forward differences and the last node repeated;
+* A9: node ``i`` of the window is global grid point ``k + i``; the terminal output is imposed at
+  the window's last node (receding) or at the reference's last grid point (shrinking). To keep
+  one sparsity pattern for every tick, a terminal row exists at every node and only the
+  terminal node's row has finite bounds; nodes after it form a cost-free tail (P2: no tracking
+  there; the tail's optimum does not feed back on the nodes before it).
+
+The measured state enters only through the bounds of ``x_init`` (and ``c_init``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray, IntArray
+from .._validate import as_vector
+from ..ancillary.ida_pbc import IdaPbcDesign
+from ..codegen import KernelSpec, compile_kernels
+from ..errors import SettingsError
+from ..integrators.generalized_alpha import GeneralizedAlpha, GeneralizedAlphaStepper
+from ..models.base import MechanicalModel
+from .layout import RowLayout, VariableLayout
+from .nlp import INF, KernelBlock, SparseNLP
+from .problems import BaselineMPCProblem, FeedforwardProblem, Reference, TubeMPCProblem
+
+__all__ = ["Transcription", "transcribe"]
+
+MECH_KINDS = ("q", "dq", "ddq", "a")
+
+
+def _diag(W: FloatArray, name: str) -> FloatArray:
+    if not np.allclose(W, np.diag(np.diag(W))):
+        raise SettingsError(f"`{name}` must be diagonal (rti_tube weights residuals componentwise).")
+    return np.diag(W).copy()
+
+
+def _alpha_c_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
+    """Kernel ``alpha * c`` in the model's node point (for ``alpha c <= k_v``)."""
+    S = model.layout.symbols()
+    mod = compile_kernels(f"alpha_c_{model.layout.n}_{model.layout.m}_{model.layout.ny}", S.flat(), (),
+                          [KernelSpec("alpha_c", (S.alpha * S.c,), jacobian=True, wrt=S.decision())])
+    return mod["alpha_c"]
+
+
+class Transcription:
+    """A transcribed P1, P2 or P3 and its data: the window start, measured state, estimate, tube width.
+
+    Build with :func:`transcribe`. Node ``i`` of the window is the global grid point
+    ``k0 + i`` of the reference. All setters write into preallocated data and allocate nothing
+    in the steady state.
+    """
+
+    def __init__(self, problem: FeedforwardProblem | BaselineMPCProblem | TubeMPCProblem) -> None:
+        self.problem = problem
+        if isinstance(problem, TubeMPCProblem):
+            self.kind = "P3"
+            self.design: IdaPbcDesign | None = problem.design
+            model = problem.design.model
+            N, h = problem.horizon.N, problem.horizon.h
+        elif isinstance(problem, BaselineMPCProblem):
+            self.kind = "P2"
+            self.design = None
+            model = problem.model
+            N, h = problem.horizon.N, problem.horizon.h
+        elif isinstance(problem, FeedforwardProblem):
+            self.kind = "P1"
+            self.design = None
+            model = problem.model
+            N, h = problem.N, problem.h
+        else:
+            raise SettingsError(f"cannot transcribe {type(problem).__name__}.")
+        self.model: MechanicalModel = model
+        self.reference: Reference = problem.reference
+        self.N, self.h = int(N), float(h)
+        if self.kind != "P1" and self.N > self.reference.K and problem.horizon.mode == "shrinking":  # type: ignore[union-attr]
+            raise SettingsError(f"a shrinking horizon of N={self.N} nodes exceeds the reference ({self.reference.K}).")
+        self.mode = "shrinking" if self.kind == "P1" else problem.horizon.mode  # type: ignore[union-attr]
+        self.genalpha = GeneralizedAlpha.from_rho_inf(problem.rho_inf)
+        n, m, ny = model.n, model.m, model.ny
+        kinds: list[tuple[str, int]] = [("q", n), ("dq", n), ("ddq", n), ("a", n)]
+        if self.kind == "P3":
+            kinds += [("c", 1), ("alpha", 1), ("dc", 1), ("dalpha", 1), ("u", m), ("u_aux", m)]
+        else:
+            kinds += [("u", m)]
+        var = VariableLayout(kinds, self.N)
+        nodes = np.arange(self.N)
+        intervals = np.arange(self.N - 1)
+        row_kinds: list[tuple[str, int, IntArray | list[int]]] = [("x_init", 2 * n, [0]), ("a_init", n, [0]),
+                                                                   ("c_mot", n, nodes), ("gen_alpha", 3 * n, intervals),
+                                                                   ("terminal", ny, nodes)]
+        res_kinds: list[tuple[str, int, IntArray | list[int]]] = []
+        if self.kind == "P1":
+            res_kinds += [("track", ny, nodes), ("effort", m, nodes)]
+        elif self.kind == "P2":
+            res_kinds += [("track", ny, nodes), ("rate", m, intervals), ("terminal_soft", ny, nodes)]
+        else:
+            row_kinds += [("c_tube", 1, nodes), ("c_int", 1, intervals), ("c_init", 1, [0]), ("c_aux", m, nodes),
+                          ("c_alpha", 1, intervals), ("c_alpha_last", 1, [self.N - 1]), ("alpha_c", 1, nodes),
+                          ("alpha_bound", 1, nodes), ("c_bound", 1, nodes)]
+            res_kinds += [("alpha", 1, nodes), ("effort", m, nodes), ("terminal_soft", ny, nodes)]
+        nlp = SparseNLP(var, RowLayout(row_kinds), RowLayout(res_kinds))
+        self.nlp = nlp
+        self.var = var
+        self._build_mechanics()
+        if self.kind == "P3":
+            self._build_tube()
+        self._build_cost()
+        self._build_scaling()
+        # per-tick data buffers
+        self._yref = np.zeros((self.N, ny))
+        self._times = np.zeros(self.N)
+        self.k0 = -1
+        self.terminal_node = self.N - 1
+        self._terminal_soft = False
+        self.set_window(0)
+
+    # ================================================================ building
+    def _block(self, name: str, kernel, theta: FloatArray, sources: dict[str, list[tuple[str, float]]],  # type: ignore[no-untyped-def]
+               rows: IntArray, rcoef: FloatArray | float, target: str) -> KernelBlock:
+        var = self.var
+        src = {slot: [(var.index(kind), coef) for kind, coef in terms] for slot, terms in sources.items()}
+        K = self.N
+        blk = KernelBlock(name, kernel, theta, self.model.layout, np.arange(K), src, rows,
+                          np.broadcast_to(np.asarray(rcoef, dtype=np.float64), (K, kernel.n_out)).copy())
+        (self.nlp.con_blocks if target == "con" else self.nlp.res_blocks).append(blk)
+        return blk
+
+    def _build_mechanics(self) -> None:
+        nlp, var, model = self.nlp, self.var, self.model
+        n, N, h = model.n, self.N, self.h
+        rows = nlp.rows
+        # c_mot: M ddq + g - A u (+ dtil if predicted) = 0 at every node (eq. 8).
+        u_src: list[tuple[str, float]] = [("u", 1.0)]
+        self.mot_block = self._block("c_mot", model.kernels.res, model.theta,
+                                     {"q": [("q", 1.0)], "dq": [("dq", 1.0)], "ddq": [("ddq", 1.0)], "u": u_src},
+                                     rows.index("c_mot"), 1.0, "con")
+        # generalized-alpha rows between nodes (eq. 11-13): E_k chi_k + E_k1 chi_k1 = 0.
+        Ek, Ek1 = self.genalpha.constraint_blocks(h, n)
+        chi = np.hstack([var.index(k) for k in MECH_KINDS])  # (N, 4n)
+        ga_rows = rows.index("gen_alpha")  # (N-1, 3n)
+        for E, node_off in ((Ek, 0), (Ek1, 1)):
+            rr, cc = np.nonzero(E)
+            for i in range(N - 1):
+                nlp.con_lin.add(ga_rows[i, rr], chi[i + node_off, cc], E[rr, cc])
+        # a_0 = ddq_0 (A2)
+        ra = rows.index("a_init")[0]
+        nlp.con_lin.add(ra, var.at("a", 0), 1.0)
+        nlp.con_lin.add(ra, var.at("ddq", 0), -1.0)
+        # measured state at node 0 (A1): identity rows, bounds set by set_state
+        rx = rows.index("x_init")[0]
+        nlp.con_lin.add(rx, np.concatenate([var.at("q", 0), var.at("dq", 0)]), 1.0)
+        nlp.lo[rx], nlp.hi[rx] = -INF, INF
+        # terminal output rows at every node (activated by bounds)
+        self.term_block = self._block("terminal", model.kernels.output, model.theta, {"q": [("q", 1.0)]},
+                                      rows.index("terminal"), 1.0, "con")
+        rt = rows.index("terminal")
+        nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
+
+    def _build_tube(self) -> None:
+        assert self.design is not None
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem)
+        nlp, var, design = self.nlp, self.var, self.design
+        N, h, m = self.N, self.h, self.model.m
+        rows = nlp.rows
+        mech = {"q": [("q", 1.0)], "dq": [("dq", 1.0)], "alpha": [("alpha", 1.0)], "c": [("c", 1.0)]}
+        # c_tube: -dc + tube_rate(q, dq, alpha, c) = 0 (eq. 25/36, smooth form)
+        rtube = rows.index("c_tube")
+        self.tube_block = self._block("c_tube", design.kernels.tube_rate, design.theta, mech, rtube, 1.0, "con")
+        nlp.con_lin.add(rtube[:, 0], var.index("dc")[:, 0], -1.0)
+        # c_int: c_{i+1} - c_i - h dc_{i+1} = 0 (A3)
+        rint = rows.index("c_int")[:, 0]
+        nlp.con_lin.add(rint, var.index("c")[1:, 0], 1.0)
+        nlp.con_lin.add(rint, var.index("c")[:-1, 0], -1.0)
+        nlp.con_lin.add(rint, var.index("dc")[1:, 0], -h)
+        # c_0 = c_ctrl (A5)
+        rc0 = rows.index("c_init")[0]
+        nlp.con_lin.add(rc0, var.at("c", 0), 1.0)
+        # c_aux: -(u_aux + u) + u_ida(q, dq; alpha, c, q*(r_i, dtil)) = 0
+        raux = rows.index("c_aux")
+        self.aux_block = self._block("c_aux", design.kernels.u_ida, design.theta, mech, raux, 1.0, "con")
+        for j in range(m):
+            nlp.con_lin.add(raux[:, j], var.index("u_aux")[:, j], -1.0)
+            nlp.con_lin.add(raux[:, j], var.index("u")[:, j], -1.0)
+        # c_alpha: dalpha_i - (alpha_{i+1} - alpha_i)/h = 0; last node repeats (A5)
+        ral = rows.index("c_alpha")[:, 0]
+        nlp.con_lin.add(ral, var.index("dalpha")[:-1, 0], 1.0)
+        nlp.con_lin.add(ral, var.index("alpha")[1:, 0], -1.0 / h)
+        nlp.con_lin.add(ral, var.index("alpha")[:-1, 0], 1.0 / h)
+        rall = rows.index("c_alpha_last")[0, 0]
+        nlp.con_lin.add(rall, var.at("dalpha", N - 1), 1.0)
+        nlp.con_lin.add(rall, var.at("dalpha", N - 2), -1.0)
+        # alpha c <= k_v - margin (A4)
+        rac = rows.index("alpha_c")
+        self.alpha_c_block = self._block("alpha_c", _alpha_c_kernel(self.model), np.zeros(0),
+                                         {"alpha": [("alpha", 1.0)], "c": [("c", 1.0)]}, rac, 1.0, "con")
+        kv = float(np.min(np.linalg.eigvalsh(design.k_v_matrix())))
+        nlp.lo[rac.ravel()] = -INF
+        nlp.hi[rac.ravel()] = kv - prob.kv_margin
+        # bounds on alpha and c
+        rab = rows.index("alpha_bound")[:, 0]
+        nlp.con_lin.add(rab, var.index("alpha")[:, 0], 1.0)
+        if prob.fixed_alpha is None:
+            nlp.lo[rab], nlp.hi[rab] = prob.alpha_min, INF
+        else:
+            nlp.lo[rab], nlp.hi[rab] = prob.fixed_alpha, prob.fixed_alpha
+        rcb = rows.index("c_bound")[:, 0]
+        nlp.con_lin.add(rcb, var.index("c")[:, 0], 1.0)
+        nlp.lo[rcb], nlp.hi[rcb] = 0.0, (INF if prob.c_max is None else prob.c_max)
+
+    def _build_cost(self) -> None:
+        nlp, var, model, h = self.nlp, self.var, self.model, self.h
+        prob = self.problem
+        R = _diag(prob.R, "R")  # type: ignore[arg-type]
+        rr = nlp.res_rows
+        if "track" in rr:
+            self.track_block = self._block("track", model.kernels.output, model.theta, {"q": [("q", 1.0)]},
+                                           rr.index("track"), 1.0, "res")
+            Qd = _diag(prob.Q, "Q")  # type: ignore[arg-type]
+            self._track_w = np.sqrt(h * Qd)
+            nlp.res_weight[rr.index("track")] = self._track_w[None, :]
+        if "effort" in rr:
+            re = rr.index("effort")
+            for j in range(model.m):
+                nlp.res_lin.add(re[:, j], var.index("u")[:, j], 1.0)
+            nlp.res_weight[re] = np.sqrt(h * R)[None, :]
+        if "rate" in rr:
+            rrate = rr.index("rate")
+            for j in range(model.m):
+                nlp.res_lin.add(rrate[:, j], var.index("u")[1:, j], 1.0)
+                nlp.res_lin.add(rrate[:, j], var.index("u")[:-1, j], -1.0)
+            nlp.res_weight[rrate] = np.sqrt(h * R)[None, :]
+        if "alpha" in rr:
+            ral = rr.index("alpha")[:, 0]
+            nlp.res_lin.add(ral, var.index("alpha")[:, 0], 1.0)
+            nlp.res_weight[ral] = np.sqrt(h * prob.gamma_obj)  # type: ignore[union-attr]
+        if "terminal_soft" in rr:
+            self.soft_block = self._block("terminal_soft", model.kernels.output, model.theta, {"q": [("q", 1.0)]},
+                                          rr.index("terminal_soft"), 1.0, "res")
+            nlp.res_weight[rr.index("terminal_soft")] = 0.0
+
+    def _build_scaling(self) -> None:
+        sc = self.problem.scaling
+        for kind, size in self.var.kinds:
+            self.nlp.var_scale[self.var.index(kind)] = sc.of(kind)
+        if sc.rows == "none":
+            for k in self.nlp.row_kind_scale:
+                self.nlp.row_kind_scale[k] = 1.0
+        self.nlp.objective_scale = sc.objective
+
+    # ============================================================ tick data
+    def set_window(self, k0: int) -> None:
+        """Place node 0 at global grid index ``k0`` (reference, time, terminal node, tail weights)."""
+        k0 = int(k0)
+        if k0 < 0:
+            raise SettingsError(f"window start must be >= 0, got {k0}.")
+        ref = self.reference
+        self.reference.window_into(k0, self._yref)
+        np.multiply(np.arange(self.N), self.h, out=self._times)
+        self._times += ref.t0 + k0 * self.h
+        nlp = self.nlp
+        for blk in (*nlp.con_blocks, *nlp.res_blocks):
+            blk.zdata[:, self.model.layout.t] = self._times
+        if self.kind == "P3":
+            self.aux_block.set_slot("r", self._yref)
+        # terminal node
+        if self.mode == "shrinking":
+            iT = min(self.N - 1, ref.K - 1 - k0)
+            if iT < 1:
+                raise SettingsError(f"the window starting at {k0} leaves fewer than 2 nodes before the end "
+                                    f"of the reference ({ref.K} samples).")
+        else:
+            iT = self.N - 1
+        self.k0 = k0
+        self.terminal_node = iT
+        prob = self.problem
+        soft = self.kind != "P1" and (prob.terminal == "soft" or iT + 1 < prob.min_hard_nodes)  # type: ignore[union-attr]
+        self._terminal_soft = bool(soft)
+        rt = nlp.rows.index("terminal")
+        nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
+        yT = self._yref[iT]
+        if not soft:
+            nlp.lo[rt[iT]], nlp.hi[rt[iT]] = yT, yT
+        rr = nlp.res_rows
+        if "terminal_soft" in rr:
+            rs = rr.index("terminal_soft")
+            nlp.res_weight[rs.ravel()] = 0.0
+            nlp.res_offset[rs.ravel()] = 0.0
+            if soft:
+                nlp.res_weight[rs[iT]] = np.sqrt(prob.terminal_weight)  # type: ignore[union-attr]
+                nlp.res_offset[rs[iT]] = -yT
+        if "track" in rr:
+            rtr = rr.index("track")
+            nlp.res_offset[rtr] = -self._yref
+            nlp.res_weight[rtr] = self._track_w[None, :]
+            if iT < self.N - 1:
+                nlp.res_weight[rtr[iT + 1:]] = 0.0  # cost-free tail after the terminal node
+
+    def set_state(self, x: ArrayLike) -> None:
+        """Measured state ``x = (q, dq)`` at node 0 (bounds of ``x_init``)."""
+        rx = self.nlp.rows.index("x_init")[0]
+        xv = np.asarray(x, dtype=np.float64)
+        self.nlp.lo[rx] = xv
+        self.nlp.hi[rx] = xv
+
+    def release_state(self) -> None:
+        """Leave the initial state free (P1 with ``ic="free"``)."""
+        rx = self.nlp.rows.index("x_init")[0]
+        self.nlp.lo[rx] = -INF
+        self.nlp.hi[rx] = INF
+
+    def set_estimate(self, dtil: ArrayLike) -> None:
+        """Disturbance estimate used by the ancillary law (and by the prediction if enabled)."""
+        d = np.asarray(dtil, dtype=np.float64)
+        lay = self.model.layout
+        if self.kind == "P3":
+            self.aux_block.zdata[:, lay.dtil] = d
+            self.tube_block.zdata[:, lay.dtil] = d
+            if self.problem.predict_disturbance:  # type: ignore[union-attr]
+                self.mot_block.zdata[:, lay.dtil] = d
+
+    def set_tube_width(self, c0: float) -> None:
+        """Tube width at node 0 (the controller's state, A5) [J]."""
+        if self.kind != "P3":
+            raise SettingsError("only P3 has a tube width.")
+        rc0 = self.nlp.rows.index("c_init")[0, 0]
+        self.nlp.lo[rc0] = c0
+        self.nlp.hi[rc0] = c0
+
+    @property
+    def terminal_is_soft(self) -> bool:
+        return self._terminal_soft
+
+    # ============================================================ guesses
+    def guess(self, x0: ArrayLike, U: ArrayLike | None = None, *, alpha: float | None = None,
+              c0: float | None = None, dtil: ArrayLike | None = None) -> FloatArray:
+        """A dynamically consistent initial guess: the transcription's model marched from ``x0``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (2n,)
+        U : array_like, shape (N, m), optional
+            Node inputs (default zero), e.g. the feed-forward over the window.
+        alpha, c0 : float, optional
+            P3: tube rate (default ``alpha_min`` or the fixed value) and initial width (default
+            ``H_d(x0)``); ``c`` is then integrated by backward Euler along the guess.
+        dtil : array_like, optional
+            Disturbance estimate for the law (P3).
+        """
+        model, var, N, h = self.model, self.var, self.N, self.h
+        n, m = model.n, model.m
+        Uv = np.zeros((N, m)) if U is None else np.asarray(U, dtype=np.float64).reshape(N, m)
+        stepper = GeneralizedAlphaStepper(model, self.problem.rho_inf)
+        Q, DQ, DDQ, A = stepper.march(x0, Uv, h, float(self._times[0]))
+        x = np.zeros(var.size)
+        for kind, arr in (("q", Q), ("dq", DQ), ("ddq", DDQ), ("a", A), ("u", Uv)):
+            x[var.index(kind)] = arr
+        if self.kind == "P3":
+            assert self.design is not None
+            prob = self.problem
+            d = self.design
+            a = (prob.fixed_alpha or prob.alpha_min) if alpha is None else float(alpha)  # type: ignore[union-attr]
+            dt = np.zeros(n) if dtil is None else as_vector(dtil, "dtil", n)
+            c = d.H_d(np.concatenate([Q[0], DQ[0]]), r=self._yref[0], dtil=dt) if c0 is None else float(c0)
+            c = max(c, 0.0)
+            cs = np.zeros(N)
+            dcs = np.zeros(N)
+            cs[0] = c
+            for i in range(N):
+                xi = np.concatenate([Q[i], DQ[i]])
+                terms = d.kernels.tube_terms.value(d.point(xi, r=self._yref[i], dtil=dt), d.theta)
+                if i > 0:
+                    cs[i] = (cs[i - 1] + h * terms[1]) / (1.0 + h * a * terms[2])
+                    dcs[i] = (cs[i] - cs[i - 1]) / h
+            dcs[0] = d.tube_rate(np.concatenate([Q[0], DQ[0]]), alpha=a, c=cs[0], smooth=True)
+            x[var.index("alpha")[:, 0]] = a
+            x[var.index("c")[:, 0]] = cs
+            x[var.index("dc")[:, 0]] = dcs
+            for i in range(N):
+                xi = np.concatenate([Q[i], DQ[i]])
+                ui = d.u_ida(xi, alpha=a, c=cs[i], r=self._yref[i], dtil=dt, smooth=True)
+                x[var.index("u_aux")[i]] = ui - Uv[i]
+        return x
+
+    # ============================================================ reading
+    def node_values(self, x: FloatArray, kind: str) -> FloatArray:
+        """Values of ``kind`` at every node, shape (N, size)."""
+        return np.asarray(x)[self.var.index(kind)]
+
+    @property
+    def times(self) -> FloatArray:
+        """Times of the window's nodes [s]."""
+        return self._times.copy()
+
+    @property
+    def reference_window(self) -> FloatArray:
+        """``y_d`` at the window's nodes."""
+        return self._yref.copy()
+
+
+def transcribe(problem: FeedforwardProblem | BaselineMPCProblem | TubeMPCProblem) -> Transcription:
+    """Transcribe a problem description into a :class:`Transcription` (builds every index map once)."""
+    return Transcription(problem)
