@@ -1,0 +1,86 @@
+"""P1 solved offline: the feed-forward input and its nominal trajectory (Sect. 3.3, Algorithm 1 step i)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from ..models.base import MechanicalModel
+from ..transcription.problems import FeedforwardProblem
+from ..transcription.transcribe import transcribe
+from .sqp import SQPResult, SQPSettings, solve_sqp
+
+__all__ = ["Feedforward", "solve_feedforward"]
+
+
+@dataclass(frozen=True, eq=False)
+class Feedforward:
+    """The feed-forward of P1 on the reference grid.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K,)
+        Grid times [s].
+    u : ndarray, shape (K, m)
+        ``u_ff`` at the nodes; the plant holds ``u[k]`` over ``[t_k, t_{k+1})``.
+    x : ndarray, shape (K, 2n)
+        Nominal state ``(q, dq)`` of the transcription.
+    y : ndarray, shape (K, ny)
+        Nominal output.
+    y_ref : ndarray, shape (K, ny)
+    sqp : SQPResult
+    model : MechanicalModel
+        The nominal model P1 was solved for.
+    """
+
+    t: FloatArray
+    u: FloatArray
+    x: FloatArray
+    y: FloatArray
+    y_ref: FloatArray
+    sqp: SQPResult
+    model: MechanicalModel
+
+    @property
+    def h(self) -> float:
+        return float(self.t[1] - self.t[0])
+
+    def index(self, t: float) -> int:
+        """Grid index of time ``t`` (nearest)."""
+        return int(round((float(t) - float(self.t[0])) / self.h))
+
+    def input_at(self, t: float) -> FloatArray:
+        """``u_ff`` held at ``t`` (last value after the end)."""
+        k = min(max(self.index(t), 0), self.u.shape[0] - 1)
+        return self.u[k]
+
+    def window(self, k0: int, N: int) -> FloatArray:
+        """``u_ff`` at ``k0 .. k0+N-1`` (held after the end), shape (N, m)."""
+        idx = np.minimum(np.arange(k0, k0 + N), self.u.shape[0] - 1)
+        return self.u[np.maximum(idx, 0)]
+
+
+def solve_feedforward(problem: FeedforwardProblem, settings: SQPSettings | None = None, *,
+                      U_guess: ArrayLike | None = None) -> Feedforward:
+    """Solve P1 by SQP to convergence (raises :class:`SolveError` if it does not converge).
+
+    The initial guess marches the model from ``x0`` (or rest) with ``U_guess`` (default zero).
+    """
+    tr = transcribe(problem)
+    n, m = problem.model.n, problem.model.m
+    if problem.ic == "fixed":
+        tr.set_state(problem.x0)  # type: ignore[arg-type]
+        x0 = np.asarray(problem.x0)
+    else:
+        tr.release_state()
+        x0 = np.zeros(2 * n)
+    U = np.zeros((tr.N, m)) if U_guess is None else np.asarray(U_guess, dtype=np.float64).reshape(tr.N, m)
+    guess = tr.guess(x0, U)
+    res = solve_sqp(tr, guess, settings)
+    q = tr.node_values(res.x, "q")
+    dq = tr.node_values(res.x, "dq")
+    u = tr.node_values(res.x, "u").copy()
+    y = np.array([problem.model.output(qi) for qi in q])
+    return Feedforward(tr.times, u, np.hstack([q, dq]), y, tr.reference_window, res, problem.model)

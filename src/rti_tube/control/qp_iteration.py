@@ -1,0 +1,137 @@
+"""One SQP iteration on a transcription: linearize, update the QP in place, solve (shared by SQP and RTI)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sps
+import scipy.sparse.linalg as spla
+
+from .._typing import FloatArray
+from ..qp.assembly import QPAssembler
+from ..qp.backend import QPBackend, QPResult, QPStatus
+from ..qp.osqp_backend import OSQPBackend, OSQPSettings
+from ..transcription import kernels as K
+from ..transcription.transcribe import Transcription
+
+__all__ = ["QPIteration"]
+
+
+class QPIteration:
+    """Owns the assembler and the backend of one transcription; OSQP ``setup`` happens once.
+
+    Parameters
+    ----------
+    transcription : Transcription
+    backend : QPBackend, optional
+        Default: :class:`OSQPBackend` with ``osqp`` settings.
+    osqp : OSQPSettings, optional
+    reg : float
+        Proximal regularization of the scaled Hessian (see :class:`QPAssembler`).
+    """
+
+    def __init__(self, transcription: Transcription, *, backend: QPBackend | None = None,
+                 osqp: OSQPSettings | None = None, reg: float = 1e-4) -> None:
+        self.tr = transcription
+        self.asm = QPAssembler(transcription.nlp, reg=reg)
+        self.backend: QPBackend = backend if backend is not None else OSQPBackend(osqp or OSQPSettings())
+        nv, nc = transcription.nlp.n_var, transcription.nlp.n_con
+        self.dx = np.zeros(nv)
+        self.zero = np.zeros(nv)
+        self.ready = False
+
+    def setup(self, xbar: FloatArray) -> None:
+        """Calibrate the scaling at ``xbar`` and set the backend up (once per controller)."""
+        if self.ready:
+            self.linearize(xbar)
+            return
+        self.asm.calibrate(xbar)
+        a = self.asm
+        self.backend.setup(a.P, a.q, a.A, a.l, a.u)
+        self.ready = True
+
+    def linearize(self, xbar: FloatArray) -> None:
+        """Rewrite the QP at ``xbar`` and push the new values to the backend (factorization happens here)."""
+        a = self.asm
+        a.linearize(xbar)
+        self.backend.update(Px=a.P_data if a.P_changed else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
+
+    def refresh_bounds(self) -> None:
+        """Push bounds after a change of data (measured state, tube width) only."""
+        a = self.asm
+        a.update_bounds()
+        self.backend.update(l=a.l, u=a.u)
+
+    def solve(self, y_warm: FloatArray | None) -> QPResult:
+        """Solve from ``dx = 0`` and the given dual warm start; the unscaled step lands in ``self.dx``."""
+        if y_warm is not None:
+            self.backend.warm_start(self.zero, y_warm)
+        res = self.backend.solve()
+        K.scale_into(res.x, self.asm.D, self.dx)
+        return res
+
+    def solve_exact(self, y_warm: FloatArray | None, *, tol: float = 1e-9) -> tuple[QPResult, bool]:
+        """Solve, then refine the solution by an exact KKT solve on the detected active set.
+
+        The ADMM solution (with the proximal ``reg``) identifies the active set; the equality-
+        constrained QP on that set is then solved exactly *without* the proximal term by a
+        sparse LU factorization (offline use: allocates). Returns the result and whether the
+        refinement was accepted (active set consistent: inactive rows feasible, multipliers
+        of the right sign); otherwise the ADMM step is kept.
+        """
+        res = self.solve(y_warm)
+        a = self.asm
+        if not res.status.ok and res.status is not QPStatus.SOLVED_INACCURATE:
+            return res, False
+        n = a.q.shape[0]
+        Pu = a.P.copy()
+        Pu.setdiag(Pu.diagonal() - a.reg)
+        Pfull = (Pu + sps.triu(Pu, 1).T).tocsc()
+        A = a.A.tocsr()
+        x, y = res.x, res.y
+        Ax = A @ x
+        span = np.maximum(1.0, np.abs(a.u - a.l))
+        eq = np.abs(a.u - a.l) <= 1e-14 * span
+        ymax = max(float(np.max(np.abs(y))), 1e-30)
+        at_up = (np.abs(Ax - a.u) <= 1e-6 * np.maximum(1.0, np.abs(a.u))) & (y > 1e-7 * ymax)
+        at_lo = (np.abs(Ax - a.l) <= 1e-6 * np.maximum(1.0, np.abs(a.l))) & (y < -1e-7 * ymax)
+        at_up &= ~eq
+        at_lo &= ~eq
+        act = eq | at_up | at_lo
+        rows = np.nonzero(act)[0]
+        b = np.where(at_up[rows], a.u[rows], a.l[rows])
+        Aa = A[rows]
+        na = rows.shape[0]
+        delta = 1e-12
+        KKT = sps.bmat([[Pfull + delta * sps.eye(n), Aa.T], [Aa, -delta * sps.eye(na)]], format="csc")
+        rhs = np.concatenate([-a.q, b])
+        try:
+            lu = spla.splu(KKT)
+            sol = lu.solve(rhs)
+            for _ in range(3):  # iterative refinement removes the delta regularization
+                exact = sps.bmat([[Pfull, Aa.T], [Aa, None]], format="csc")
+                sol = sol + lu.solve(rhs - exact @ sol)
+        except RuntimeError:
+            return res, False
+        xs, ya = sol[:n], sol[n:]
+        ys = np.zeros_like(y)
+        ys[rows] = ya
+        Axs = A @ xs
+        feas = np.all(Axs >= a.l - tol * np.maximum(1.0, np.abs(a.l))) and np.all(Axs <= a.u + tol * np.maximum(1.0, np.abs(a.u)))
+        signs = np.all(ys[at_up] >= -tol) and np.all(ys[at_lo] <= tol)
+        if not (feas and signs and np.all(np.isfinite(sol))):
+            return res, False
+        np.copyto(res.x, xs)
+        np.copyto(res.y, ys)
+        K.scale_into(res.x, a.D, self.dx)
+        return QPResult(QPStatus.SOLVED, res.iterations, res.x, res.y, res.objective, res.solve_time, res.update_time), True
+
+    def kkt_residuals(self, y: FloatArray) -> tuple[float, float, float]:
+        """Scaled KKT residuals at the current linearization with dual ``y``: stationarity, feasibility,
+        complementarity (the step being zero)."""
+        a = self.asm
+        stat = a.q + a.A.T @ y
+        feas = np.maximum(np.maximum(a.l, -a.u), 0.0)  # the zero step must satisfy l <= 0 <= u
+        y_up, y_lo = np.maximum(y, 0.0), np.maximum(-y, 0.0)
+        up_inf, lo_inf = a.u >= 1e29, a.l <= -1e29
+        comp = np.maximum(np.where(up_inf, y_up, y_up * np.abs(a.u)), np.where(lo_inf, y_lo, y_lo * np.abs(a.l)))
+        return float(np.max(np.abs(stat))), float(np.max(feas)), float(np.max(comp))

@@ -1,0 +1,307 @@
+"""RTIController: one QP per control tick, in the two phases of Diehl's real-time iteration.
+
+* :meth:`RTIController.prepare` (before the measurement arrives): shift the previous primal and
+  dual solution by one node, place the window at the new tick, linearize around the shifted
+  plan and push the new values into OSQP (which refactorizes here).
+* :meth:`RTIController.feedback` (when ``x`` is measured): write the state into the bounds of the
+  first node, solve the prepared QP warm-started from the shifted dual, and return the first
+  input at once.
+* :meth:`RTIController.step` does both.
+
+OSQP ``setup`` runs once, in :meth:`RTIController.reset`. A failed or inaccurate QP never
+raises: the controller keeps the shifted previous plan (a safe, dynamically consistent input),
+sets :attr:`status` and counts the failure. ``sqp_iterations > 1`` re-linearizes and solves
+again within the feedback phase (converging towards the SQP solution; the lag of one
+iteration per tick is measured by the tests).
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from .._validate import as_vector
+from ..errors import SettingsError
+from ..qp.backend import QPBackend, QPStatus
+from ..qp.osqp_backend import OSQPSettings
+from ..transcription import kernels as K
+from ..transcription.problems import BaselineMPCProblem, TubeMPCProblem
+from ..transcription.transcribe import Transcription, transcribe
+from .qp_iteration import QPIteration
+
+__all__ = ["RTISettings", "RTIStatus", "RTILog", "RTIController"]
+
+
+class RTIStatus(enum.Enum):
+    """Status of the last tick."""
+
+    OK = "QP solved"
+    INACCURATE = "QP solved to reduced accuracy; its step was applied"
+    FAILED = "QP failed; the shifted previous plan is applied"
+    NOT_STARTED = "reset() has not been called"
+
+    @property
+    def ok(self) -> bool:
+        return self is RTIStatus.OK
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RTISettings:
+    """Settings of :class:`RTIController`.
+
+    Attributes
+    ----------
+    sqp_iterations : int
+        SQP iterations per tick (1: the real-time iteration).
+    osqp : OSQPSettings
+    reg : float
+        Proximal regularization of the scaled Hessian (leaves fixed points unchanged).
+    accept_inaccurate : bool
+        Apply the step of a QP solved to reduced accuracy (else fall back as for a failure).
+    capacity : int
+        Ticks the log holds before it grows.
+    """
+
+    sqp_iterations: int = 1
+    osqp: OSQPSettings = field(default_factory=OSQPSettings)
+    reg: float = 1e-4
+    accept_inaccurate: bool = True
+    capacity: int = 4096
+
+    def __post_init__(self) -> None:
+        if self.sqp_iterations < 1:
+            raise SettingsError(f"`sqp_iterations` must be >= 1, got {self.sqp_iterations}.")
+        if self.reg < 0:
+            raise SettingsError(f"`reg` must be >= 0, got {self.reg}.")
+        if self.capacity < 1:
+            raise SettingsError(f"`capacity` must be >= 1, got {self.capacity}.")
+
+
+class RTILog:
+    """Per-tick records in preallocated arrays (``n`` valid entries)."""
+
+    FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost")
+
+    def __init__(self, capacity: int) -> None:
+        self.n = 0
+        self._alloc(capacity)
+
+    def _alloc(self, cap: int) -> None:
+        old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
+        for f in self.FIELDS:
+            dtype = np.int64 if f in ("qp_iter", "status") else np.float64
+            arr = np.zeros(cap, dtype=dtype)
+            if old[f] is not None:
+                arr[: self.n] = old[f][: self.n]
+            setattr(self, "_" + f, arr)
+
+    def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
+               osqp_update: float, cost: float) -> None:
+        if self.n == self._t.shape[0]:
+            self._alloc(2 * self.n)
+        i = self.n
+        self._t[i], self._t_prepare[i], self._t_feedback[i] = t, t_prepare, t_feedback
+        self._qp_iter[i], self._status[i] = qp_iter, status
+        self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
+        self.n += 1
+
+    def clear(self) -> None:
+        self.n = 0
+
+    def __getattr__(self, name: str) -> FloatArray:
+        if name in RTILog.FIELDS:
+            return getattr(self, "_" + name)[: self.n]
+        raise AttributeError(name)
+
+
+_STATUS_CODES = {RTIStatus.OK: 0, RTIStatus.INACCURATE: 1, RTIStatus.FAILED: 2, RTIStatus.NOT_STARTED: 3}
+
+
+class RTIController:
+    """Real-time iteration for P2 or P3 (or any transcription with a measured first node).
+
+    Parameters
+    ----------
+    problem : BaselineMPCProblem or TubeMPCProblem or Transcription
+    settings : RTISettings
+    backend : QPBackend, optional
+        Default OSQP with ``settings.osqp``.
+    """
+
+    def __init__(self, problem: BaselineMPCProblem | TubeMPCProblem | Transcription,
+                 settings: RTISettings | None = None, *, backend: QPBackend | None = None) -> None:
+        self.settings = settings or RTISettings()
+        tr = problem if isinstance(problem, Transcription) else transcribe(problem)
+        if tr.kind == "P1":
+            raise SettingsError("the RTI controller runs P2 or P3; P1 is solved offline (solve_feedforward).")
+        self.tr = tr
+        self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg)
+        nv, nc = tr.nlp.n_var, tr.nlp.n_con
+        self._x = np.zeros(nv)        # current plan (solution)
+        self._xbar = np.zeros(nv)     # linearization point (shifted plan)
+        self._y = np.zeros(nc)        # scaled dual of the current plan
+        self._ybar = np.zeros(nc)
+        self._shift_x = tr.var.shift_map()
+        self._shift_y = tr.nlp.rows.shift_map()
+        self._u_idx = tr.var.at("u", 0)
+        self._u = np.zeros(tr.model.m)
+        self._u_view = self._u.view()
+        self._u_view.setflags(write=False)
+        self.log = RTILog(self.settings.capacity)
+        self.status = RTIStatus.NOT_STARTED
+        self.failures = 0
+        self._k = -1          # window of the current plan
+        self._prepared_k = -1  # window the QP is prepared for
+        self._t_prepare = 0.0
+        self._c0 = 0.0
+
+    # ------------------------------------------------------------- start
+    @property
+    def h(self) -> float:
+        return self.tr.h
+
+    def tick_index(self, t: float) -> int:
+        """Grid index of time ``t`` on the reference grid."""
+        return self.tr.reference.index_of(t)
+
+    def reset(self, x0: ArrayLike, t0: float, *, guess: FloatArray | None = None, U: ArrayLike | None = None,
+              c0: float | None = None, dtil: ArrayLike | None = None) -> None:
+        """(Re)start at state ``x0`` and time ``t0`` from a guess (default: the model marched with ``U``).
+
+        The first call sets OSQP up; later calls (e.g. when Algorithm 1 re-activates the MPC)
+        only rewrite values.
+        """
+        tr = self.tr
+        x = tr.model.check_state(x0, "x0")
+        k = self.tick_index(t0)
+        tr.set_window(k)
+        if dtil is not None:
+            tr.set_estimate(as_vector(dtil, "dtil", tr.model.n))
+        if tr.kind == "P3":
+            c = c0 if c0 is not None else tr.design.H_d(x, r=tr.reference_window[0],  # type: ignore[union-attr]
+                                                            dtil=dtil)
+            self._c0 = max(float(c), 0.0)
+            tr.set_tube_width(self._c0)
+        tr.set_state(x)
+        xg = guess if guess is not None else tr.guess(x, U, c0=self._c0 if tr.kind == "P3" else None, dtil=dtil)
+        xg = np.asarray(xg, dtype=np.float64)
+        if xg.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(xg)):
+            raise SettingsError(f"`guess` must be a finite vector of length {tr.nlp.n_var}.")
+        np.copyto(self._x, xg)
+        np.copyto(self._xbar, xg)
+        self._y[:] = 0.0
+        self._ybar[:] = 0.0
+        self.engine.setup(self._xbar)
+        self._k = k
+        self._prepared_k = k
+        self.status = RTIStatus.OK
+
+    # ------------------------------------------------------------- phases
+    def prepare(self, t: float, *, dtil: ArrayLike | None = None) -> None:
+        """Preparation phase for the tick at time ``t`` (shift, linearize, update the QP)."""
+        if self.status is RTIStatus.NOT_STARTED:
+            raise SettingsError("call reset() before prepare().")
+        t_start = time.perf_counter()
+        k = self.tick_index(t)
+        if k == self._k + 1:
+            K.take_into(self._x, self._shift_x, self._xbar)
+            K.take_into(self._y, self._shift_y, self._ybar)
+        elif k == self._k:
+            np.copyto(self._xbar, self._x)
+            np.copyto(self._ybar, self._y)
+        else:
+            raise SettingsError(f"prepare() for tick {k} after a plan for tick {self._k}: call reset() to jump.")
+        self.tr.set_window(k)
+        if dtil is not None:
+            self.tr.set_estimate(dtil)
+        self.engine.linearize(self._xbar)
+        self._prepared_k = k
+        self._t_prepare = time.perf_counter() - t_start
+
+    def feedback(self, x: ArrayLike, t: float, *, c0: float | None = None) -> FloatArray:
+        """Feedback phase: embed the measured ``x`` (and tube width ``c0``), solve, return ``u`` (read-only).
+
+        Never raises for a solver failure: :attr:`status` tells, and the shifted plan is used.
+        """
+        t_start = time.perf_counter()
+        k = self.tick_index(t)
+        if k != self._prepared_k:
+            raise SettingsError(f"feedback() at tick {k} but the QP is prepared for tick {self._prepared_k}.")
+        xv = np.asarray(x, dtype=np.float64)
+        if xv.shape != (2 * self.tr.model.n,) or not np.all(np.isfinite(xv)):
+            raise SettingsError(f"`x` must be a finite state of length {2 * self.tr.model.n}, got {x!r}.")
+        tr = self.tr
+        tr.set_state(xv)
+        if tr.kind == "P3":
+            if c0 is not None:
+                self._c0 = float(c0)
+            tr.set_tube_width(self._c0)
+        eng = self.engine
+        eng.refresh_bounds()
+        qp_iter = 0
+        solve_t = upd_t = 0.0
+        status = RTIStatus.OK
+        for j in range(self.settings.sqp_iterations):
+            if j > 0:
+                np.copyto(self._xbar, self._x)
+                np.copyto(self._ybar, self._y)
+                eng.linearize(self._xbar)
+            res = eng.solve(self._ybar)
+            qp_iter += res.iterations
+            solve_t += res.solve_time
+            upd_t += res.update_time
+            good = res.status is QPStatus.SOLVED or (self.settings.accept_inaccurate
+                                                    and res.status is QPStatus.SOLVED_INACCURATE)
+            if good:
+                np.add(self._xbar, eng.dx, out=self._x)
+                np.copyto(self._y, res.y)
+                if res.status is not QPStatus.SOLVED:
+                    status = RTIStatus.INACCURATE
+            else:
+                np.copyto(self._x, self._xbar)
+                np.copyto(self._y, self._ybar)
+                status = RTIStatus.FAILED
+                self.failures += 1
+                break
+        self._k = k
+        self.status = status
+        K.take_into(self._x, self._u_idx, self._u)
+        t_fb = time.perf_counter() - t_start
+        self.log.record(t, self._t_prepare, t_fb, qp_iter, _STATUS_CODES[status], solve_t, upd_t,
+                        eng.asm.cost())
+        return self._u_view
+
+    def step(self, x: ArrayLike, t: float, *, c0: float | None = None, dtil: ArrayLike | None = None) -> FloatArray:
+        """``prepare(t)`` then ``feedback(x, t)``; the first call after ``reset`` skips the shift."""
+        if self._prepared_k != self.tick_index(t):
+            self.prepare(t, dtil=dtil)
+        else:
+            self._t_prepare = 0.0
+        return self.feedback(x, t, c0=c0)
+
+    # ------------------------------------------------------------- reading
+    @property
+    def u(self) -> FloatArray:
+        """First input of the current plan (read-only view)."""
+        return self._u_view
+
+    @property
+    def plan(self) -> FloatArray:
+        """The current plan (primal solution), a read-only view."""
+        v = self._x.view()
+        v.setflags(write=False)
+        return v
+
+    def first(self, kind: str) -> FloatArray:
+        """Values of a variable kind at the first node of the plan (allocates a small array)."""
+        return self._x[self.tr.var.at(kind, 0)].copy()
+
+    @property
+    def tick(self) -> int:
+        """Grid index of the current plan's first node."""
+        return self._k

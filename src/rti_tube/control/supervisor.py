@@ -1,0 +1,225 @@
+"""Algorithm 1: apply the feed-forward, switch the MPC on while the output error exceeds a tolerance.
+
+Per tick ``k`` with the measured state ``x_k``:
+
+1. ``e = y_d(t_k) - y(x_k)``; the MPC is active while ``|e|_inf > tolerance`` (step ii/e; the
+   paper writes ``e > tolerance``, seed-math 7 uses the absolute value).
+2. Active: run one RTI tick of P2/P3 (re-initialised from the feed-forward when it switches
+   on) and apply the policy ``pi = k_m u + k_a u_aux`` (eq. 52), which **replaces** ``u_ff``
+   (A6). For P3, ``u_aux = u_ida(x_k; alpha_1, c_1) - u_1`` (the ``c_aux`` constraint at the
+   measured state), so ``pi = (k_m - k_a) u_1 + k_a u_ida`` (A8). For P2, ``pi = u_1``.
+3. Inactive: apply ``u_ff(t_k)`` (step iii).
+
+The tube width is a controller state: at activation ``c = max(H_d(x), c_min)`` (the state starts
+in the closed tube), then it is propagated along the measured trajectory with the applied
+``alpha`` by backward Euler (seed-math 7, 4.4). The disturbance estimate, when an observer is
+given, is updated every tick with the input actually applied (seed-math 5.1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._typing import ArrayLike, FloatArray
+from .._validate import finite_scalar, positive
+from ..ancillary.observer import DisturbanceObserver
+from ..ancillary.tube import backward_euler_width
+from ..errors import SettingsError
+from .feedforward import Feedforward
+from .rti import RTIController, RTIStatus
+
+__all__ = ["SupervisorSettings", "Supervisor", "SupervisorLog"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SupervisorSettings:
+    """Settings of Algorithm 1.
+
+    Attributes
+    ----------
+    tolerance : float
+        Output error that switches the MPC on [m or rad] (> 0).
+    k_m, k_a : float
+        Policy gains of eq. (52).
+    c_min : float
+        Lower bound of the tube width at activation [J].
+    mpc_always : bool
+        Keep the MPC on at every tick (for comparisons; not Algorithm 1).
+    """
+
+    tolerance: float
+    k_m: float = 1.0
+    k_a: float = 1.0
+    c_min: float = 0.0
+    mpc_always: bool = False
+
+    def __post_init__(self) -> None:
+        positive(self.tolerance, "tolerance")
+        finite_scalar(self.k_m, "k_m")
+        finite_scalar(self.k_a, "k_a")
+        if not (np.isfinite(self.c_min) and self.c_min >= 0.0):
+            raise SettingsError(f"`c_min` must be >= 0 [J], got {self.c_min}.")
+
+
+class SupervisorLog:
+    """Per-tick records (preallocated; ``n`` valid rows)."""
+
+    def __init__(self, capacity: int, m: int, n: int) -> None:
+        self.n = 0
+        self.t = np.zeros(capacity)
+        self.e = np.zeros(capacity)
+        self.used_mpc = np.zeros(capacity, dtype=bool)
+        self.u_applied = np.zeros((capacity, m))
+        self.u_ff = np.zeros((capacity, m))
+        self.u_mpc = np.full((capacity, m), np.nan)
+        self.u_aux = np.full((capacity, m), np.nan)
+        self.alpha = np.full(capacity, np.nan)
+        self.c = np.full(capacity, np.nan)
+        self.c_plan = np.full(capacity, np.nan)
+        self.dtil = np.zeros((capacity, n))
+        self.status = np.zeros(capacity, dtype=np.int64)
+
+    def view(self) -> dict[str, FloatArray]:
+        """The valid part of every record, by name (copies)."""
+        k = self.n
+        return {name: getattr(self, name)[:k].copy() for name in
+                ("t", "e", "used_mpc", "u_applied", "u_ff", "u_mpc", "u_aux", "alpha", "c", "c_plan", "dtil", "status")}
+
+
+class Supervisor:
+    """Algorithm 1 around an :class:`RTIController` (or feed-forward only when ``controller`` is None).
+
+    Parameters
+    ----------
+    feedforward : Feedforward
+        ``u_ff`` on the grid (P1).
+    controller : RTIController, optional
+        P2 or P3 real-time iteration; ``None`` applies the feed-forward only.
+    settings : SupervisorSettings
+    observer : DisturbanceObserver, optional
+        Updated every tick; its estimate feeds the ancillary law.
+    capacity : int
+        Ticks the log holds.
+    """
+
+    def __init__(self, feedforward: Feedforward, controller: RTIController | None, settings: SupervisorSettings, *,
+                 observer: DisturbanceObserver | None = None, capacity: int = 4096) -> None:
+        self.ff = feedforward
+        self.ctrl = controller
+        self.settings = settings
+        self.observer = observer
+        if controller is not None:
+            if abs(controller.h - feedforward.h) > 1e-12 * controller.h:
+                raise SettingsError(f"the controller step {controller.h} differs from the feed-forward step {feedforward.h}.")
+            self.design = controller.tr.design
+        else:
+            self.design = None
+        self.model = feedforward.model
+        m = feedforward.u.shape[1]
+        n = feedforward.x.shape[1] // 2
+        self.log = SupervisorLog(capacity, m, n)
+        self._u = np.zeros(m)
+        self._active = False
+        self._c = 0.0
+        self._alpha = 0.0
+        self._u1 = np.zeros(m)
+        self._x_prev: FloatArray | None = None
+        self._u_prev = np.zeros(m)
+        self._dtil = np.zeros(n)
+        self._ref = feedforward.y_ref
+
+    # --------------------------------------------------------------- API
+    def reset(self, x0: ArrayLike, t0: float = 0.0) -> None:
+        """Forget the past; the observer (if any) starts with ``dtil = 0``."""
+        x = np.asarray(x0, dtype=np.float64)
+        self._active = False
+        self._x_prev = None
+        self.log.n = 0
+        if self.observer is not None:
+            self._dtil[:] = self.observer.reset(x)
+
+    @property
+    def active(self) -> bool:
+        """Whether the MPC produced the last input."""
+        return self._active
+
+    def y_ref(self, t: float) -> FloatArray:
+        k = min(max(self.ff.index(t), 0), self._ref.shape[0] - 1)
+        return self._ref[k]
+
+    def step(self, x: ArrayLike, t: float) -> FloatArray:
+        """One tick of Algorithm 1: returns the input to hold over ``[t, t + h)``."""
+        xv = np.asarray(x, dtype=np.float64)
+        if not np.all(np.isfinite(xv)):
+            raise SettingsError(f"the measured state must be finite, got {xv}.")
+        s = self.settings
+        n = xv.shape[0] // 2
+        # observer and tube width along the measured trajectory (with last tick's input)
+        if self._x_prev is not None:
+            if self.observer is not None:
+                self._dtil[:] = self.observer.update(self._x_prev, self._u_prev, xv, self.ff.h)
+            if self._active and self.design is not None:
+                terms = self.design.kernels.tube_terms.value(
+                    self.design.point(xv, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
+                self._c = backward_euler_width(self._c, self.ff.h, float(terms[0]), self._alpha, float(terms[2]))
+        yd = self.y_ref(t)
+        e = float(np.max(np.abs(yd - self.model.output(xv[:n]))))
+        u_ff = self.ff.input_at(t)
+        use_mpc = self.ctrl is not None and (s.mpc_always or e > s.tolerance)
+        i = self.log.n
+        status = 0
+        if use_mpc:
+            assert self.ctrl is not None
+            ctrl = self.ctrl
+            k = ctrl.tick_index(t)
+            if not self._active:
+                if self.design is not None:
+                    self._c = max(self.design.H_d(xv, r=yd, dtil=self._dtil), s.c_min)
+                ctrl.reset(xv, t, U=self.ff.window(k, ctrl.tr.N), c0=self._c if self.design is not None else None,
+                           dtil=self._dtil if self.design is not None else None)
+                u1 = ctrl.feedback(xv, t, c0=self._c if self.design is not None else None)
+            else:
+                u1 = ctrl.step(xv, t, c0=self._c if self.design is not None else None,
+                               dtil=self._dtil if self.design is not None else None)
+            status = {RTIStatus.OK: 0, RTIStatus.INACCURATE: 1, RTIStatus.FAILED: 2}.get(ctrl.status, 3)
+            np.copyto(self._u1, u1)
+            if self.design is not None:
+                self._alpha = float(ctrl.first("alpha")[0])
+                u_ida = self.design.u_ida(xv, alpha=self._alpha, c=self._c, r=yd, dtil=self._dtil)
+                u_aux = u_ida - self._u1
+                self._u[:] = s.k_m * self._u1 + s.k_a * u_aux
+                self.log.u_aux[i] = u_aux
+                self.log.alpha[i] = self._alpha
+                self.log.c[i] = self._c
+                self.log.c_plan[i] = float(ctrl.first("c")[0])
+            else:
+                self._u[:] = self._u1
+            self.log.u_mpc[i] = self._u1
+        else:
+            self._u[:] = u_ff
+        self._active = bool(use_mpc)
+        self.log.t[i] = t
+        self.log.e[i] = e
+        self.log.used_mpc[i] = use_mpc
+        self.log.u_applied[i] = self._u
+        self.log.u_ff[i] = u_ff
+        self.log.dtil[i] = self._dtil
+        self.log.status[i] = status
+        self.log.n += 1
+        self._x_prev = xv.copy()
+        self._u_prev[:] = self._u
+        return self._u.copy()
+
+    def inner_law(self, t: float, x: FloatArray) -> FloatArray:
+        """The policy as a function of the state within the current tick (for an inner loop).
+
+        With the MPC on and an ancillary design: ``(k_m - k_a) u_1 + k_a u_ida(x; alpha_1, c)``;
+        otherwise the held input.
+        """
+        if not (self._active and self.design is not None):
+            return self._u.copy()
+        s = self.settings
+        u_ida = self.design.u_ida(x, alpha=self._alpha, c=self._c, r=self.y_ref(t), dtil=self._dtil)
+        return (s.k_m - s.k_a) * self._u1 + s.k_a * u_ida
