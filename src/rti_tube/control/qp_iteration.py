@@ -89,37 +89,46 @@ class QPIteration:
         A = a.A.tocsr()
         x, y = res.x, res.y
         Ax = A @ x
-        span = np.maximum(1.0, np.abs(a.u - a.l))
-        eq = np.abs(a.u - a.l) <= 1e-14 * span
-        ymax = max(float(np.max(np.abs(y))), 1e-30)
-        at_up = (np.abs(Ax - a.u) <= 1e-6 * np.maximum(1.0, np.abs(a.u))) & (y > 1e-7 * ymax)
-        at_lo = (np.abs(Ax - a.l) <= 1e-6 * np.maximum(1.0, np.abs(a.l))) & (y < -1e-7 * ymax)
-        at_up &= ~eq
-        at_lo &= ~eq
-        act = eq | at_up | at_lo
-        rows = np.nonzero(act)[0]
-        b = np.where(at_up[rows], a.u[rows], a.l[rows])
-        Aa = A[rows]
-        na = rows.shape[0]
-        delta = 1e-12
-        KKT = sps.bmat([[Pfull + delta * sps.eye(n), Aa.T], [Aa, -delta * sps.eye(na)]], format="csc")
-        rhs = np.concatenate([-a.q, b])
-        try:
-            lu = spla.splu(KKT)
-            sol = lu.solve(rhs)
-            for _ in range(3):  # iterative refinement removes the delta regularization
-                exact = sps.bmat([[Pfull, Aa.T], [Aa, None]], format="csc")
-                sol = sol + lu.solve(rhs - exact @ sol)
-        except RuntimeError:
+        eq = np.abs(a.u - a.l) <= 1e-14 * np.maximum(1.0, np.abs(a.u - a.l))
+        has_up = (a.u < 1e29) & ~eq
+        has_lo = (a.l > -1e29) & ~eq
+        # initial guess of the active set from the ADMM iterate (rows are scaled to O(1))
+        at_up = has_up & (a.u - Ax <= 1e-5 * np.maximum(1.0, np.abs(a.u))) & (y >= 0.0)
+        at_lo = has_lo & (Ax - a.l <= 1e-5 * np.maximum(1.0, np.abs(a.l))) & (y <= 0.0)
+        xs = ys = None
+        for _ in range(8):  # primal-dual active-set corrections
+            rows = np.nonzero(eq | at_up | at_lo)[0]
+            b = np.where(at_up[rows], a.u[rows], a.l[rows])
+            Aa = A[rows]
+            na = rows.shape[0]
+            delta = 1e-12
+            KKT = sps.bmat([[Pfull + delta * sps.eye(n), Aa.T], [Aa, -delta * sps.eye(na)]], format="csc")
+            exact = sps.bmat([[Pfull, Aa.T], [Aa, None]], format="csc")
+            rhs = np.concatenate([-a.q, b])
+            try:
+                lu = spla.splu(KKT)
+                sol = lu.solve(rhs)
+                for _ in range(3):  # iterative refinement removes the delta regularization
+                    sol = sol + lu.solve(rhs - exact @ sol)
+            except RuntimeError:
+                return res, False
+            if not np.all(np.isfinite(sol)):
+                return res, False
+            xs = sol[:n]
+            ys = np.zeros_like(y)
+            ys[rows] = sol[n:]
+            Axs = A @ xs
+            viol_up = has_up & ~at_up & (Axs > a.u + tol * np.maximum(1.0, np.abs(a.u)))
+            viol_lo = has_lo & ~at_lo & (Axs < a.l - tol * np.maximum(1.0, np.abs(a.l)))
+            wrong_up = at_up & (ys < -tol)
+            wrong_lo = at_lo & (ys > tol)
+            if not (viol_up.any() or viol_lo.any() or wrong_up.any() or wrong_lo.any()):
+                break
+            at_up = (at_up & ~wrong_up) | viol_up
+            at_lo = (at_lo & ~wrong_lo) | viol_lo
+        else:
             return res, False
-        xs, ya = sol[:n], sol[n:]
-        ys = np.zeros_like(y)
-        ys[rows] = ya
-        Axs = A @ xs
-        feas = np.all(Axs >= a.l - tol * np.maximum(1.0, np.abs(a.l))) and np.all(Axs <= a.u + tol * np.maximum(1.0, np.abs(a.u)))
-        signs = np.all(ys[at_up] >= -tol) and np.all(ys[at_lo] <= tol)
-        if not (feas and signs and np.all(np.isfinite(sol))):
-            return res, False
+        assert xs is not None and ys is not None
         np.copyto(res.x, xs)
         np.copyto(res.y, ys)
         K.scale_into(res.x, a.D, self.dx)

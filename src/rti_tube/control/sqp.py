@@ -50,6 +50,9 @@ class SQPSettings:
     exact_kkt : bool
         Refine every QP solution by an exact KKT solve on its active set, without the
         proximal term (so SQP converges like Newton's method on the Gauss-Newton model).
+    restore_tube : bool
+        P3: re-integrate the tube states of each trial point (:meth:`Transcription.project_tube`),
+        a second-order correction that lets the decoupled nominal block take full steps.
     osqp : OSQPSettings
     """
 
@@ -59,6 +62,7 @@ class SQPSettings:
     min_step: float = 1e-4
     reg: float = 1e-4
     exact_kkt: bool = True
+    restore_tube: bool = True
     osqp: OSQPSettings = field(default_factory=lambda: OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=200000,
                                                                      polishing=False, adaptive_rho_interval=0,
                                                                      scaling=10))
@@ -92,8 +96,9 @@ class SQPResult:
     qp_iterations: int
 
 
-def _merit(tr: Transcription, x: FloatArray, mu: float, E: FloatArray) -> float:
-    return tr.nlp.cost(x) + mu * float(np.sum(E * tr.nlp.violation(x)))
+def _merit(tr: Transcription, x: FloatArray, mu: float) -> float:
+    """Exact l1 penalty ``J(x) + mu |violation(x)|_1`` (unscaled; exact for ``mu > max |lambda|``)."""
+    return tr.nlp.cost(x) + mu * float(np.sum(tr.nlp.violation(x)))
 
 
 def solve_sqp(transcription: Transcription, x0: FloatArray, settings: SQPSettings | None = None, *,
@@ -135,17 +140,21 @@ def solve_sqp(transcription: Transcription, x0: FloatArray, settings: SQPSetting
         dx = it.dx.copy()
         lam = it.asm.multipliers(y_qp)
         mu = max(mu, 1.5 * float(np.max(np.abs(lam))) if lam.size else mu)
-        E = it.asm.E
         t = 1.0
+        trial = x + dx
         if st.line_search:
-            phi0 = _merit(tr, x, mu, E)
+            phi0 = _merit(tr, x, mu)
             while t >= st.min_step:
-                if _merit(tr, x + t * dx, mu, E) <= phi0 + 1e-12 * max(1.0, abs(phi0)):
+                trial = x + t * dx
+                if st.restore_tube:
+                    tr.project_tube(trial)
+                if _merit(tr, trial, mu) <= phi0 + 1e-12 * max(1.0, abs(phi0)):
                     break
                 t *= 0.5
             else:
                 t = st.min_step
-        x = x + t * dx
+                trial = x + t * dx
+        x = trial
         y = (1.0 - t) * y + t * y_qp
         it.linearize(x)
         kkt = it.kkt_residuals(y)

@@ -36,7 +36,7 @@ class OSQPSettings:
     adaptive_rho: bool = True
     adaptive_rho_interval: int = 25
     check_termination: int = 5
-    scaling: int = 0
+    scaling: int = 10
     polishing: bool = False
     warm_starting: bool = True
     time_limit: float = 0.0  # [s], 0 = none

@@ -390,6 +390,42 @@ class Transcription:
                 x[var.index("u_aux")[i]] = ui - Uv[i]
         return x
 
+    def project_tube(self, x: FloatArray) -> None:
+        """Make the tube variables of ``x`` consistent with its nominal part, in place (P3 only).
+
+        ``c`` is re-integrated from ``c_0`` by backward Euler along ``(q, dq, alpha)`` (``c_int`` and
+        ``c_tube`` exactly), ``dc`` follows, ``u_aux = u_ida - u`` (``c_aux``) and ``dalpha`` by
+        forward differences (``c_alpha``). The tube block never feeds back on the nominal block
+        of the literal P3 (seed-math A7), so this is an exact feasibility restoration used by the
+        SQP line search (a second-order correction). Allocates; offline use.
+        """
+        if self.kind != "P3":
+            return
+        assert self.design is not None
+        d, var, N, h = self.design, self.var, self.N, self.h
+        lay = self.model.layout
+        q, dq = x[var.index("q")], x[var.index("dq")]
+        alpha = x[var.index("alpha")[:, 0]]
+        c = x[var.index("c")[:, 0]].copy()
+        rc0 = self.nlp.rows.index("c_init")[0, 0]
+        if self.nlp.lo[rc0] > -INF:
+            c[0] = self.nlp.lo[rc0]
+        dtil = self.aux_block.zdata[0, lay.dtil]
+        dc = np.zeros(N)
+        for i in range(N):
+            z = d.point(np.concatenate([q[i], dq[i]]), alpha=alpha[i], r=self._yref[i], dtil=dtil)
+            # c_i solves c_i = c_{i-1} + h (drive(c_i) - alpha c_i w2) with the smooth drive (exact for c)
+            terms = d.kernels.tube_terms.value(z, d.theta)
+            if i > 0:
+                c[i] = (c[i - 1] + h * terms[1]) / (1.0 + h * alpha[i] * terms[2])
+            z[lay.c] = c[i]
+            dc[i] = d.kernels.tube_rate.value(z, d.theta)[0]
+            x[var.at("u_aux", i)] = d.kernels.u_ida.value(z, d.theta) - x[var.at("u", i)]
+        x[var.index("c")[:, 0]] = c
+        x[var.index("dc")[:, 0]] = dc
+        x[var.index("dalpha")[:-1, 0]] = np.diff(alpha) / h
+        x[var.at("dalpha", N - 1)] = x[var.at("dalpha", N - 2)]
+
     # ============================================================ reading
     def node_values(self, x: FloatArray, kind: str) -> FloatArray:
         """Values of ``kind`` at every node, shape (N, size)."""
