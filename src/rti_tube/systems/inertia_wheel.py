@@ -33,7 +33,7 @@ from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.tube import TubeSettings
 from ..models.symbolic import SymbolicModel
 
-__all__ = ["inertia_wheel_pendulum", "inertia_wheel_design", "paper_disturbance", "max_tube_width", "PAPER_Q0", "PAPER_DQ0",
+__all__ = ["inertia_wheel_pendulum", "inertia_wheel_design", "paper_disturbance", "max_tube_width", "TYPICAL_SCALE", "PAPER_Q0", "PAPER_DQ0",
            "PAPER_DELTA", "TABLE_1"]
 
 #: Table 1 of the paper.
@@ -44,6 +44,11 @@ TABLE_1_UNITS = {"m_p": "kg", "l": "m", "l_c1": "m", "I_p": "kg m^2", "m_w": "kg
 #: Initial configuration and velocity of Sect. 5.2 [rad, rad/s].
 PAPER_Q0 = (0.0, 0.01)
 PAPER_DQ0 = (0.1874, 0.1074)
+#: Typical magnitudes per transcription variable kind (``Scaling.variables``): angles ~0.1 rad,
+#: rates ~1 rad/s, accelerations ~100 rad/s^2 (the wheel, I2 = 2.5e-3 kg m^2), torques ~0.1 N m,
+#: the ancillary torque u_aux ~10 N m (u_di(x0) = 97.5 N m), tube width ~1 J.
+TYPICAL_SCALE = {"q": 0.1, "dq": 1.0, "ddq": 100.0, "a": 100.0, "c": 1.0, "alpha": 0.01, "dc": 10.0,
+                 "dalpha": 0.1, "u": 0.1, "u_aux": 10.0}
 #: The printed disturbance (Sect. 5.2); its level is a matter of reading (E14, E15).
 PAPER_DELTA = (18.0, 0.0)
 

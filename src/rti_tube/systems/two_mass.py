@@ -26,12 +26,18 @@ from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.tube import TubeSettings
 from ..models.symbolic import SymbolicModel
 
-__all__ = ["two_mass_spring_damper", "two_mass_design", "PAPER_X0", "PAPER_DELTA_B", "M_D_ENTRIES"]
+__all__ = ["two_mass_spring_damper", "two_mass_design", "PAPER_X0", "PAPER_DELTA_B", "M_D_ENTRIES", "TYPICAL_SCALE"]
 
 #: Initial state ``(x1, x1', x2, x2')`` of Sect. 5.1 [m, m/s].
 PAPER_X0 = (0.5, 0.8294, 1.0, -0.0027)
 #: Damper uncertainty of the plant [N s/m].
 PAPER_DELTA_B = 2.0
+#: Typical magnitudes per transcription variable kind (``Scaling.variables``): positions ~1 m,
+#: velocities ~1 m/s, accelerations ~3 m/s^2, forces ~6 N (the static input 7.67 x2*), tube
+#: width ~2 J, and alpha at its literal optimum alpha_min ~ 1e-3..1e-2 (scaling it to 1 slows
+#: ADMM by an order of magnitude: the alpha >= alpha_min bound is then weakly active).
+TYPICAL_SCALE = {"q": 1.0, "dq": 1.0, "ddq": 3.0, "a": 3.0, "c": 2.0, "alpha": 0.01, "dc": 2.0, "dalpha": 0.01,
+                 "u": 6.0, "u_aux": 6.0}
 #: ``(a1, a2, a3)`` of ``M_d = [[a1, -a2], [-a2, a3]]``: corrected (E1) and printed.
 M_D_ENTRIES = {"corrected": (1.0, 1.0, 2.0), "printed": (1.0, -1.0, 2.0)}
 

@@ -260,6 +260,9 @@ class BaselineMPCProblem:
     terminal_weight : float
         Weight of the soft terminal penalty [1/m^2].
     min_hard_nodes : int
+    input_cost : {"rate", "level"}
+        Penalise ``du`` (P2, default) or ``u`` itself (``Q = 0`` then gives the nominal block of
+        the literal P3: the "tube-free problem" of seed-math 6.4).
     rho_inf : float
     scaling : Scaling
     """
@@ -272,11 +275,13 @@ class BaselineMPCProblem:
     terminal: Literal["hard", "soft"] = "hard"
     terminal_weight: float = 1e4
     min_hard_nodes: int = 5
+    input_cost: Literal["rate", "level"] = "rate"
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
 
     def __post_init__(self) -> None:
         _check_reference(self.reference, self.model, self.horizon.h)
+        one_of(self.input_cost, "input_cost", ("rate", "level"))
         object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
         object.__setattr__(self, "R", _check_weight(self.R, "R", self.model.m))
         one_of(self.terminal, "terminal", ("hard", "soft"))

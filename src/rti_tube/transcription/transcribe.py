@@ -100,7 +100,8 @@ class Transcription:
         if self.kind == "P1":
             res_kinds += [("track", ny, nodes), ("effort", m, nodes)]
         elif self.kind == "P2":
-            res_kinds += [("track", ny, nodes), ("rate", m, intervals), ("terminal_soft", ny, nodes)]
+            inputs = ("rate", m, intervals) if problem.input_cost == "rate" else ("effort", m, nodes)  # type: ignore[union-attr]
+            res_kinds += [("track", ny, nodes), inputs, ("terminal_soft", ny, nodes)]
         else:
             row_kinds += [("c_tube", 1, nodes), ("c_int", 1, intervals), ("c_init", 1, [0]), ("c_aux", m, nodes),
                           ("c_alpha", 1, intervals), ("c_alpha_last", 1, [self.N - 1]), ("alpha_c", 1, nodes),
