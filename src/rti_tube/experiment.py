@@ -1,0 +1,236 @@
+"""Run a scenario in closed loop: build the model, design, plant, feed-forward and controller; log; measure.
+
+:func:`run_scenario` returns a :class:`RunResult` with every per-tick record and the metrics
+of issue "reproduce the paper" (maximum absolute/relative and RMS output error, MPC windows
+and ticks, input effort, tube width range, per-tick solve times).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from ._typing import FloatArray
+from ._validate import one_of
+from .ancillary.ida_pbc import IdaPbcDesign
+from .ancillary.observer import DisturbanceObserver, observer_gain
+from .control.feedforward import Feedforward, solve_feedforward
+from .control.rti import RTIController, RTISettings
+from .control.supervisor import Supervisor, SupervisorSettings
+from .models.symbolic import SymbolicModel
+from .scenarios import Scenario
+from .sim.plant import Plant
+from .systems import inertia_wheel as iwp
+from .systems import two_mass as tm
+from .transcription.problems import (BaselineMPCProblem, FeedforwardProblem, Horizon, Reference, Scaling,
+                                     TubeMPCProblem)
+
+__all__ = ["CONTROLLERS", "Setup", "RunResult", "build", "run_scenario"]
+
+CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff")
+
+
+@dataclass
+class Setup:
+    """Everything a scenario builds before the loop."""
+
+    scenario: Scenario
+    model: SymbolicModel
+    design: IdaPbcDesign
+    plant_model: SymbolicModel
+    delta: FloatArray
+    reference: Reference
+    scaling: Scaling
+    feedforward: Feedforward
+
+
+def build(sc: Scenario) -> Setup:
+    """Model, design, plant model, reference and the P1 feed-forward of a scenario."""
+    if sc.system == "two_mass":
+        model = tm.two_mass_spring_damper(spring=sc.spring)
+        design = tm.two_mass_design(model, tuning=sc.tuning, k_v=sc.k_v, eps=sc.eps_or_mu)  # type: ignore[arg-type]
+        scaling = Scaling(variables=tm.TYPICAL_SCALE)
+        delta = np.zeros(2)
+    else:
+        model = iwp.inertia_wheel_pendulum()
+        design = iwp.inertia_wheel_design(model, reading=sc.tuning, k_v=sc.k_v, mu=sc.eps_or_mu)  # type: ignore[arg-type]
+        scaling = Scaling(variables=iwp.TYPICAL_SCALE)
+        delta = iwp.paper_disturbance(model) if not sc.disturbance else np.asarray(sc.disturbance, dtype=np.float64)
+    plant_model = model.with_params(**dict(sc.plant_params)) if sc.plant_params else model
+    ref = sc.sampled_reference()
+    x0 = np.asarray(sc.x0, dtype=np.float64)
+    p1 = FeedforwardProblem(model=model, reference=ref, Q=sc.ff_Q, R=sc.ff_R, ic=sc.ff_ic,
+                            x0=x0 if sc.ff_ic == "fixed" else None, scaling=scaling)
+    ff = solve_feedforward(p1)
+    return Setup(sc, model, design, plant_model, delta, ref, scaling, ff)
+
+
+@dataclass
+class RunResult:
+    """Records and metrics of one closed-loop run."""
+
+    scenario: str
+    controller: str
+    t: FloatArray          # tick times, length K
+    x: FloatArray          # plant states at t_0 .. t_K, shape (K + 1, 2n)
+    y_ref: FloatArray      # (K + 1, ny)
+    log: dict[str, FloatArray]
+    plans_c: list[tuple[float, FloatArray]]  # (tick time, planned c over the window) per MPC tick
+    t_prepare: FloatArray
+    t_feedback: FloatArray
+    qp_iter: FloatArray
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    start = None
+    for ti, u in zip(t, used):
+        if u and start is None:
+            start = ti
+        if not u and start is not None:
+            out.append((float(start), float(ti - h)))
+            start = None
+    if start is not None:
+        out.append((float(start), float(t[-1])))
+    return out
+
+
+def _controller(setup: Setup, kind: str) -> RTIController | None:
+    sc = setup.scenario
+    N = sc.n_intervals + 1 if sc.horizon == "shrinking" else sc.N_receding
+    hz = Horizon(N=N, h=sc.h, mode=sc.horizon)
+    if kind == "ff":
+        return None
+    if kind == "p2":
+        prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
+                                  scaling=setup.scaling)
+    else:
+        prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
+                              gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
+                              fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None)
+    return RTIController(prob, RTISettings())
+
+
+def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff"] = "p3", *,
+                 setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
+                 k_a: float | None = None, progress: Any = None) -> RunResult:
+    """Run Algorithm 1 (or the feed-forward alone) on the scenario's plant.
+
+    Parameters
+    ----------
+    sc : Scenario
+    controller : {"p3", "p3_fixed_alpha", "p2", "ff"}
+    setup : Setup, optional
+        Reuse a built setup (same scenario) to skip P1.
+    mpc_always : bool
+        Keep the MPC on at every tick (not Algorithm 1).
+    k_m, k_a : float, optional
+        Override the policy gains.
+    progress : callable, optional
+        Called as ``progress(k, K)`` after each tick.
+    """
+    one_of(controller, "controller", CONTROLLERS)
+    st = setup or build(sc)
+    ctrl = _controller(st, controller)
+    km = sc.k_m if k_m is None else float(k_m)
+    ka = sc.k_a if k_a is None else float(k_a)
+    if controller == "p2":
+        km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
+    obs = None
+    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha"):
+        obs = DisturbanceObserver(st.model, observer_gain(st.model, sc.observer_gamma))
+    sup = Supervisor(st.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
+                                                              mpc_always=mpc_always), observer=obs,
+                     capacity=sc.n_intervals + 1)
+    plant = Plant(st.plant_model, delta=st.delta)
+    x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
+    sup.reset(x)
+    K = sc.n_intervals
+    xs = np.zeros((K + 1, x.shape[0]))
+    xs[0] = x
+    plans: list[tuple[float, FloatArray]] = []
+    ok = True
+    for k in range(K):
+        t = k * sc.h
+        u = sup.step(x, t)
+        if ctrl is not None and sup.active and ctrl.tr.kind == "P3":
+            plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
+        try:
+            if sc.inner_substeps > 1 and sup.active:
+                x = plant.step_inner(sup.inner_law, sc.h, sc.inner_substeps)
+            else:
+                x = plant.step(u, sc.h)
+        except Exception:  # a diverging plant (e.g. the printed IWP tuning) ends the run, recorded
+            ok = False
+            xs[k + 1:] = np.nan
+            break
+        xs[k + 1] = x
+        if progress is not None:
+            progress(k + 1, K)
+    log = sup.log.view()
+    res = RunResult(sc.name, controller, log["t"], xs, st.reference.values[: K + 1], log, plans,
+                    ctrl.log.t_prepare.copy() if ctrl else np.zeros(0),
+                    ctrl.log.t_feedback.copy() if ctrl else np.zeros(0),
+                    ctrl.log.qp_iter.copy() if ctrl else np.zeros(0))
+    res.metrics = compute_metrics(res, st, finished=ok)
+    return res
+
+
+def compute_metrics(res: RunResult, setup: Setup, *, finished: bool = True) -> dict[str, Any]:
+    """The metrics of one run (JSON-serialisable)."""
+    sc = setup.scenario
+    n = setup.model.n
+    yidx = 1  # both systems track q2
+    y = res.x[:, yidx]
+    yd = res.y_ref[:, 0]
+    e = yd - y
+    finite = np.isfinite(e)
+    e_f = e[finite]
+    scale = float(np.max(np.abs(yd))) if np.max(np.abs(yd)) > 0 else 1.0
+    used = res.log["used_mpc"]
+    windows = _windows(res.log["t"], used, sc.h)
+    last_mpc = float(res.log["t"][used].max()) if used.any() else None
+    tgrid = np.arange(e.shape[0]) * sc.h
+    after = e[(tgrid > last_mpc if last_mpc is not None else np.ones(e.shape[0], dtype=bool)) & finite]
+    u = res.log["u_applied"][:, 0]
+    tc = res.log["c"][np.isfinite(res.log["c"])]
+    m: dict[str, Any] = {
+        "scenario": sc.name,
+        "controller": res.controller,
+        "finished": bool(finished and np.all(finite)),
+        "max_abs_error": float(np.max(np.abs(e_f))) if e_f.size else None,
+        "max_rel_error": float(np.max(np.abs(e_f)) / scale) if e_f.size else None,
+        "rms_error": float(np.sqrt(np.mean(e_f**2))) if e_f.size else None,
+        "max_abs_error_after_mpc": float(np.max(np.abs(after))) if after.size else None,
+        "tolerance": sc.tolerance,
+        "mpc_ticks": int(used.sum()),
+        "mpc_windows_s": windows,
+        "input_effort": float(np.sum(u**2) * sc.h),
+        "max_abs_input": float(np.max(np.abs(u))),
+        "tube_width_range": [float(tc.min()), float(tc.max())] if tc.size else None,
+        "alpha_range": ([float(np.nanmin(res.log["alpha"])), float(np.nanmax(res.log["alpha"]))]
+                        if np.any(np.isfinite(res.log["alpha"])) else None),
+        "unactuated_range": [float(np.nanmin(res.x[:, 0])), float(np.nanmax(res.x[:, 0]))],
+        "n_states": int(2 * n),
+    }
+    if res.t_feedback.size:
+        tick = res.t_prepare + res.t_feedback
+        m["solve_time_ms"] = {
+            "prepare_median": float(1e3 * np.median(res.t_prepare)), "prepare_max": float(1e3 * np.max(res.t_prepare)),
+            "feedback_median": float(1e3 * np.median(res.t_feedback)), "feedback_max": float(1e3 * np.max(res.t_feedback)),
+            "tick_median": float(1e3 * np.median(tick)), "tick_p99": float(1e3 * np.percentile(tick, 99)),
+            "qp_iter_median": float(np.median(res.qp_iter)), "qp_iter_max": int(np.max(res.qp_iter)),
+        }
+        m["qp_failures"] = int(np.sum(res.log["status"] == 2))
+    return m
+
+
+def wall_clock(fn: Any, *args: Any, **kw: Any) -> tuple[Any, float]:
+    """Call ``fn`` and return ``(result, seconds)``."""
+    t0 = time.perf_counter()
+    r = fn(*args, **kw)
+    return r, time.perf_counter() - t0

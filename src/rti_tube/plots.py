@@ -1,0 +1,112 @@
+"""Figures laid out like the paper's panels (the only matplotlib import in src/)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .experiment import RunResult  # noqa: E402
+
+__all__ = ["plot_run", "plot_comparison"]
+
+_UNITS = {"two_mass": ("m", "m/s", "N", "x"), "inertia_wheel": ("rad", "rad/s", "N m", "q")}
+
+
+def plot_run(res: RunResult, system: str, path: str | Path, *, title: str | None = None) -> Path:
+    """Nine panels as in Fig. 3/9: error, inputs, positions, velocities, phase portrait, alpha,
+    alpha', planned c per MPC iteration, tube geometry."""
+    pu, vu, fu, sym = _UNITS[system]
+    t = np.arange(res.x.shape[0]) * (res.log["t"][1] - res.log["t"][0] if res.log["t"].shape[0] > 1 else 1.0)
+    tk = res.log["t"]
+    used = res.log["used_mpc"]
+    fig, axs = plt.subplots(3, 3, figsize=(15, 11), constrained_layout=True)
+    yd = res.y_ref[:, 0]
+    y = res.x[:, 1]
+    ax = axs[0, 0]
+    ax.plot(t, 100 * (yd - y) / max(np.max(np.abs(yd)), 1e-12), color="C3")
+    ax.set(xlabel="t [s]", ylabel="relative output error [%]", title="(a) output error")
+    ax = axs[0, 1]
+    ax.step(tk, res.log["u_applied"][:, 0], where="post", label="u (applied)")
+    ax.step(tk, res.log["u_ff"][:, 0], where="post", ls="--", label="u_ff (P1)")
+    ufb = np.where(used, res.log["u_applied"][:, 0], np.nan)
+    ax.step(tk, ufb, where="post", lw=2.5, alpha=0.6, label="u_fb (MPC on)")
+    ax.set(xlabel="t [s]", ylabel=f"input [{fu}]", title="(b) inputs")
+    ax.legend(fontsize=8)
+    ax = axs[0, 2]
+    ax.plot(t, res.x[:, 0], label=f"{sym}1")
+    ax.plot(t, y, label=f"{sym}2 (output)")
+    ax.plot(t, yd, "k--", label="reference")
+    ax.set(xlabel="t [s]", ylabel=f"position [{pu}]", title="(c) positions")
+    ax.legend(fontsize=8)
+    ax = axs[1, 0]
+    ax.plot(t, res.x[:, 2], label=f"{sym}1'")
+    ax.plot(t, res.x[:, 3], label=f"{sym}2'")
+    ax.set(xlabel="t [s]", ylabel=f"velocity [{vu}]", title="(d) velocities")
+    ax.legend(fontsize=8)
+    ax = axs[1, 1]
+    ax.plot(res.x[:, 0], res.x[:, 2])
+    ax.plot(res.x[0, 0], res.x[0, 2], "o", label="start")
+    ax.set(xlabel=f"{sym}1 [{pu}]", ylabel=f"{sym}1' [{vu}]", title=f"(e) phase portrait of {sym}1")
+    ax.legend(fontsize=8)
+    ax = axs[1, 2]
+    ax.plot(tk, res.log["alpha"], "o-", ms=3)
+    ax.set(xlabel="t [s]", ylabel="alpha [-]", title="(f) alpha (first node of P3)")
+    ax = axs[2, 0]
+    al = res.log["alpha"]
+    dal = np.full_like(al, np.nan)
+    dal[1:] = np.diff(al) / max(tk[1] - tk[0], 1e-12) if tk.shape[0] > 1 else np.nan
+    ax.plot(tk, dal, "o-", ms=3)
+    ax.set(xlabel="t [s]", ylabel="alpha' [1/s]", title="(g) alpha'")
+    ax = axs[2, 1]
+    h = tk[1] - tk[0] if tk.shape[0] > 1 else 1.0
+    for t0, c in res.plans_c[:60]:
+        ax.plot(t0 + h * np.arange(c.shape[0]), c, lw=0.8)
+    ax.set(xlabel="t [s]", ylabel="c [J]", title="(h) planned tube width per MPC iteration")
+    ax = axs[2, 2]
+    c1 = res.log["c"]
+    ax.plot(tk, c1, "b-", label="c (first node)")
+    ax.plot(tk, -c1, "b:", label="-c")
+    ax.set(xlabel="t [s]", ylabel="c [J]", title="(i) tube geometry")
+    ax.legend(fontsize=8)
+    for a in axs.flat:
+        a.grid(alpha=0.3)
+    for a in (axs[1, 2], axs[2, 0], axs[2, 2]):
+        a.ticklabel_format(axis="y", useOffset=False)
+        a.set_xlim(t[0], t[-1])
+    fig.suptitle(title or f"{res.scenario}: {res.controller}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_comparison(results: list[RunResult], system: str, path: str | Path, *, title: str = "") -> Path:
+    """Output and output error of several controllers on the same scenario (Fig. 4, 10)."""
+    pu = _UNITS[system][0]
+    fig, axs = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+    for r in results:
+        h = r.log["t"][1] - r.log["t"][0] if r.log["t"].shape[0] > 1 else 1.0
+        t = np.arange(r.x.shape[0]) * h
+        axs[0].plot(t, r.x[:, 1], label=r.controller)
+        axs[1].plot(t, r.y_ref[:, 0] - r.x[:, 1], label=r.controller)
+    if results:
+        r = results[0]
+        h = r.log["t"][1] - r.log["t"][0] if r.log["t"].shape[0] > 1 else 1.0
+        axs[0].plot(np.arange(r.x.shape[0]) * h, r.y_ref[:, 0], "k--", label="reference")
+    axs[0].set(xlabel="t [s]", ylabel=f"output [{pu}]", title="(a) output")
+    axs[1].set(xlabel="t [s]", ylabel=f"output error [{pu}]", title="(b) output error")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

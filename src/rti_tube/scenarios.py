@@ -1,0 +1,205 @@
+"""The paper's examples as data: named scenarios of Sect. 5 (system, plant, grid, reference, tuning).
+
+Every scenario is a frozen :class:`Scenario`; :func:`get_scenario` returns one by name and
+:data:`SCENARIOS` lists them. The paper gives its references only as figures; the passage
+points below are our design, chosen to fit the text (a rest-to-rest motion of ``x2`` early on,
+the system at rest for ``6 < t < 24`` where "c is constant", and a return at the end; see
+``docs/reproduction.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from ._typing import FloatArray
+from ._validate import one_of, positive
+from .errors import SettingsError
+from .transcription.problems import Reference
+
+__all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReferenceSpec:
+    """An output reference through passage points.
+
+    ``kind``: ``"pchip"`` (smooth, shape preserving, C1), ``"linear"`` (piecewise linear through
+    the same points), ``"pulse"`` (``low`` outside ``[t_on, t_off)``, ``high`` inside) or
+    ``"smoothstep"`` (quintic rest-to-rest from ``values[0]`` to ``values[1]`` over ``times``).
+    """
+
+    kind: Literal["pchip", "linear", "pulse", "smoothstep"]
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        one_of(self.kind, "kind", ("pchip", "linear", "pulse", "smoothstep"))
+        if len(self.times) != len(self.values) or len(self.times) < 2:
+            raise SettingsError("`times` and `values` of a reference need the same length >= 2.")
+        if np.any(np.diff(self.times) <= 0):
+            raise SettingsError("reference `times` must increase.")
+
+    def __call__(self, t: FloatArray) -> FloatArray:
+        tt = np.asarray(t, dtype=np.float64)
+        T, V = np.asarray(self.times), np.asarray(self.values)
+        if self.kind == "pchip":
+            return PchipInterpolator(T, V, extrapolate=False)(np.clip(tt, T[0], T[-1]))
+        if self.kind == "linear":
+            return np.interp(tt, T, V)
+        if self.kind == "pulse":
+            return np.where((tt >= T[0]) & (tt < T[1]), V[1], V[0])
+        s = np.clip((tt - T[0]) / (T[1] - T[0]), 0.0, 1.0)
+        return V[0] + (V[1] - V[0]) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One example of Sect. 5 with every number needed to run it.
+
+    Attributes
+    ----------
+    name, figure, description : str
+    system : {"two_mass", "inertia_wheel"}
+    spring : {"linear", "nonlinear"}
+        Two-mass spring (Sect. 5.1).
+    tuning : str
+        Two-mass ``"corrected"`` (a2 = +1, E1) or ``"printed"``; inertia-wheel reading
+        ``"corrected"`` or ``"printed"``.
+    x0 : tuple
+        Initial state ``(q, dq)`` of the plant [m, m/s or rad, rad/s].
+    tf, n_intervals : float, int
+        Time grid ``t_k = k tf / n_intervals`` (A10: 120 intervals, 121 nodes).
+    reference : ReferenceSpec
+    plant_params : tuple of (name, value)
+        Parameters of the true plant that differ from the model (``b = 9``).
+    disturbance : tuple of float
+        Generalized force on the plant [N m] (inertia wheel: ``M (18, 0)``, E14).
+    tolerance : float
+        Output error that switches the MPC on [m or rad].
+    k_m, k_a : float
+        Policy gains (eq. 52).
+    R, gamma_obj, alpha_min : float
+        P3 weights and the alpha bound.
+    k_v, eps_or_mu : float
+        Damping injection and tube bound.
+    ff_Q, ff_R : float
+        P1 weights; ``ff_ic`` fixed/free initial state of P1 (seed-math 6.1).
+    p2_Q, p2_R : float
+        P2 weights (not given by the paper).
+    fixed_alpha : float
+        The tube rate of the "tube-MPC with fixed alpha" comparison.
+    observer_gamma : float
+        I&I gain (``Gamma = gamma I``); 0 disables the observer.
+    inner_substeps : int
+        Inner-loop rate of the ancillary part (1: zero-order hold at ``h``; E18).
+    horizon : {"shrinking", "receding"}
+    N_receding : int
+    """
+
+    name: str
+    figure: str
+    description: str
+    system: Literal["two_mass", "inertia_wheel"]
+    x0: tuple[float, ...]
+    tf: float
+    n_intervals: int
+    reference: ReferenceSpec
+    tolerance: float
+    k_m: float
+    k_a: float
+    R: float
+    gamma_obj: float
+    k_v: float
+    eps_or_mu: float
+    spring: Literal["linear", "nonlinear"] = "linear"
+    tuning: str = "corrected"
+    plant_params: tuple[tuple[str, float], ...] = ()
+    disturbance: tuple[float, ...] = ()
+    alpha_min: float = 1e-3
+    ff_Q: float = 2e4
+    ff_R: float = 1.0
+    ff_ic: Literal["fixed", "free"] = "fixed"
+    p2_Q: float = 100.0
+    p2_R: float = 0.5
+    fixed_alpha: float = 0.5
+    observer_gamma: float = 0.0
+    inner_substeps: int = 1
+    horizon: Literal["shrinking", "receding"] = "shrinking"
+    N_receding: int = 40
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        one_of(self.system, "system", ("two_mass", "inertia_wheel"))
+        positive(self.tf, "tf", unit="s")
+        if self.n_intervals < 2:
+            raise SettingsError(f"`n_intervals` must be >= 2, got {self.n_intervals}.")
+        positive(self.tolerance, "tolerance")
+        if self.inner_substeps < 1:
+            raise SettingsError("`inner_substeps` must be >= 1.")
+
+    @property
+    def h(self) -> float:
+        """Sampling period [s]."""
+        return self.tf / self.n_intervals
+
+    def sampled_reference(self) -> Reference:
+        """The reference on the grid; fails if it does not cover ``[0, tf]``."""
+        t = self.h * np.arange(self.n_intervals + 1)
+        vals = self.reference(t)
+        if not np.all(np.isfinite(vals)):
+            raise SettingsError(f"the reference of {self.name!r} does not cover [0, {self.tf}] s.")
+        return Reference(vals, self.h)
+
+    def with_(self, **changes: object) -> Scenario:
+        """A modified copy (``dataclasses.replace``)."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+_TM_POINTS_T = (0.0, 2.0, 4.0, 6.0, 24.0, 26.0, 28.0, 30.0)
+_TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
+_TM = dict(system="two_mass", x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
+           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, k_v=1.0, eps_or_mu=1.0, plant_params=(("b", 9.0),))
+
+_IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
+_IWP = dict(system="inertia_wheel", x0=_IWP_X0, tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0,
+            gamma_obj=0.7, eps_or_mu=1.0, observer_gamma=50.0)
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def _add(s: Scenario) -> None:
+    SCENARIOS[s.name] = s
+
+
+_add(Scenario(name="two_mass", figure="Fig. 3, 4", description="two-mass-spring-damper, linear spring, smooth reference",
+              reference=ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y), **_TM))  # type: ignore[arg-type]
+_add(Scenario(name="two_mass_linear_interp", figure="Fig. 5",
+              description="two-mass-spring-damper, same passage points, linear interpolation",
+              reference=ReferenceSpec(kind="linear", times=_TM_POINTS_T, values=_TM_POINTS_Y), **_TM))  # type: ignore[arg-type]
+_add(Scenario(name="two_mass_pulse", figure="Fig. 6", description="two-mass-spring-damper, pulse command",
+              reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5)), **_TM))  # type: ignore[arg-type]
+_add(Scenario(name="two_mass_nonlinear", figure="Fig. 7",
+              description="two-mass-spring-damper, nonlinear spring k1 = k10 + k11 x1^2 (k10 = 5, k11 = 0.05)",
+              spring="nonlinear", reference=ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y),
+              **_TM))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel_printed", figure="Fig. 9, 10",
+              description="inertia-wheel pendulum with the paper's printed tuning (k_v = 0.8, k_m = 20, k_a = -4): "
+                          "unstable under a zero-order hold (E18)",
+              reference=ReferenceSpec(kind="smoothstep", times=(0.0, 0.15), values=(0.01, 0.1)),
+              k_m=20.0, k_a=-4.0, k_v=0.8, **_IWP))  # type: ignore[arg-type]
+
+
+def get_scenario(name: str) -> Scenario:
+    """A scenario by name (``SettingsError`` naming the known ones otherwise)."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise SettingsError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}.") from None
+
+
+def scenario_names() -> list[str]:
+    return list(SCENARIOS)
