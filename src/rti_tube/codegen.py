@@ -320,6 +320,10 @@ def compile_kernels(title: str, z_syms: Sequence[sp.Symbol], th_syms: Sequence[s
     if len(set(names)) != len(names):
         raise ModelError(f"duplicate kernel names in {names}.")
     if len(set(z_syms) | set(th_syms)) != len(z_syms) + len(th_syms):
+        clash = sorted({s.name for s in z_syms} & {s.name for s in th_syms})
+        if clash:
+            raise ModelError(f"parameter name(s) {', '.join(f'`{c}`' for c in clash)} clash with node-point symbols "
+                             f"({', '.join(s.name for s in z_syms)}); rename the parameter(s).")
         raise ModelError("the node-point and parameter symbols must be distinct.")
     key_src = "|".join([CODEGEN_VERSION, title, sp.srepr(tuple(z_syms)), sp.srepr(tuple(th_syms))]
                        + [f"{s.name}:{s.jacobian}:{sp.srepr(s.wrt)}:{sp.srepr(tuple(s.exprs))}" for s in specs])

@@ -250,6 +250,9 @@ class IdaPbcDesign:
         kv = self.k_v_matrix()
         if not np.all(np.linalg.eigvalsh((kv + kv.T) / 2) > 0.0):
             raise ModelError(f"`k_v` must be positive definite, got {kv}.")
+        for name in ("tube_bound", "tube_eta", "tube_tau"):
+            if not self.param(name) > 0.0:
+                raise ModelError(f"`{name}` must be > 0, got {self.param(name)}.")
 
     @property
     def theta(self) -> FloatArray:

@@ -32,7 +32,7 @@ from typing import Literal
 
 import sympy as sp
 
-from .._validate import nonnegative, one_of, positive
+from .._validate import one_of, positive
 from ..errors import SettingsError
 
 __all__ = ["TubeSettings", "smooth_norm", "exact_norm", "smooth_switch", "exact_switch",
@@ -58,8 +58,8 @@ class TubeSettings:
         the typical ``|s|`` (seed-math 4.3: 1e-6 for the two-mass system, about 1e-4 |s| for
         the inertia wheel).
     tau : float
-        Width of the smooth switch ramp below ``H_d = c`` [J]; ``tau = 0`` uses the exact step
-        in the optimizer too (not differentiable at the boundary).
+        Width of the smooth switch ramp below ``H_d = c`` [J] (> 0; the exact step is the
+        ``*_exact`` kernels, used in simulation).
     """
 
     kind: Literal["matched", "adaptive"] = "matched"
@@ -71,7 +71,7 @@ class TubeSettings:
         one_of(self.kind, "kind", TUBE_KINDS)
         positive(self.bound, "bound")
         positive(self.eta, "eta")
-        nonnegative(self.tau, "tau", unit="J")
+        positive(self.tau, "tau", unit="J")
 
 
 def exact_norm(s: sp.Matrix) -> sp.Expr:

@@ -3,7 +3,7 @@
 Coordinates ``q = (q1, q2)`` [rad]: pendulum angle from the upright vertical and wheel angle
 relative to the pendulum; the torque ``u`` [N m] drives the wheel; the output is ``y = q2``.
 
-Paper errata handled here (``../docs/decisions.md``):
+Paper errata handled here (``docs/decisions.md``):
 
 * E9: gravity enters as ``- a3 sin q1`` (``V = a3 cos q1``, upright at ``q1 = 0``).
 * E10: every formula uses ``I1 := M11 = a1 + a2``, ``I2 := a2``, ``det M = a1 a2`` with

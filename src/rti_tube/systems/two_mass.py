@@ -4,7 +4,7 @@ Coordinates ``q = (x1, x2)`` [m]; the force ``u`` [N] acts on mass 1; the output
 ``y = x2``. Defaults are the paper's values; the plant's damper is ``b + Delta b`` with
 ``Delta b = 2`` N s/m (so 9 N s/m), the controller's model uses ``b = 7`` N s/m.
 
-Paper errata handled here (``../docs/decisions.md``):
+Paper errata handled here (``docs/decisions.md``):
 
 * E1: the printed ``a2 = -1`` makes the Hessian of ``V_d`` ``diag(-3, 6)`` (a saddle) and the
   closed loop unstable. The default is ``a2 = +1`` (``M_d = [[1, -1], [-1, 2]]``: the
@@ -26,10 +26,13 @@ from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.tube import TubeSettings
 from ..models.symbolic import SymbolicModel
 
-__all__ = ["two_mass_spring_damper", "two_mass_design", "PAPER_X0", "PAPER_DELTA_B", "M_D_ENTRIES", "TYPICAL_SCALE"]
+__all__ = ["two_mass_spring_damper", "two_mass_design", "PAPER_X0", "PAPER_STATE0", "PAPER_DELTA_B", "M_D_ENTRIES", "TYPICAL_SCALE"]
 
-#: Initial state ``(x1, x1', x2, x2')`` of Sect. 5.1 [m, m/s].
+#: Initial state of Sect. 5.1 *as printed*, in the paper's order ``(x1, x1', x2, x2')`` [m, m/s].
+#: rti_tube's states are ``(q, dq) = (x1, x2, x1', x2')``: pass :data:`PAPER_STATE0` to the API.
 PAPER_X0 = (0.5, 0.8294, 1.0, -0.0027)
+#: The same initial state in rti_tube's order ``(q, dq) = (x1, x2, x1', x2')``.
+PAPER_STATE0 = (0.5, 1.0, 0.8294, -0.0027)
 #: Damper uncertainty of the plant [N s/m].
 PAPER_DELTA_B = 2.0
 #: Typical magnitudes per transcription variable kind (``Scaling.variables``): positions ~1 m,
