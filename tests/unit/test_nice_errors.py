@@ -1,0 +1,248 @@
+"""Bad input raises a ValueError that names the offending argument (style guide 6), early, before any loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import rti_tube as rt
+from rti_tube import GeneralizedAlpha, GeneralizedAlphaStepper, Plant
+from rti_tube.ancillary.conditions import zoh_spectral_radius
+from rti_tube.systems import (inertia_wheel_pendulum, paper_disturbance, two_mass_design,
+                              two_mass_spring_damper)
+
+from helpers import StaticLaw, TWO_MASS_X0
+
+NON_FINITE = [math.nan, math.inf, -math.inf]
+
+
+# ------------------------------------------------------------------------- model parameters
+@pytest.mark.parametrize("kwargs, name", [({"m1": -1.0}, "m1"), ({"m2": 0.0}, "m2"), ({"b": -0.1}, "b"),
+                                          ({"k2": -3.0}, "k2")])
+def test_two_mass_bad_parameters(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        two_mass_spring_damper(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [({"m_p": 0.0}, "m_p"), ({"I_w": -1e-3}, "I_w"), ({"l": 0.0}, "l"),
+                                          ({"b1": -0.02}, "b1")])
+def test_inertia_wheel_bad_parameters(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        inertia_wheel_pendulum(**kwargs)
+
+
+def test_inertia_wheel_unknown_parameter() -> None:
+    with pytest.raises(ValueError, match="`mass`"):
+        inertia_wheel_pendulum(mass=1.0)
+
+
+@pytest.mark.parametrize("kwargs, name", [({"m1": 0.0}, "m1"), ({"m2": -3.0}, "m2"), ({"b": -1.0}, "b"),
+                                          ({"b": math.nan}, "b"), ({"k1": math.inf}, "k1"), ({"nope": 1.0}, "nope")])
+def test_with_params_checks(two_mass, kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        two_mass.model.with_params(**kwargs)
+
+
+def test_with_params_rejects_derived_parameters(inertia_wheel) -> None:
+    with pytest.raises(ValueError, match="`a1`"):
+        inertia_wheel.model.with_params(a1=1.0)
+    with pytest.raises(ValueError, match="`m_p`"):
+        inertia_wheel.model.with_params(m_p=0.0)
+
+
+def test_with_params_leaves_the_original_alone(two_mass) -> None:
+    plant = two_mass.model.with_params(b=9.0)
+    assert plant.param("b") == 9.0 and two_mass.model.param("b") == 7.0
+
+
+def test_design_with_params_checks(two_mass) -> None:
+    with pytest.raises(ValueError, match="`k_v`"):
+        two_mass.design.with_params(k_v=-1.0)
+    with pytest.raises(ValueError, match="`bound`"):
+        two_mass.design.with_params(tube_bound=0.0)
+    with pytest.raises(ValueError, match="`tuning`"):
+        two_mass_design(two_mass.model, tuning="typo")
+
+
+# ------------------------------------------------------------------------- generalized-alpha
+@pytest.mark.parametrize("rho", [-0.1, 1.0 + 1e-9, 2.0, *NON_FINITE])
+def test_rho_inf_outside_unit_interval(two_mass, rho: float) -> None:
+    with pytest.raises(ValueError, match="`rho_inf`"):
+        GeneralizedAlpha.from_rho_inf(rho)
+    with pytest.raises(ValueError, match="`rho_inf`"):
+        GeneralizedAlphaStepper(two_mass.model, rho)
+    with pytest.raises(ValueError, match="`rho_inf`"):
+        Plant(two_mass.model, integrator="genalpha", rho_inf=rho)
+
+
+@pytest.mark.parametrize("h", [0.0, -0.25, *NON_FINITE])
+def test_constraint_blocks_bad_h(h: float) -> None:
+    with pytest.raises(ValueError, match="`h`"):
+        GeneralizedAlpha.from_rho_inf(0.9).constraint_blocks(h=h, n=2)
+
+
+@pytest.mark.parametrize("h", [0.0, -1e-3, math.nan])
+def test_stepper_bad_h(two_mass, h: float) -> None:
+    st = GeneralizedAlphaStepper(two_mass.model)
+    s = st.initialize(TWO_MASS_X0, [0.0])
+    with pytest.raises(ValueError, match="`h`"):
+        st.step(s, [0.0], h)
+
+
+def test_stepper_bad_shapes(two_mass) -> None:
+    st = GeneralizedAlphaStepper(two_mass.model)
+    with pytest.raises(ValueError, match="`x0`"):
+        st.initialize([0.0, 0.0, 0.0], [0.0])
+    with pytest.raises(ValueError, match="`u0`"):
+        st.initialize(TWO_MASS_X0, [0.0, 1.0])
+    s = st.initialize(TWO_MASS_X0, [0.0])
+    with pytest.raises(ValueError, match="`u`"):
+        st.step(s, [math.nan], 0.1)
+    with pytest.raises(ValueError, match="`delta`"):
+        st.step(s, [0.0], 0.1, delta=[1.0])
+
+
+# ------------------------------------------------------------------------------------ plant
+@pytest.fixture
+def plant(two_mass) -> Plant:
+    p = Plant(two_mass.plant_model)
+    p.reset(TWO_MASS_X0)
+    return p
+
+
+@pytest.mark.parametrize("h", [-1.0, 0.0, *NON_FINITE])
+def test_plant_step_bad_h(plant: Plant, h: float) -> None:
+    with pytest.raises(ValueError, match="`h`"):
+        plant.step([0.0], h=h)
+    with pytest.raises(ValueError, match="`h`"):
+        plant.step_inner(lambda t, x: [0.0], h=h, n_sub=2)
+    with pytest.raises(ValueError, match="`h`"):
+        plant.step_continuous(StaticLaw(lambda t, x: [0.0]), np.zeros(0), h=h)
+
+
+def test_plant_bad_input_and_state(plant: Plant) -> None:
+    with pytest.raises(ValueError, match="`u`"):
+        plant.step([0.0, 1.0], 0.1)
+    with pytest.raises(ValueError, match="`u`"):
+        plant.step([math.nan], 0.1)
+    with pytest.raises(ValueError, match="`u`"):
+        plant.step(np.zeros((1, 1)), 0.1)
+    with pytest.raises(ValueError, match="`x0`"):
+        plant.reset([0.5, 1.0, 0.8])
+    with pytest.raises(ValueError, match="`x0`"):
+        plant.reset([0.5, 1.0, math.inf, 0.0])
+    with pytest.raises(ValueError, match="`n_sub`"):
+        plant.step_inner(lambda t, x: [0.0], 0.1, n_sub=0)
+    with pytest.raises(ValueError, match="`xi`"):
+        plant.step_continuous(StaticLaw(lambda t, x: [0.0]), np.zeros(2), 0.1)
+    np.testing.assert_array_equal(plant.x, TWO_MASS_X0)  # nothing was advanced by the failed calls
+    assert plant.t == 0.0
+
+
+def test_plant_bad_construction(two_mass) -> None:
+    with pytest.raises(ValueError, match="`delta`"):
+        Plant(two_mass.model, delta=[1.0])
+    with pytest.raises(ValueError, match="`delta`"):
+        Plant(two_mass.model, delta=[math.nan, 0.0])
+    with pytest.raises(ValueError, match="`integrator`"):
+        Plant(two_mass.model, integrator="Euler")
+    with pytest.raises(ValueError, match="`substeps`"):
+        Plant(two_mass.model, integrator="genalpha", substeps=0)
+    with pytest.raises(ValueError, match="`rtol`"):
+        Plant(two_mass.model, rtol=0.0)
+
+
+def test_plant_must_be_reset_first(two_mass) -> None:
+    with pytest.raises(ValueError, match="reset"):
+        Plant(two_mass.model).step([0.0], 0.1)
+
+
+# ------------------------------------------------------------------------- design and model
+def test_design_bad_state(two_mass) -> None:
+    d = two_mass.design
+    with pytest.raises(ValueError, match="`x`"):
+        d.u_ida([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="`x`"):
+        d.H_d([0.0, 0.0, math.nan, 0.0])
+    with pytest.raises(ValueError, match="`r`"):
+        d.u_ida(TWO_MASS_X0, r=[1.0, 2.0])
+    with pytest.raises(ValueError, match="`dtil`"):
+        d.u_ida(TWO_MASS_X0, dtil=[1.0])
+    with pytest.raises(ValueError, match="`q`"):
+        two_mass.model.residual([0.0], [0.0, 0.0], [0.0, 0.0], [0.0])
+    with pytest.raises(ValueError, match="`u`"):
+        two_mass.model.acceleration([0.0, 0.0], [0.0, 0.0], [math.inf])
+
+
+# ------------------------------------------------------------------------- tube and observer
+@pytest.mark.parametrize("kwargs, name", [({"kind": "bounded"}, "kind"), ({"bound": 0.0}, "bound"),
+                                          ({"bound": math.nan}, "bound"), ({"eta": -1e-6}, "eta"),
+                                          ({"tau": -1.0}, "tau")])
+def test_tube_settings(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        rt.TubeSettings(**kwargs)
+
+
+def test_backward_euler_width_checks() -> None:
+    for h in (0.0, -0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="`h`"):
+            rt.backward_euler_width(1.0, h, 1.0, 1.0, 1.0)
+    with pytest.raises(ValueError):
+        rt.backward_euler_width(-1.0, 0.1, 1.0, 1.0, 1.0)
+    with pytest.raises(ValueError):
+        rt.backward_euler_width(1.0, 0.1, 1.0, -1.0, 1.0)
+
+
+def test_observer_checks(inertia_wheel) -> None:
+    m = inertia_wheel.model
+    with pytest.raises(ValueError, match="`gamma`"):
+        rt.observer_gain(m, 0.0)
+    with pytest.raises(ValueError, match="`kind`"):
+        rt.observer_gain(m, 1.0, kind="diagonal")
+    with pytest.raises(ValueError, match="`Gamma`"):
+        rt.DisturbanceObserver(m, np.eye(3))
+    with pytest.raises(ValueError, match="symmetric"):
+        rt.DisturbanceObserver(m, [[1.0, 0.5], [0.0, 1.0]])
+    with pytest.raises(ValueError, match="positive definite"):
+        rt.DisturbanceObserver(m, [[1.0, 0.0], [0.0, -1.0]])
+    obs = rt.DisturbanceObserver(m, np.eye(2))
+    with pytest.raises(ValueError, match="`x0`"):
+        obs.reset([0.0, 0.0])
+    x = np.zeros(4)
+    with pytest.raises(ValueError, match="`h`"):
+        obs.update(x, np.zeros(1), x, 0.0)
+    with pytest.raises(ValueError, match="`level`"):
+        paper_disturbance(m, level="torque")
+
+
+def test_conditions_checks(two_mass) -> None:
+    with pytest.raises(ValueError, match="`alpha`"):
+        rt.check_conditions(two_mass.design, alpha=-1.0)
+    with pytest.raises(ValueError, match="`c`"):
+        rt.check_conditions(two_mass.design, c=math.nan)
+    with pytest.raises(ValueError, match="`h`"):
+        zoh_spectral_radius(np.zeros((4, 4)), np.zeros((4, 1)), np.zeros((1, 4)), 0.0)
+
+
+def test_errors_are_library_errors(two_mass) -> None:
+    """Every error above is also an RtiTubeError (one hierarchy), except the inertia-wheel unknown key."""
+    with pytest.raises(rt.RtiTubeError):
+        two_mass.model.with_params(m1=0.0)
+    with pytest.raises(rt.SettingsError):
+        GeneralizedAlpha.from_rho_inf(3.0)
+    with pytest.raises(rt.ModelError):
+        two_mass_spring_damper(m1=-1.0)
+
+
+@pytest.mark.parametrize("name", ["c", "alpha", "t"])
+def test_parameter_name_clashing_with_the_node_point(name: str) -> None:
+    """A damping coefficient called ``c`` is natural, but ``c`` is the tube width of the node point."""
+    import sympy as sp
+
+    y = sp.Symbol("y", real=True)
+    p = sp.Symbol(name, real=True)
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        rt.SymbolicModel("clash_" + name, q=(y,), mass_matrix=sp.Matrix([[1]]), potential=y**2 / 2,
+                         damping=sp.Matrix([[p]]), input_matrix=sp.Matrix([[1]]), output=[y], params={name: 0.3})
