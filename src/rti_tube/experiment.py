@@ -142,7 +142,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None
     if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha"):
-        obs = DisturbanceObserver(st.model, observer_gain(st.model, sc.observer_gamma))
+        obs = _PlantInputObserver(st.model, observer_gain(st.model, sc.observer_gamma))
     sup = Supervisor(st.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                               mpc_always=mpc_always), observer=obs,
                      capacity=sc.n_intervals + 1)
@@ -150,10 +150,13 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
     sup.reset(x)
     K = sc.n_intervals
-    xs = np.zeros((K + 1, x.shape[0]))
+    m = st.model.m
+    xs = np.full((K + 1, x.shape[0]), np.nan)
     xs[0] = x
+    u_mean = np.full((K, m), np.nan)   # input the plant received, averaged over each tick
+    u_peak = np.full((K, m), np.nan)   # largest |input| within each tick (inner loop)
     plans: list[tuple[float, FloatArray]] = []
-    ok = True
+    diverged_at: float | None = None
     for k in range(K):
         t = k * sc.h
         u = sup.step(x, t)
@@ -161,60 +164,123 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
             plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
         try:
             if sc.inner_substeps > 1 and sup.active:
-                x = plant.step_inner(sup.inner_law, sc.h, sc.inner_substeps)
+                acc: list[FloatArray] = []
+
+                def law(tt: float, xx: FloatArray) -> FloatArray:
+                    v = sup.inner_law(tt, xx)
+                    acc.append(np.asarray(v, dtype=np.float64))
+                    return v
+
+                x = plant.step_inner(law, sc.h, sc.inner_substeps)
+                ua = np.array(acc)
+                u_mean[k], u_peak[k] = ua.mean(axis=0), np.abs(ua).max(axis=0)
             else:
                 x = plant.step(u, sc.h)
-        except Exception:  # a diverging plant (e.g. the printed IWP tuning) ends the run, recorded
-            ok = False
-            xs[k + 1:] = np.nan
+                u_mean[k], u_peak[k] = u, np.abs(u)
+        except Exception:  # noqa: BLE001 - a diverging plant (the printed IWP tuning) ends the run, recorded
+            diverged_at = (k + 1) * sc.h
             break
+        if obs is not None:
+            obs.applied = u_mean[k].copy()
         xs[k + 1] = x
+        if _diverged(x, sc):
+            diverged_at = (k + 1) * sc.h
+            break
         if progress is not None:
             progress(k + 1, K)
+    if progress is not None and diverged_at is not None:
+        progress(K, K)
     log = sup.log.view()
+    nt = log["t"].shape[0]
+    log["u_plant"] = u_mean[:nt]
+    log["u_peak"] = u_peak[:nt]
     res = RunResult(sc.name, controller, log["t"], xs, st.reference.values[: K + 1], log, plans,
                     ctrl.log.t_prepare.copy() if ctrl else np.zeros(0),
                     ctrl.log.t_feedback.copy() if ctrl else np.zeros(0),
                     ctrl.log.qp_iter.copy() if ctrl else np.zeros(0))
-    res.metrics = compute_metrics(res, st, finished=ok)
+    res.metrics = compute_metrics(res, st, diverged_at=diverged_at)
     return res
 
 
-def compute_metrics(res: RunResult, setup: Setup, *, finished: bool = True) -> dict[str, Any]:
-    """The metrics of one run (JSON-serialisable)."""
+class _PlantInputObserver(DisturbanceObserver):
+    """The I&I observer fed with the input the plant actually received over the last tick.
+
+    Under a zero-order hold that is the held input the supervisor passes. With an inner
+    ancillary loop (``Scenario.inner_substeps > 1``) the input varies within the tick; the
+    observer's force is linear in ``u``, so the tick average is the exact quantity to use
+    (set in :attr:`applied` by the loop before the next :meth:`update`).
+    """
+
+    applied: FloatArray | None = None
+
+    def update(self, x_prev: FloatArray, u_applied: FloatArray, x_next: FloatArray, h: float) -> FloatArray:
+        u = u_applied if self.applied is None else self.applied
+        self.applied = None
+        return super().update(x_prev, u, x_next, h)
+
+
+def _diverged(x: FloatArray, sc: Scenario) -> bool:
+    """Non-finite or beyond ``blowup_bound``, or (inertia wheel) the pendulum fell: ``|q1| > fall_angle``."""
+    if not np.all(np.isfinite(x)) or float(np.max(np.abs(x))) > sc.blowup_bound:
+        return True
+    return sc.fall_angle is not None and abs(float(x[0])) > sc.fall_angle
+
+
+def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None = None) -> dict[str, Any]:
+    """The metrics of one run (JSON-serialisable).
+
+    Errors are ``e_k = y_d(t_k) - y(x_k)`` at the grid times; the relative error divides by
+    ``max |y_d|``. "After the MPC phase" means after the last tick at which the MPC was on
+    (``None`` when it is still on at the end). Input effort is ``sum |u_k|^2 h`` of the input
+    the plant received (tick average with an inner loop); ``max_abs_input`` is its peak.
+    """
     sc = setup.scenario
     n = setup.model.n
-    yidx = 1  # both systems track q2
-    y = res.x[:, yidx]
+    y = res.x[:, 1]          # both systems track q2
     yd = res.y_ref[:, 0]
     e = yd - y
     finite = np.isfinite(e)
     e_f = e[finite]
     scale = float(np.max(np.abs(yd))) if np.max(np.abs(yd)) > 0 else 1.0
     used = res.log["used_mpc"]
-    windows = _windows(res.log["t"], used, sc.h)
-    last_mpc = float(res.log["t"][used].max()) if used.any() else None
+    tk = res.log["t"]
+    windows = _windows(tk, used, sc.h)
     tgrid = np.arange(e.shape[0]) * sc.h
-    after = e[(tgrid > last_mpc if last_mpc is not None else np.ones(e.shape[0], dtype=bool)) & finite]
-    u = res.log["u_applied"][:, 0]
+    on_at_end = bool(used.shape[0] == sc.n_intervals and used.size and used[-1])
+    last_mpc = float(tk[used].max()) if used.any() else None
+    if last_mpc is None:
+        after_mask = np.ones(e.shape[0], dtype=bool)
+    else:
+        after_mask = tgrid > last_mpc + 0.5 * sc.h
+    after = e[after_mask & finite]
+    if (last_mpc is not None and on_at_end) or diverged_at is not None:
+        after = np.zeros(0)
+    u = res.log["u_plant"][:, 0]
+    up = res.log["u_peak"][:, 0]
+    uf = u[np.isfinite(u)]
     tc = res.log["c"][np.isfinite(res.log["c"])]
+    al = res.log["alpha"][np.isfinite(res.log["alpha"])]
+    q1 = res.x[:, 0][np.isfinite(res.x[:, 0])]
     m: dict[str, Any] = {
         "scenario": sc.name,
         "controller": res.controller,
-        "finished": bool(finished and np.all(finite)),
+        "finished": bool(diverged_at is None and np.all(finite)),
+        "diverged_at_s": diverged_at,
         "max_abs_error": float(np.max(np.abs(e_f))) if e_f.size else None,
         "max_rel_error": float(np.max(np.abs(e_f)) / scale) if e_f.size else None,
         "rms_error": float(np.sqrt(np.mean(e_f**2))) if e_f.size else None,
-        "max_abs_error_after_mpc": float(np.max(np.abs(after))) if after.size else None,
+        "final_abs_error": float(abs(e[-1])) if finite[-1] else None,
         "tolerance": sc.tolerance,
+        "samples_above_tolerance": int(np.sum(np.abs(e_f) > sc.tolerance)),
         "mpc_ticks": int(used.sum()),
         "mpc_windows_s": windows,
-        "input_effort": float(np.sum(u**2) * sc.h),
-        "max_abs_input": float(np.max(np.abs(u))),
+        "mpc_on_at_end": on_at_end,
+        "max_abs_error_after_mpc": float(np.max(np.abs(after))) if after.size else None,
+        "input_effort": float(np.sum(uf**2) * sc.h),
+        "max_abs_input": float(np.nanmax(np.abs(up))) if np.any(np.isfinite(up)) else None,
         "tube_width_range": [float(tc.min()), float(tc.max())] if tc.size else None,
-        "alpha_range": ([float(np.nanmin(res.log["alpha"])), float(np.nanmax(res.log["alpha"]))]
-                        if np.any(np.isfinite(res.log["alpha"])) else None),
-        "unactuated_range": [float(np.nanmin(res.x[:, 0])), float(np.nanmax(res.x[:, 0]))],
+        "alpha_range": [float(al.min()), float(al.max())] if al.size else None,
+        "unactuated_range": [float(q1.min()), float(q1.max())],
         "n_states": int(2 * n),
     }
     if res.t_feedback.size:

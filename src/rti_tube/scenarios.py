@@ -98,6 +98,10 @@ class Scenario:
         Inner-loop rate of the ancillary part (1: zero-order hold at ``h``; E18).
     horizon : {"shrinking", "receding"}
     N_receding : int
+    fall_angle : float, optional
+        The run stops (diverged) when ``|q1|`` exceeds it [rad]; inertia wheel ``pi/2`` (fallen).
+    blowup_bound : float
+        The run stops (diverged) when ``max |x|`` exceeds it.
     """
 
     name: str
@@ -130,6 +134,8 @@ class Scenario:
     inner_substeps: int = 1
     horizon: Literal["shrinking", "receding"] = "shrinking"
     N_receding: int = 40
+    fall_angle: float | None = None
+    blowup_bound: float = 1e6
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -166,7 +172,7 @@ _TM = dict(system="two_mass", x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_interva
 
 _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
 _IWP = dict(system="inertia_wheel", x0=_IWP_X0, tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0,
-            gamma_obj=0.7, eps_or_mu=1.0, observer_gamma=50.0)
+            gamma_obj=0.7, eps_or_mu=1.0, observer_gamma=50.0, fall_angle=float(np.pi / 2))
 
 SCENARIOS: dict[str, Scenario] = {}
 

@@ -38,6 +38,7 @@ class QPIteration:
         self.dx = np.zeros(nv)
         self.zero = np.zeros(nv)
         self.ready = False
+        self.refreshes = 0
 
     def setup(self, xbar: FloatArray) -> None:
         """Calibrate the scaling at ``xbar`` and set the backend up (once per controller)."""
@@ -47,13 +48,28 @@ class QPIteration:
         self.asm.calibrate(xbar)
         a = self.asm
         self.backend.setup(a.P, a.q, a.A, a.l, a.u)
+        a.freeze_matrix()
         self.ready = True
+        self.refreshes = 1
 
-    def linearize(self, xbar: FloatArray) -> None:
-        """Rewrite the QP at ``xbar`` and push the new values to the backend (factorization happens here)."""
+    def linearize(self, xbar: FloatArray, *, y_bar: FloatArray | None = None, refresh_tol: float = 0.0) -> bool:
+        """Rewrite the QP at ``xbar`` and push the new values to the backend.
+
+        With ``y_bar`` given (inexact-Jacobian mode), the backend keeps its constraint matrix
+        (and factorization) unless ``P`` changed or the exact Jacobian drifted from it by more
+        than ``refresh_tol`` (relative); the gradient is corrected by ``(A - A_ref)^T y_bar``.
+        Otherwise the exact matrix is pushed (the backend refactorizes). Returns whether the
+        matrix was pushed.
+        """
         a = self.asm
         a.linearize(xbar)
+        if y_bar is not None and not a.P_changed and a.drift() <= refresh_tol:
+            self.backend.update(q=a.adjoint_gradient(y_bar), l=a.l, u=a.u)
+            return False
         self.backend.update(Px=a.P_data if a.P_changed else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
+        a.freeze_matrix()
+        self.refreshes += 1
+        return True
 
     def refresh_bounds(self) -> None:
         """Push bounds after a change of data (measured state, tube width) only."""

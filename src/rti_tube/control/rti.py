@@ -63,6 +63,20 @@ class RTISettings:
         Proximal regularization of the scaled Hessian (leaves fixed points unchanged).
     accept_inaccurate : bool
         Apply the step of a QP solved to reduced accuracy (else fall back as for a failure).
+    jacobian : {"exact", "frozen"}
+        ``"exact"``: push the exact constraint Jacobian every tick (the backend refactorizes).
+        ``"frozen"``: inexact-Jacobian RTI (Bock, Diehl, Wirsching et al.): the backend keeps a
+        reference matrix and its factorization; the exact Jacobian enters through the gradient
+        correction ``(A - A_ref)^T y`` so the fixed point stays exact. The matrix is refreshed
+        when it drifts by more than ``refresh_tol`` (relative) or ``P`` changes.
+    refresh_tol : float
+        Drift that triggers a matrix refresh in ``"frozen"`` mode.
+    presolve : bool
+        In ``prepare``, also solve the QP for the *predicted* state (the shifted plan's first
+        node), so that ``feedback`` starts from that solution and needs few iterations.
+    feedback_max_iter : int, optional
+        Iteration cap of the QP solve in ``feedback`` (a capped iterate is applied with status
+        ``INACCURATE``); ``None``: the backend's ``max_iter``.
     capacity : int
         Ticks the log holds before it grows.
     """
@@ -71,11 +85,21 @@ class RTISettings:
     osqp: OSQPSettings = field(default_factory=OSQPSettings)
     reg: float = 1e-4
     accept_inaccurate: bool = True
+    jacobian: Literal["exact", "frozen"] = "exact"
+    refresh_tol: float = 0.05
+    presolve: bool = False
+    feedback_max_iter: int | None = None
     capacity: int = 4096
 
     def __post_init__(self) -> None:
         if self.sqp_iterations < 1:
             raise SettingsError(f"`sqp_iterations` must be >= 1, got {self.sqp_iterations}.")
+        if self.jacobian not in ("exact", "frozen"):
+            raise SettingsError(f"`jacobian` must be 'exact' or 'frozen', got {self.jacobian!r}.")
+        if not self.refresh_tol >= 0.0:
+            raise SettingsError(f"`refresh_tol` must be >= 0, got {self.refresh_tol}.")
+        if self.feedback_max_iter is not None and self.feedback_max_iter < 1:
+            raise SettingsError(f"`feedback_max_iter` must be >= 1, got {self.feedback_max_iter}.")
         if self.reg < 0:
             raise SettingsError(f"`reg` must be >= 0, got {self.reg}.")
         if self.capacity < 1:
@@ -85,7 +109,8 @@ class RTISettings:
 class RTILog:
     """Per-tick records in preallocated arrays (``n`` valid entries)."""
 
-    FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost")
+    FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost", "refreshed",
+              "presolve_iter")
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
@@ -94,20 +119,21 @@ class RTILog:
     def _alloc(self, cap: int) -> None:
         old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
         for f in self.FIELDS:
-            dtype = np.int64 if f in ("qp_iter", "status") else np.float64
+            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter") else np.float64
             arr = np.zeros(cap, dtype=dtype)
             if old[f] is not None:
                 arr[: self.n] = old[f][: self.n]
             setattr(self, "_" + f, arr)
 
     def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
-               osqp_update: float, cost: float) -> None:
+               osqp_update: float, cost: float, refreshed: int, presolve_iter: int) -> None:
         if self.n == self._t.shape[0]:
             self._alloc(2 * self.n)
         i = self.n
         self._t[i], self._t_prepare[i], self._t_feedback[i] = t, t_prepare, t_feedback
         self._qp_iter[i], self._status[i] = qp_iter, status
         self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
+        self._refreshed[i], self._presolve_iter[i] = refreshed, presolve_iter
         self.n += 1
 
     def clear(self) -> None:
@@ -149,6 +175,12 @@ class RTIController:
         self._shift_x = tr.var.shift_map()
         self._shift_y = tr.nlp.rows.shift_map()
         self._u_idx = tr.var.at("u", 0)
+        self._x0_idx = np.concatenate([tr.var.at("q", 0), tr.var.at("dq", 0)])
+        self._x_pred = np.zeros(self._x0_idx.shape[0])
+        self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.kind == "P3" else -1
+        self._refreshed = 0
+        self._presolved = False
+        self._presolve_iter = 0
         self._u = np.zeros(tr.model.m)
         self._u_view = self._u.view()
         self._u_view.setflags(write=False)
@@ -216,10 +248,26 @@ class RTIController:
             np.copyto(self._ybar, self._y)
         else:
             raise SettingsError(f"prepare() for tick {k} after a plan for tick {self._k}: call reset() to jump.")
-        self.tr.set_window(k)
+        tr = self.tr
+        tr.set_window(k)
         if dtil is not None:
-            self.tr.set_estimate(dtil)
-        self.engine.linearize(self._xbar)
+            tr.set_estimate(dtil)
+        st = self.settings
+        frozen = st.jacobian == "frozen"
+        self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
+                                                    refresh_tol=st.refresh_tol))
+        self._presolved = False
+        self._presolve_iter = 0
+        if st.presolve:
+            # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
+            K.take_into(self._xbar, self._x0_idx, self._x_pred)
+            tr.set_state(self._x_pred)
+            if tr.kind == "P3":
+                tr.set_tube_width(float(self._xbar[self._c0_idx]))
+            self.engine.refresh_bounds()
+            res = self.engine.solve(self._ybar)
+            self._presolve_iter = res.iterations
+            self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE
         self._prepared_k = k
         self._t_prepare = time.perf_counter() - t_start
 
@@ -246,17 +294,22 @@ class RTIController:
         qp_iter = 0
         solve_t = upd_t = 0.0
         status = RTIStatus.OK
-        for j in range(self.settings.sqp_iterations):
+        st = self.settings
+        capped = st.feedback_max_iter is not None
+        if capped:
+            eng.backend.set_max_iter(st.feedback_max_iter)  # type: ignore[arg-type]
+        for j in range(st.sqp_iterations):
             if j > 0:
                 np.copyto(self._xbar, self._x)
                 np.copyto(self._ybar, self._y)
                 eng.linearize(self._xbar)
-            res = eng.solve(self._ybar)
+            # after a presolve the backend continues from that solution (its own warm start)
+            res = eng.solve(None if (j == 0 and self._presolved) else self._ybar)
             qp_iter += res.iterations
             solve_t += res.solve_time
             upd_t += res.update_time
-            good = res.status is QPStatus.SOLVED or (self.settings.accept_inaccurate
-                                                    and res.status is QPStatus.SOLVED_INACCURATE)
+            good = res.status is QPStatus.SOLVED or (st.accept_inaccurate and (
+                res.status is QPStatus.SOLVED_INACCURATE or (capped and res.status is QPStatus.MAX_ITER)))
             if good:
                 np.add(self._xbar, eng.dx, out=self._x)
                 np.copyto(self._y, res.y)
@@ -268,12 +321,17 @@ class RTIController:
                 status = RTIStatus.FAILED
                 self.failures += 1
                 break
+        if capped:
+            eng.backend.set_max_iter(st.osqp.max_iter)
         self._k = k
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, _STATUS_CODES[status], solve_t, upd_t,
-                        eng.asm.cost())
+                        eng.asm.cost(), self._refreshed, self._presolve_iter)
+        self._refreshed = 0
+        self._presolved = False
+        self._presolve_iter = 0
         return self._u_view
 
     def step(self, x: ArrayLike, t: float, *, c0: float | None = None, dtil: ArrayLike | None = None) -> FloatArray:

@@ -155,6 +155,9 @@ class QPAssembler:
         self._scaled = False
         self.A = pat.matrix(self.A_data)
         self.P = Ppat.matrix(self.P_data)
+        #: The constraint matrix the backend holds (for the inexact-Jacobian RTI).
+        self.A_ref = np.zeros(pat.nnz)
+        self.q_corrected = np.zeros(nv)
 
     # ------------------------------------------------------------- scaling
     def _apply_scales(self) -> None:
@@ -236,6 +239,26 @@ class QPAssembler:
                                self._P_new)
         self.P_changed = bool(K.copy_if_changed(self._P_new, self.P_data))
         K.gauss_newton_gradient(self._J_rows, self._J_cols, self._J, rho, self._qscale, self.q)
+
+    def freeze_matrix(self) -> None:
+        """Record the current ``A`` as the matrix the backend holds."""
+        np.copyto(self.A_ref, self.A_data)
+
+    def drift(self) -> float:
+        """Relative difference between the exact ``A`` and the frozen one."""
+        return float(K.relative_drift(self.A_data, self.A_ref))
+
+    def adjoint_gradient(self, y: FloatArray) -> FloatArray:
+        """``q + (A - A_ref)^T y`` into :attr:`q_corrected` (Bock/Diehl/Wirsching inexact-Jacobian RTI).
+
+        With the backend holding ``A_ref``, the QP ``min 1/2 dx^T P dx + q_c^T dx,
+        l <= A_ref dx <= u`` has the exact KKT point of the NLP as its fixed point: at ``dx = 0``
+        and ``y = y_bar`` stationarity reads ``q + A^T y = 0``.
+        """
+        np.copyto(self.q_corrected, self.q)
+        K.adjoint_correction(self.A_pattern.indptr, self.A_pattern.indices, self.A_data, self.A_ref, y,
+                             self.q_corrected)
+        return self.q_corrected
 
     # ------------------------------------------------------------- helpers
     def update_bounds(self) -> None:

@@ -12,7 +12,7 @@ from numba import njit
 
 __all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add", "bounds_delta",
            "gauss_newton_hessian", "gauss_newton_gradient", "take_into", "scale_into", "weight_entries",
-           "copy_if_changed"]
+           "copy_if_changed", "adjoint_correction", "relative_drift"]
 
 
 @njit(cache=True, nogil=True)
@@ -126,3 +126,28 @@ def scale_into(x, s, out):  # pragma: no cover - numba
     """``out = s * x`` elementwise."""
     for i in range(x.shape[0]):
         out[i] = s[i] * x[i]
+
+
+@njit(cache=True, nogil=True)
+def adjoint_correction(indptr, indices, A_exact, A_ref, y, q):  # pragma: no cover - numba
+    """``q += (A_exact - A_ref)^T y`` for CSC data on one pattern (inexact-Jacobian RTI gradient)."""
+    for j in range(indptr.shape[0] - 1):
+        acc = 0.0
+        for p in range(indptr[j], indptr[j + 1]):
+            acc += (A_exact[p] - A_ref[p]) * y[indices[p]]
+        q[j] += acc
+
+
+@njit(cache=True, nogil=True)
+def relative_drift(A_exact, A_ref):  # pragma: no cover - numba
+    """``max |A_exact - A_ref| / max |A_ref|``."""
+    num = 0.0
+    den = 0.0
+    for p in range(A_ref.shape[0]):
+        d = abs(A_exact[p] - A_ref[p])
+        if d > num:
+            num = d
+        a = abs(A_ref[p])
+        if a > den:
+            den = a
+    return num / den if den > 0.0 else num
