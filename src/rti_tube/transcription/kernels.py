@@ -116,9 +116,10 @@ def gauss_newton_gradient(rows, cols, Jdata, rho, col_scale, q):  # pragma: no c
 
 @njit(cache=True, nogil=True)
 def take_into(src, idx, out):  # pragma: no cover - numba
-    """``out[i] = src[idx[i]]`` (shifts of primal and dual plans)."""
+    """``out[i] = src[idx[i]]``, or 0 where ``idx[i] < 0`` (shifts of primal and dual plans)."""
     for i in range(idx.shape[0]):
-        out[i] = src[idx[i]]
+        j = idx[i]
+        out[i] = src[j] if j >= 0 else 0.0
 
 
 @njit(cache=True, nogil=True)

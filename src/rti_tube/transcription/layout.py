@@ -143,10 +143,16 @@ class RowLayout:
         return list(self._kind_of)
 
     def shift_map(self) -> IntArray:
-        """Source row of each row when duals are shifted by one instance (last instance kept)."""
+        """Source row of each row when duals are shifted by one instance.
+
+        The last instance of each kind has no successor: its entry is ``-1`` (its dual is reset to
+        zero, which disturbs stationarity at the tail less than duplicating the last multiplier).
+        Kinds with a single instance keep their row.
+        """
         src = np.arange(self.size, dtype=np.int64)
         for name, k in self.kinds.items():
             idx = self._index[name]
             if k.count > 1:
                 src[idx[:-1].ravel()] = idx[1:].ravel()
+                src[idx[-1].ravel()] = -1
         return src
