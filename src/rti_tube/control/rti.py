@@ -181,6 +181,7 @@ class RTIController:
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
+        self._carry = getattr(tr.problem, "pseudo_acceleration", "reset") == "carry"
         self._u = np.zeros(tr.model.m)
         self._u_view = self._u.view()
         self._u_view.setflags(write=False)
@@ -224,6 +225,7 @@ class RTIController:
         xg = np.asarray(xg, dtype=np.float64)
         if xg.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(xg)):
             raise SettingsError(f"`guess` must be a finite vector of length {tr.nlp.n_var}.")
+        tr.reset_pseudo_acceleration()
         np.copyto(self._x, xg)
         np.copyto(self._xbar, xg)
         self._y[:] = 0.0
@@ -256,6 +258,8 @@ class RTIController:
         frozen = st.jacobian == "frozen"
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
                                                     refresh_tol=st.refresh_tol))
+        if self._carry:
+            tr.carry_pseudo_acceleration(self.engine.asm.g)
         self._presolved = False
         self._presolve_iter = 0
         if st.presolve:

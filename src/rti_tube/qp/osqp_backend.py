@@ -25,8 +25,8 @@ class OSQPSettings:
     and a fixed ``adaptive_rho_interval`` so that iterates are repeatable tick to tick.
     """
 
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     eps_prim_inf: float = 1e-6
     eps_dual_inf: float = 1e-6
     max_iter: int = 4000

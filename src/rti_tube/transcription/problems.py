@@ -263,6 +263,10 @@ class BaselineMPCProblem:
     input_cost : {"rate", "level"}
         Penalise ``du`` (P2, default) or ``u`` itself (``Q = 0`` then gives the nominal block of
         the literal P3: the "tube-free problem" of seed-math 6.4).
+    pseudo_acceleration : {"reset", "carry"}
+        ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, seed-math 1.4). ``"carry"``: from the
+        second RTI tick on, ``a_0 - ddq_0`` keeps the value of the shifted plan (the integrator's
+        memory is carried over, so the shifted plan stays consistent and warm starts improve).
     rho_inf : float
     scaling : Scaling
     """
@@ -276,12 +280,14 @@ class BaselineMPCProblem:
     terminal_weight: float = 1e4
     min_hard_nodes: int = 5
     input_cost: Literal["rate", "level"] = "rate"
+    pseudo_acceleration: Literal["reset", "carry"] = "reset"
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
 
     def __post_init__(self) -> None:
         _check_reference(self.reference, self.model, self.horizon.h)
         one_of(self.input_cost, "input_cost", ("rate", "level"))
+        one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
         object.__setattr__(self, "R", _check_weight(self.R, "R", self.model.m))
         one_of(self.terminal, "terminal", ("hard", "soft"))
@@ -333,6 +339,8 @@ class TubeMPCProblem:
     terminal_weight, min_hard_nodes : as in :class:`BaselineMPCProblem`.
     predict_disturbance : bool
         Add the current estimate ``dtil`` to the prediction model's residual (not in the paper).
+    pseudo_acceleration : {"reset", "carry"}
+        As in :class:`BaselineMPCProblem`.
     rho_inf : float
     scaling : Scaling
     """
@@ -350,10 +358,12 @@ class TubeMPCProblem:
     terminal_weight: float = 1e4
     min_hard_nodes: int = 5
     predict_disturbance: bool = False
+    pseudo_acceleration: Literal["reset", "carry"] = "reset"
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
 
     def __post_init__(self) -> None:
+        one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         if not isinstance(self.design, IdaPbcDesign):
             raise SettingsError("`design` must be an IdaPbcDesign.")
         _check_reference(self.reference, self.design.model, self.horizon.h)

@@ -328,6 +328,18 @@ class Transcription:
             if self.problem.predict_disturbance:  # type: ignore[union-attr]
                 self.mot_block.zdata[:, lay.dtil] = d
 
+    def carry_pseudo_acceleration(self, g: FloatArray) -> None:
+        """Fix ``a_0 - ddq_0`` to its value in the linearization point (``g``: constraint values there)."""
+        ra = self.nlp.rows.index("a_init")[0]
+        self.nlp.lo[ra] = g[ra]
+        self.nlp.hi[ra] = g[ra]
+
+    def reset_pseudo_acceleration(self) -> None:
+        """``a_0 = ddq_0`` (A2)."""
+        ra = self.nlp.rows.index("a_init")[0]
+        self.nlp.lo[ra] = 0.0
+        self.nlp.hi[ra] = 0.0
+
     def set_tube_width(self, c0: float) -> None:
         """Tube width at node 0 (the controller's state, A5) [J]."""
         if self.kind != "P3":

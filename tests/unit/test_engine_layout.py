@@ -1,0 +1,92 @@
+"""Index maps, shift maps and CSC patterns of the transcription (built once, used by every tick)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.sparse as sps
+
+from engine_problems import H_TM, X0_TM, two_mass_p3
+from rti_tube.control.rti import RTIController
+from rti_tube.qp.assembly import QPAssembler
+from rti_tube.qp.pattern import build_csc_pattern
+from rti_tube.transcription.layout import RowLayout, VariableLayout
+from rti_tube.transcription.transcribe import transcribe
+
+
+def test_p3_block_has_4n_2m_4_variables(two_mass):
+    tr = transcribe(two_mass_p3(two_mass.design, N=7))
+    n, m = two_mass.model.n, two_mass.model.m
+    assert tr.var.block == 4 * n + 2 * m + 4  # eq. (51): 14 for both examples
+    assert tr.var.size == 7 * (4 * n + 2 * m + 4)
+    # every variable index appears exactly once across kinds
+    allidx = np.concatenate([tr.var.index(k).ravel() for k, _ in tr.var.kinds])
+    assert np.array_equal(np.sort(allidx), np.arange(tr.var.size))
+
+
+def test_row_layout_covers_every_row_once_and_interleaves_by_node():
+    rl = RowLayout([("a", 2, [0, 1, 2]), ("b", 1, [0, 1]), ("c", 3, [2])])
+    allr = np.concatenate([rl.index(k).ravel() for k in ("a", "b", "c")])
+    assert np.array_equal(np.sort(allr), np.arange(rl.size))
+    kinds = rl.kind_of()
+    assert kinds[:3] == ["a", "a", "b"]  # node 0 first
+    assert rl.index("c")[0, 0] > rl.index("a")[1, 1]
+
+
+def test_shift_maps():
+    vl = VariableLayout([("q", 2), ("u", 1)], 4)
+    src = vl.shift_map()
+    assert np.array_equal(src[:3], np.arange(3, 6))  # node 0 <- node 1
+    assert np.array_equal(src[-3:], np.arange(9, 12))  # last node kept
+    rl = RowLayout([("dyn", 2, [0, 1, 2]), ("init", 1, [0])])
+    s = rl.shift_map()
+    assert np.array_equal(s[rl.index("dyn")[0]], rl.index("dyn")[1])
+    assert np.all(s[rl.index("dyn")[2]] == -1)  # no successor: dual reset
+    assert s[rl.index("init")[0, 0]] == rl.index("init")[0, 0]
+    with pytest.raises(ValueError, match="N"):
+        VariableLayout([("q", 1)], 1)
+
+
+def test_csc_pattern_positions(rng):
+    rows = rng.integers(0, 7, size=40)
+    cols = rng.integers(0, 5, size=40)
+    pat, pos = build_csc_pattern(7, 5, rows, cols)
+    vals = rng.normal(size=40)
+    data = np.zeros(pat.nnz)
+    np.add.at(data, pos, vals)
+    dense = np.zeros((7, 5))
+    np.add.at(dense, (rows, cols), vals)
+    M = pat.matrix(data)
+    assert isinstance(M, sps.csc_matrix)
+    np.testing.assert_allclose(M.toarray(), dense)
+    assert pat.nnz == len({(r, c) for r, c in zip(rows, cols)})
+
+
+def test_pattern_is_fixed_across_linearizations(two_mass, rng):
+    tr = transcribe(two_mass_p3(two_mass.design, N=6))
+    tr.set_state(X0_TM)
+    x = tr.guess(X0_TM, np.full((6, 1), 7.0))
+    asm = QPAssembler(tr.nlp)
+    asm.calibrate(x)
+    indptr, indices = asm.A.indptr.copy(), asm.A.indices.copy()
+    data_id = id(asm.A_data)
+    asm.linearize(x + 0.01 * rng.normal(size=x.shape))
+    assert np.array_equal(asm.A.indptr, indptr) and np.array_equal(asm.A.indices, indices)
+    assert id(asm.A_data) == data_id and np.shares_memory(asm.A.data, asm.A_data)  # values written in place
+
+
+def test_carried_pseudo_acceleration_keeps_the_shifted_plan_consistent(two_mass):
+    prob = dataclasses.replace(two_mass_p3(two_mass.design, N=12), pseudo_acceleration="carry")
+    ctrl = RTIController(prob)
+    ctrl.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
+    ctrl.feedback(X0_TM, 0.0)
+    plan = ctrl.plan.copy()
+    ctrl.prepare(H_TM)
+    ra = ctrl.tr.nlp.rows.index("a_init")[0]
+    a1 = ctrl.tr.node_values(plan, "a")[1] - ctrl.tr.node_values(plan, "ddq")[1]
+    np.testing.assert_allclose(ctrl.tr.nlp.lo[ra], a1)
+    np.testing.assert_allclose(ctrl.tr.nlp.hi[ra], a1)
+    ctrl.reset(X0_TM, 0.0)  # a reset goes back to a_0 = ddq_0 (A2)
+    assert np.all(ctrl.tr.nlp.lo[ra] == 0.0) and np.all(ctrl.tr.nlp.hi[ra] == 0.0)
