@@ -1,0 +1,600 @@
+"""Embedded-style fixed-rate loop: a controller and a plant paced in wall-clock time, with deadline bookkeeping.
+
+:class:`FixedRateRunner` calls ``controller.step(x_k, t_k)`` once per period and advances the
+plant by one period per tick. It is a periodic task with implicit deadlines, paced like
+``vTaskDelayUntil`` (absolute release times), not like ``loop_rate_limiters.RateLimiter``
+(which reschedules from "now" and so drifts by the sleep overshoot every tick).
+
+Time, deadlines and misses
+--------------------------
+``P = period * rate_scale`` is the wall-clock period (``rate_scale > 1`` runs slower than real
+time; the simulated plant always advances ``period`` per tick and the controller sees
+``t_k = t0 + k * period``). All wall-clock instants are on the *loop clock*
+``tau = clock() - (simulator time so far)``: with ``plant_time="excluded"`` (default) the clock
+is paused while the simulated plant integrates (``Plant.step`` with Radau costs about one IWP
+period by itself, which a real plant does not charge to the controller); with ``"included"`` it
+is plain ``clock()``. For tick ``k``, measured from ``tau_0`` (the loop clock when
+:meth:`FixedRateRunner.run` starts):
+
+* release ``D_k = k P`` -- absolute, computed from ``k``, never from the previous tick, so neither
+  sleep overshoot nor an overrun shifts later releases (no drift);
+* the runner sleeps until ``D_k - spin`` and busy-waits the rest (a sleep overshoot smaller than
+  ``spin`` never delays a tick);
+* start ``s_k = max(D_k, f_{k-1})`` in practice: a tick whose release has passed (the previous
+  one overran) starts at once (catch-up, as ``vTaskDelayUntil``); ``start_lateness = s_k - D_k``;
+* finish ``f_k`` when ``step`` returns; ``compute = f_k - s_k`` (including the evaluation of the
+  ancillary fallback, see below); ``response = f_k - D_k``;
+* the deadline of tick ``k`` is the next release ``D_{k+1}``; ``lateness = f_k - D_{k+1}``
+  (negative: slack). **Missed** iff ``lateness > 0``: the input was not ready before the next
+  sample. Every missed tick is counted in ``log.missed`` and :attr:`RealtimeSummary.misses`.
+
+Which input the plant receives over ``[t_k, t_k + period)``
+-----------------------------------------------------------
+* On time: ``u_k`` from ``step``, held over the whole period. The computation delay inside the
+  period is *not* simulated (the paper's zero-order hold at the sample); it is recorded as
+  ``response``.
+* Missed: ``u_k`` arrived after the interval it was computed for ended, so it is never applied
+  (the next tick computes a fresh input from ``x_{k+1}``). The plant receives the fallback of
+  ``miss_policy`` instead:
+
+  - ``"hold"``: the input applied over the previous period (what a D/A converter does when no
+    new value is written); ``u0`` before the first applied input;
+  - ``"ancillary"``: ``ancillary(t_k, x_k)``, a law evaluated at the sample *before* the
+    controller runs, so that it uses no result of the late computation (it stands for a
+    high-priority ancillary task that an overrunning MPC cannot block). For Algorithm 1 it is
+    :func:`supervisor_ancillary`: the IDA-PBC law ``u_ida`` alone, without the MPC term.
+
+  The controller's own state still advanced as if ``u_k`` were applied; ``on_applied`` tells the
+  caller what the plant really received (the scenario wiring feeds it to the observer).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Literal, Protocol
+
+import numpy as np
+
+from ._typing import ArrayLike, FloatArray
+from ._validate import finite_scalar, nonnegative, one_of, positive
+from .errors import SettingsError, SolveError
+
+if TYPE_CHECKING:
+    from .control.supervisor import Supervisor
+    from .scenarios import Scenario
+
+__all__ = ["MISS_POLICIES", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
+           "summarize", "supervisor_ancillary", "run_realtime"]
+
+MISS_POLICIES = ("hold", "ancillary")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FixedRateSettings:
+    """Settings of :class:`FixedRateRunner`.
+
+    Attributes
+    ----------
+    period : float
+        Sampling period [s] of the simulated loop: the plant advances ``period`` per tick.
+    miss_policy : {"hold", "ancillary"}
+        Input applied over a period whose tick missed its deadline (see the module docstring).
+    rate_scale : float
+        Wall-clock seconds per simulated second (``> 1``: slower than real time); the wall-clock
+        period is ``period * rate_scale``.
+    spin : float
+        Busy-wait window before each release [s, wall clock]: sleep until ``release - spin``, then
+        spin. ``0``: sleep only.
+    plant_time : {"excluded", "included"}
+        Whether the time spent simulating the plant runs on the loop clock (``"included"``) or
+        pauses it (``"excluded"``, default: a simulated plant is not part of the controller's budget).
+    """
+
+    period: float
+    miss_policy: Literal["hold", "ancillary"] = "hold"
+    rate_scale: float = 1.0
+    spin: float = 5e-4
+    plant_time: Literal["excluded", "included"] = "excluded"
+
+    def __post_init__(self) -> None:
+        positive(self.period, "period", unit="s")
+        positive(self.rate_scale, "rate_scale")
+        nonnegative(self.spin, "spin", unit="s")
+        one_of(self.miss_policy, "miss_policy", MISS_POLICIES)
+        one_of(self.plant_time, "plant_time", ("excluded", "included"))
+
+    @property
+    def wall_period(self) -> float:
+        """Wall-clock period ``period * rate_scale`` [s]: the spacing of releases and deadlines."""
+        return self.period * self.rate_scale
+
+
+class Controller(Protocol):
+    """Anything with ``step(x, t) -> u`` (a :class:`Supervisor`, an :class:`RTIController`)."""
+
+    def step(self, x: FloatArray, t: float) -> ArrayLike: ...
+
+
+class PlantLike(Protocol):
+    """Anything with ``step(u, h) -> x`` (a :class:`~rti_tube.sim.plant.Plant`)."""
+
+    def step(self, u: FloatArray, h: float) -> ArrayLike: ...
+
+
+# status code of a tick without a new record in the controller's log (no MPC ran)
+NO_QP = -1
+
+
+class TickLog:
+    """Per-tick records in arrays preallocated by :meth:`FixedRateRunner.run` (``n`` valid rows).
+
+    Times are seconds. ``release``, ``start`` and ``finish`` are on the loop clock, relative to the
+    start of the run. ``t_prepare``, ``t_feedback``, ``qp_iter`` and ``status`` come from the RTI
+    controller's log when the tick wrote a record there (``NaN`` / ``-1`` otherwise; ``status`` is
+    the RTI code: 0 ok, 1 inaccurate, 2 failed). ``u`` is the input the plant received.
+    """
+
+    FLOAT_FIELDS = ("t", "release", "start", "finish", "compute", "start_lateness", "lateness", "t_ancillary",
+                    "t_prepare", "t_feedback", "t_sim")
+    INT_FIELDS = ("qp_iter", "status")
+
+    def __init__(self, capacity: int, m: int) -> None:
+        self.n = 0
+        for f in self.FLOAT_FIELDS:
+            setattr(self, f, np.full(capacity, np.nan))
+        for f in self.INT_FIELDS:
+            setattr(self, f, np.full(capacity, NO_QP, dtype=np.int64))
+        self.missed = np.zeros(capacity, dtype=bool)
+        self.u = np.full((capacity, m), np.nan)
+
+    # annotations for the attributes set above
+    t: FloatArray
+    release: FloatArray
+    start: FloatArray
+    finish: FloatArray
+    compute: FloatArray
+    start_lateness: FloatArray
+    lateness: FloatArray
+    t_ancillary: FloatArray
+    t_prepare: FloatArray
+    t_feedback: FloatArray
+    t_sim: FloatArray
+    qp_iter: FloatArray
+    status: FloatArray
+    missed: FloatArray
+    u: FloatArray
+
+    def valid(self, name: str) -> FloatArray:
+        """The ``n`` valid entries of a record (a view)."""
+        return getattr(self, name)[: self.n]
+
+    @property
+    def response(self) -> FloatArray:
+        """``finish - release`` [s] of the valid ticks (allocates)."""
+        return self.finish[: self.n] - self.release[: self.n]
+
+
+def _pct(a: FloatArray, q: float) -> float:
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, q)) if a.size else math.nan
+
+
+def _fmt_ms(v: float) -> str:
+    return "   n/a" if not math.isfinite(v) else f"{1e3 * v:7.3f}"
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeSummary:
+    """Deadline misses and tick-time percentiles of one run (times in seconds).
+
+    Percentiles are ``numpy.percentile`` (linear interpolation) over the ticks run. ``start_jitter``
+    is ``start - release``; ``interval_std`` the standard deviation of ``start_{k+1} - start_k``.
+    The phase entries are over the ticks whose controller log has a record (``NaN`` if none).
+    """
+
+    ticks: int
+    misses: int
+    miss_policy: str
+    period: float
+    wall_period: float
+    compute_p50: float
+    compute_p99: float
+    compute_max: float
+    response_p99: float
+    lateness_max: float
+    start_jitter_p99: float
+    start_jitter_max: float
+    interval_std: float
+    prepare_p50: float
+    prepare_p99: float
+    feedback_p50: float
+    feedback_p99: float
+    qp_iter_p50: float
+    qp_iter_max: int
+    qp_failures: int
+    stop_reason: str | None = None
+
+    @property
+    def miss_rate(self) -> float:
+        return self.misses / self.ticks if self.ticks else 0.0
+
+    def __str__(self) -> str:
+        rs = self.wall_period / self.period
+        lines = [
+            f"fixed-rate loop: {self.ticks} ticks, period {1e3 * self.period:.4g} ms x rate_scale {rs:.4g} "
+            f"= deadline {1e3 * self.wall_period:.4g} ms wall clock, miss policy {self.miss_policy!r}",
+            f"  deadline misses  {self.misses} / {self.ticks} ({100 * self.miss_rate:.1f} %)",
+            f"  compute [ms]     p50 {_fmt_ms(self.compute_p50)}  p99 {_fmt_ms(self.compute_p99)}  "
+            f"max {_fmt_ms(self.compute_max)}",
+            f"  response [ms]    p99 {_fmt_ms(self.response_p99)}  lateness max {_fmt_ms(self.lateness_max)}"
+            "  (finish - deadline; < 0 is slack)",
+            f"  start jitter [ms] p99 {_fmt_ms(self.start_jitter_p99)}  max {_fmt_ms(self.start_jitter_max)}  "
+            f"interval std {_fmt_ms(self.interval_std)}",
+            f"  prepare [ms]     p50 {_fmt_ms(self.prepare_p50)}  p99 {_fmt_ms(self.prepare_p99)}",
+            f"  feedback [ms]    p50 {_fmt_ms(self.feedback_p50)}  p99 {_fmt_ms(self.feedback_p99)}",
+        ]
+        if math.isfinite(self.qp_iter_p50):
+            lines.append(f"  QP iterations    p50 {self.qp_iter_p50:g}  max {self.qp_iter_max}; "
+                         f"QP failures {self.qp_failures}")
+        if self.stop_reason:
+            lines.append(f"  stopped early: {self.stop_reason}")
+        return "\n".join(lines)
+
+
+def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None = None) -> RealtimeSummary:
+    """The :class:`RealtimeSummary` of the valid ticks of ``log``."""
+    n = log.n
+    comp = log.compute[:n]
+    start = log.start[:n]
+    it = log.qp_iter[:n]
+    st = log.status[:n]
+    has = it >= 0
+    return RealtimeSummary(
+        ticks=n,
+        misses=int(np.count_nonzero(log.missed[:n])),
+        miss_policy=settings.miss_policy,
+        period=settings.period,
+        wall_period=settings.wall_period,
+        compute_p50=_pct(comp, 50), compute_p99=_pct(comp, 99),
+        compute_max=float(np.max(comp)) if n else math.nan,
+        response_p99=_pct(log.response, 99),
+        lateness_max=float(np.max(log.lateness[:n])) if n else math.nan,
+        start_jitter_p99=_pct(log.start_lateness[:n], 99),
+        start_jitter_max=float(np.max(log.start_lateness[:n])) if n else math.nan,
+        interval_std=float(np.std(np.diff(start))) if n > 2 else math.nan,
+        prepare_p50=_pct(log.t_prepare[:n], 50), prepare_p99=_pct(log.t_prepare[:n], 99),
+        feedback_p50=_pct(log.t_feedback[:n], 50), feedback_p99=_pct(log.t_feedback[:n], 99),
+        qp_iter_p50=float(np.median(it[has])) if has.any() else math.nan,
+        qp_iter_max=int(np.max(it[has])) if has.any() else -1,
+        qp_failures=int(np.count_nonzero(st == 2)),
+        stop_reason=stop_reason,
+    )
+
+
+@dataclass
+class RealtimeResult:
+    """What :meth:`FixedRateRunner.run` returns: the tick log, its summary and the plant states.
+
+    ``x`` has shape ``(n_ticks + 1, 2n)``: ``x[k]`` is the state measured at tick ``k`` (rows after
+    an early stop stay ``NaN``).
+    """
+
+    log: TickLog
+    summary: RealtimeSummary
+    settings: FixedRateSettings
+    x: FloatArray
+    stop_reason: str | None = None
+
+
+def _rti_log(controller: object) -> Any:
+    """The RTI log of ``controller`` (an RTIController) or of ``controller.ctrl`` (a Supervisor), else None."""
+    for obj in (controller, getattr(controller, "ctrl", None)):
+        log = getattr(obj, "log", None)
+        if log is not None and all(hasattr(log, f) for f in ("n", "t_prepare", "t_feedback", "qp_iter", "status")):
+            return log
+    return None
+
+
+class FixedRateRunner:
+    """Run ``controller`` and ``plant`` at a fixed period in wall-clock time (module docstring: semantics).
+
+    Parameters
+    ----------
+    controller : Controller
+        ``step(x, t) -> u``. If it (or its ``ctrl`` attribute, as in a Supervisor) has an RTI log
+        (``log.n``, ``log.t_prepare``, ``log.t_feedback``, ``log.qp_iter``, ``log.status``), each
+        tick copies the record the step appended into the tick log.
+    plant : PlantLike
+        ``step(u, h) -> x``, advanced by ``settings.period`` each tick, already reset to ``x0``.
+    settings : FixedRateSettings
+    ancillary : callable, optional
+        ``ancillary(t, x) -> u``: the fallback of ``miss_policy="ancillary"`` (required then).
+    clock, sleep : callable
+        The wall clock [s] and the sleep function; injectable (tests use a fake clock).
+    """
+
+    def __init__(self, controller: Controller, plant: PlantLike, settings: FixedRateSettings, *,
+                 ancillary: Callable[[float, FloatArray], ArrayLike] | None = None,
+                 clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> None:
+        if not isinstance(settings, FixedRateSettings):
+            raise SettingsError(f"`settings` must be a FixedRateSettings, got {type(settings).__name__}.")
+        if settings.miss_policy == "ancillary" and ancillary is None:
+            raise SettingsError("`miss_policy` 'ancillary' needs an `ancillary(t, x)` law "
+                                "(for Algorithm 1: supervisor_ancillary(sup)).")
+        if not callable(getattr(controller, "step", None)):
+            raise SettingsError("`controller` must have a step(x, t) method.")
+        if not callable(getattr(plant, "step", None)):
+            raise SettingsError("`plant` must have a step(u, h) method.")
+        self.controller = controller
+        self.plant = plant
+        self.settings = settings
+        self.ancillary = ancillary
+        self.clock = clock
+        self.sleep = sleep
+
+    def run(self, x0: ArrayLike, n_ticks: int, *, t0: float = 0.0, u0: ArrayLike | None = None,
+            on_applied: Callable[[int, FloatArray, bool], None] | None = None,
+            stop: Callable[[FloatArray], str | None] | None = None,
+            progress: Callable[[int, int], None] | None = None) -> RealtimeResult:
+        """Run ``n_ticks`` ticks from the measured state ``x0`` at simulated time ``t0``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (2n,)
+            State of the (already reset) plant at ``t0``.
+        n_ticks : int
+        t0 : float
+            Simulated time of tick 0 [s].
+        u0 : array_like, shape (m,), optional
+            Input "held" before the first tick (the ``"hold"`` fallback of a miss at tick 0).
+            Default zeros of ``plant.model.m``.
+        on_applied : callable, optional
+            ``on_applied(k, u, missed)`` just before the plant advances with ``u``.
+        stop : callable, optional
+            ``stop(x) -> reason or None`` after each plant step; a reason ends the run. A
+            :class:`SolveError` of the plant ends it too (reason: its message).
+        progress : callable, optional
+            ``progress(k, n_ticks)`` after each tick.
+
+        ``on_applied``, ``stop``, ``progress`` and the plant step form the simulator section of a
+        tick: with ``plant_time="excluded"`` the loop clock is paused over it.
+        """
+        K = int(n_ticks)
+        if K < 1:
+            raise SettingsError(f"`n_ticks` must be >= 1, got {n_ticks}.")
+        t0 = finite_scalar(t0, "t0")
+        x = np.array(x0, dtype=np.float64)
+        if x.ndim != 1 or not np.all(np.isfinite(x)):
+            raise SettingsError(f"`x0` must be a finite state vector, got {x0!r}.")
+        if u0 is None:
+            model = getattr(self.plant, "model", None)
+            if model is None or not hasattr(model, "m"):
+                raise SettingsError("give `u0` (the plant has no `model.m` to size the input).")
+            u_hold = np.zeros(int(model.m))
+        else:
+            u_hold = np.array(u0, dtype=np.float64).reshape(-1)
+            if not np.all(np.isfinite(u_hold)):
+                raise SettingsError(f"`u0` must be finite, got {u0!r}.")
+        m = u_hold.shape[0]
+        s = self.settings
+        P = s.wall_period
+        h = s.period
+        spin = s.spin
+        excl = s.plant_time == "excluded"
+        use_anc = s.miss_policy == "ancillary"
+        log = TickLog(K, m)
+        xs = np.full((K + 1, x.shape[0]), np.nan)
+        xs[0] = x
+        u_anc = np.zeros(m)
+        u_apply = np.zeros(m)
+        rlog = _rti_log(self.controller)
+        clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
+        paused = 0.0            # simulator time excluded from the loop clock so far [s]
+        stop_reason: str | None = None
+        tau0 = clock()
+        for k in range(K):
+            release = k * P
+            target = tau0 + release
+            # ---- wait: sleep until (release - spin), then spin until the release
+            now = clock() - paused
+            if now < target - spin:
+                sleep(target - spin - now)
+            while clock() - paused < target:
+                pass
+            start = clock() - paused
+            tk = t0 + k * h
+            # ---- compute: the ancillary fallback at the sample (before the MPC), then the controller
+            if use_anc:
+                a0 = clock()
+                np.copyto(u_anc, np.asarray(self.ancillary(tk, x), dtype=np.float64).reshape(m))  # type: ignore[misc]
+                log.t_ancillary[k] = clock() - a0
+            n_before = rlog.n if rlog is not None else 0
+            u = ctrl.step(x, tk)
+            finish = clock() - paused
+            lateness = finish - (target + P)
+            missed = lateness > 0.0
+            if missed:
+                np.copyto(u_apply, u_anc if use_anc else u_hold)
+            else:
+                np.copyto(u_apply, np.asarray(u, dtype=np.float64).reshape(m))
+            log.t[k] = tk
+            log.release[k] = release
+            log.start[k] = start - tau0
+            log.finish[k] = finish - tau0
+            log.compute[k] = finish - start
+            log.start_lateness[k] = start - target
+            log.lateness[k] = lateness
+            log.missed[k] = missed
+            log.u[k] = u_apply
+            if rlog is not None and rlog.n > n_before:
+                j = rlog.n - 1
+                log.t_prepare[k] = rlog.t_prepare[j]
+                log.t_feedback[k] = rlog.t_feedback[j]
+                log.qp_iter[k] = rlog.qp_iter[j]
+                log.status[k] = rlog.status[j]
+            log.n = k + 1
+            np.copyto(u_hold, u_apply)
+            # ---- simulator section (the loop clock is paused over it with plant_time="excluded")
+            p0 = clock()
+            if on_applied is not None:
+                on_applied(k, u_apply, missed)
+            try:
+                x = np.asarray(plant.step(u_apply, h), dtype=np.float64)
+            except SolveError as exc:
+                stop_reason = f"plant failed after tick {k}: {exc}"
+            else:
+                xs[k + 1] = x
+                if stop is not None:
+                    stop_reason = stop(x)
+            if progress is not None:
+                progress(k + 1, K)
+            dt_sim = clock() - p0
+            log.t_sim[k] = dt_sim
+            if excl:
+                paused += dt_sim
+            if stop_reason:
+                break
+        return RealtimeResult(log, summarize(log, s, stop_reason), s, xs, stop_reason)
+
+
+# ----------------------------------------------------------------------------- Algorithm 1 wiring
+def supervisor_ancillary(sup: Supervisor) -> Callable[[float, FloatArray], FloatArray]:
+    """The ancillary law alone of Algorithm 1, as a fallback ``law(t, x)`` for ``miss_policy="ancillary"``.
+
+    Evaluated at the sample ``(t_k, x_k)`` *before* ``sup.step`` of tick ``k``, it uses only what
+    the supervisor knew after tick ``k - 1`` (the last row of its log):
+
+    * MPC on at tick ``k - 1`` and the controller has an IDA-PBC design (P3): the IDA-PBC law
+      alone, ``u_ida(x_k; alpha_{k-1}, c_{k-1}, r = y_d(t_k), dtil_{k-1})`` (eq. 24/34) -- the
+      policy (52) without the MPC input ``u_1``, i.e. ``k_m = k_a = 1``, with the tube rate
+      ``alpha`` of the last MPC plan and the tube width and disturbance estimate of the last tick;
+    * otherwise (the MPC was off, tick 0, or P2 without an ancillary design): ``u_ff(t_k)``, what
+      Algorithm 1 applies without the MPC (step iii).
+
+    The value differs from :meth:`Supervisor.inner_law`, which keeps the MPC term
+    ``(k_m - k_a) u_1`` and so is the policy with a stale ``u_1``, not the ancillary law alone.
+    """
+    design = sup.design
+    lg = sup.log
+
+    def law(t: float, x: FloatArray) -> FloatArray:
+        i = lg.n - 1
+        if design is None or i < 0 or not lg.used_mpc[i] or not math.isfinite(lg.alpha[i]):
+            return sup.ff.input_at(t)
+        return design.u_ida(x, alpha=float(lg.alpha[i]), c=float(lg.c[i]), r=sup.y_ref(t), dtil=lg.dtil[i])
+
+    return law
+
+
+class _ScenarioPlant:
+    """The scenario's plant as the runner sees it: ZOH, or the inner ancillary loop of ``Scenario.inner_substeps``.
+
+    On a tick that met its deadline with the MPC on, ``inner_substeps > 1`` runs
+    ``sup.inner_law`` every ``h / inner_substeps`` as :func:`~rti_tube.experiment.run_scenario`
+    does; a missed tick holds the fallback over the period (the inner loop belongs to the late
+    tick). The observer is told the tick-average input the plant received.
+    """
+
+    def __init__(self, plant: Any, sup: Supervisor, n_sub: int, observer: Any) -> None:
+        self.plant, self.sup, self.n_sub, self.observer = plant, sup, int(n_sub), observer
+        self.model = plant.model
+        self._missed = False
+        self._acc = np.zeros(plant.model.m)
+        self._cnt = 0
+
+    def on_applied(self, k: int, u: FloatArray, missed: bool) -> None:
+        self._missed = missed
+
+    def _law(self, t: float, x: FloatArray) -> FloatArray:
+        v = self.sup.inner_law(t, x)
+        self._acc += v
+        self._cnt += 1
+        return v
+
+    def step(self, u: FloatArray, h: float) -> FloatArray:
+        if self.n_sub > 1 and self.sup.active and not self._missed:
+            self._acc[:] = 0.0
+            self._cnt = 0
+            x = self.plant.step_inner(self._law, h, self.n_sub)
+            applied = self._acc / max(self._cnt, 1)
+        else:
+            x = self.plant.step(u, h)
+            applied = np.array(u, dtype=np.float64)
+        if self.observer is not None:
+            self.observer.applied = applied
+        return x
+
+
+def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSettings | None = None,
+                 ticks: int | None = None, mpc_always: bool = False, k_m: float | None = None,
+                 k_a: float | None = None, warmup_ticks: int = 20, setup: Any = None,
+                 clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
+                 progress: Callable[[int, int], None] | None = None) -> tuple[RealtimeResult, Supervisor]:
+    """Run a scenario's Algorithm 1 loop in the fixed-rate runner (wired as :func:`run_scenario`).
+
+    Before the paced run, ``warmup_ticks`` unpaced ticks of the same loop with the MPC on compile
+    the numba kernels and set OSQP up; then the plant and supervisor are reset, so the paced run starts
+    from the scenario's ``x0`` with a ready controller (OSQP ``setup`` is not repeated; the tick
+    at which the MPC switches on still pays ``RTIController.reset``: guess and value writes).
+
+    ``settings.period`` defaults to the scenario's ``h``; a different period would desynchronize
+    the controller's grid, so it must equal ``h`` (a deadline other than ``h`` is
+    ``rate_scale = deadline / h``). Returns the result and the supervisor (its log).
+    """
+    from .control.supervisor import Supervisor, SupervisorSettings
+    from .experiment import CONTROLLERS, _controller, _diverged, _PlantInputObserver, build
+    from .ancillary.observer import observer_gain
+    from .sim.plant import Plant
+
+    one_of(controller, "controller", tuple(c for c in CONTROLLERS if c != "ff"))
+    st = settings or FixedRateSettings(period=sc.h)
+    if abs(st.period - sc.h) > 1e-12 * sc.h:
+        raise SettingsError(f"`period` {st.period} s must equal the scenario's h = {sc.h} s (use `rate_scale` "
+                            "for another deadline).")
+    K = sc.n_intervals if ticks is None else int(ticks)
+    if not 1 <= K <= sc.n_intervals:
+        raise SettingsError(f"`ticks` must lie in [1, {sc.n_intervals}] (the scenario's grid), got {ticks}.")
+    setup = setup or build(sc)
+    ctrl = _controller(setup, controller)
+    km = sc.k_m if k_m is None else float(k_m)
+    ka = sc.k_a if k_a is None else float(k_a)
+    if controller == "p2":
+        km, ka = 1.0, 0.0
+    obs = None
+    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha"):
+        obs = _PlantInputObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
+    sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
+                                                                 mpc_always=mpc_always),
+                     observer=obs, capacity=max(K, warmup_ticks) + 1)
+    plant = Plant(setup.plant_model, delta=setup.delta)
+    wrapped = _ScenarioPlant(plant, sup, sc.inner_substeps, obs)
+    x0 = np.asarray(sc.x0, dtype=np.float64)
+
+    def reason(x: FloatArray) -> str | None:
+        return "the plant diverged (fall angle or blow-up bound)" if _diverged(x, sc) else None
+
+    # unpaced warm-up with the MPC on (numba compilation, OSQP setup), then a fresh start
+    paced_settings = sup.settings
+    sup.settings = replace(paced_settings, mpc_always=True)
+    x = plant.reset(x0)
+    sup.reset(x)
+    for k in range(min(warmup_ticks, K)):
+        try:
+            x = wrapped.step(sup.step(x, k * sc.h), sc.h)
+        except SolveError:
+            break
+        if _diverged(x, sc):
+            break
+    sup.settings = paced_settings
+    x = plant.reset(x0)
+    sup.reset(x)
+    if obs is not None:
+        obs.applied = None
+    runner = FixedRateRunner(sup, wrapped, st, ancillary=supervisor_ancillary(sup) if st.miss_policy == "ancillary"
+                             else None, clock=clock, sleep=sleep)
+    res = runner.run(x, K, t0=0.0, u0=setup.feedforward.input_at(0.0), on_applied=wrapped.on_applied, stop=reason,
+                     progress=progress)
+    return res, sup

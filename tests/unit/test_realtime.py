@@ -1,0 +1,332 @@
+"""Bookkeeping of the fixed-rate loop on a fake clock: absolute deadlines, miss counting, miss policies, summary.
+
+Every time here is fake: the clock advances only when the fake sleep, the fake controller or the fake
+plant says so (plus a 1 ns quantum per read, so that the runner's spin loop terminates). No test
+depends on the wall clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rti_tube.errors import SettingsError, SolveError
+from rti_tube.realtime import FixedRateRunner, FixedRateSettings, TickLog, summarize
+
+P = 1e-3          # simulated period [s]
+EPS = 1e-9        # fake clock quantum per read [s]
+TOL = 1e-7        # comparisons of fake times [s] (many quanta, far below any margin used)
+
+
+class FakeClock:
+    """A clock that advances only when told to (and by ``EPS`` per read)."""
+
+    def __init__(self, start: float = 100.0) -> None:
+        self.now = start
+        self.sleeps: list[float] = []
+        self.overshoot = 0.0
+
+    def __call__(self) -> float:
+        self.now += EPS
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        assert dt > 0.0, "the runner must not sleep for a non-positive duration"
+        self.sleeps.append(dt)
+        self.now += dt + self.overshoot
+
+
+class FakeLog:
+    """The fields of an RTI log that the runner reads."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.t_prepare = np.zeros(100)
+        self.t_feedback = np.zeros(100)
+        self.qp_iter = np.zeros(100, dtype=np.int64)
+        self.status = np.zeros(100, dtype=np.int64)
+
+
+class FakeController:
+    """``step`` takes ``compute[k]`` fake seconds and returns ``u = [10 + k]``; records what it saw."""
+
+    def __init__(self, clock: FakeClock, compute: list[float], *, with_log: bool = False) -> None:
+        self.clock = clock
+        self.compute = compute
+        self.calls: list[tuple[float, np.ndarray]] = []
+        self.log = FakeLog() if with_log else None
+
+    def step(self, x: np.ndarray, t: float) -> np.ndarray:
+        k = len(self.calls)
+        self.calls.append((t, np.array(x)))
+        self.clock.now += self.compute[k]
+        if self.log is not None and k % 2 == 0:  # a log record on even ticks only (odd: "MPC off")
+            i = self.log.n
+            self.log.t_prepare[i] = 0.25 * self.compute[k]
+            self.log.t_feedback[i] = 0.5 * self.compute[k]
+            self.log.qp_iter[i] = 7 + k
+            self.log.status[i] = 1 if k == 2 else 0
+            self.log.n += 1
+        return np.array([10.0 + k])
+
+
+class FakeModel:
+    m = 1
+
+
+class FakePlant:
+    """``x`` counts ticks; ``step`` records ``(u, h)`` and costs ``cost`` fake seconds."""
+
+    model = FakeModel()
+
+    def __init__(self, clock: FakeClock, cost: float = 0.0, fail_at: int | None = None) -> None:
+        self.clock = clock
+        self.cost = cost
+        self.fail_at = fail_at
+        self.inputs: list[float] = []
+        self.steps: list[float] = []
+        self.x = np.array([0.0, 0.0])
+
+    def step(self, u: np.ndarray, h: float) -> np.ndarray:
+        if self.fail_at is not None and len(self.inputs) == self.fail_at:
+            raise SolveError("integration failed (injected)")
+        self.inputs.append(float(u[0]))
+        self.steps.append(h)
+        self.clock.now += self.cost
+        self.x = self.x + np.array([1.0, float(u[0])])
+        return self.x.copy()
+
+
+def make(compute: list[float], *, clock: FakeClock | None = None, plant_cost: float = 0.0, with_log: bool = False,
+         ancillary=None, fail_at: int | None = None, **settings):
+    clock = clock or FakeClock()
+    ctrl = FakeController(clock, compute, with_log=with_log)
+    plant = FakePlant(clock, plant_cost, fail_at)
+    settings.setdefault("period", P)
+    settings.setdefault("spin", 0.0)
+    runner = FixedRateRunner(ctrl, plant, FixedRateSettings(**settings), ancillary=ancillary, clock=clock,
+                             sleep=clock.sleep)
+    return runner, ctrl, plant, clock
+
+
+# ------------------------------------------------------------------------------- deadlines
+def test_releases_are_absolute_and_ticks_start_on_them() -> None:
+    compute = [0.1 * P, 0.7 * P, 0.33 * P, 0.05 * P, 0.9 * P, 0.2 * P]
+    runner, ctrl, _, clock = make(compute)
+    res = runner.run([0.0, 0.0], len(compute))
+    lg = res.log
+    np.testing.assert_allclose(lg.release[: lg.n], P * np.arange(6), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(lg.start[: lg.n], P * np.arange(6), rtol=0, atol=TOL)
+    np.testing.assert_allclose(lg.compute[: lg.n], compute, rtol=0, atol=TOL)
+    # the sleep before tick k lasts exactly what is left of the previous period
+    np.testing.assert_allclose(clock.sleeps, [P - c for c in compute[:-1]], rtol=0, atol=TOL)
+    assert res.summary.misses == 0
+
+
+def test_sleep_overshoot_does_not_accumulate() -> None:
+    """A 0.3 P oversleep delays each tick by 0.3 P, not by k * 0.3 P (relative rescheduling would drift)."""
+    clock = FakeClock()
+    clock.overshoot = 0.3 * P
+    runner, *_ = make([0.2 * P] * 8, clock=clock)
+    lg = runner.run([0.0, 0.0], 8).log
+    expected = np.r_[0.0, np.full(7, 0.3 * P)]
+    np.testing.assert_allclose(lg.start_lateness[: lg.n], expected, rtol=0, atol=TOL)
+    np.testing.assert_allclose(lg.start[: lg.n] - lg.release[: lg.n], expected, rtol=0, atol=TOL)
+
+
+def test_spin_window_absorbs_oversleep() -> None:
+    """Sleep ends ``spin`` before the release; an oversleep shorter than ``spin`` is absorbed by spinning."""
+    clock = FakeClock()
+    clock.overshoot = 0.1 * P
+    runner, *_ = make([0.2 * P] * 5, clock=clock, spin=0.25 * P)
+    lg = runner.run([0.0, 0.0], 5).log
+    np.testing.assert_allclose(clock.sleeps, [P - 0.2 * P - 0.25 * P] * 4, rtol=0, atol=TOL)
+    assert np.all(lg.start_lateness[: lg.n] >= 0.0)
+    assert np.all(lg.start_lateness[: lg.n] < TOL)
+
+
+def test_rate_scale_stretches_wall_clock_not_simulated_time() -> None:
+    runner, ctrl, plant, _ = make([0.5 * P] * 4, rate_scale=3.0)
+    res = runner.run([0.0, 0.0], 4, t0=2.0)
+    lg = res.log
+    np.testing.assert_allclose(lg.release[: lg.n], 3.0 * P * np.arange(4), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(lg.start[: lg.n], 3.0 * P * np.arange(4), rtol=0, atol=TOL)
+    assert [t for t, _ in ctrl.calls] == pytest.approx(2.0 + P * np.arange(4), abs=1e-15)
+    assert plant.steps == [P] * 4
+    # 2.5 P of compute fits the 3 P wall-clock deadline: no miss
+    runner, *_ = make([2.5 * P] * 4, rate_scale=3.0)
+    assert runner.run([0.0, 0.0], 4).summary.misses == 0
+
+
+def test_plant_time_is_excluded_from_the_loop_clock_by_default() -> None:
+    """A plant that costs 5 P per step pauses the loop clock: releases keep their spacing, nothing misses."""
+    runner, *_ = make([0.5 * P] * 5, plant_cost=5.0 * P)
+    res = runner.run([0.0, 0.0], 5)
+    lg = res.log
+    assert res.summary.misses == 0
+    np.testing.assert_allclose(lg.start[: lg.n], P * np.arange(5), rtol=0, atol=TOL)
+    np.testing.assert_allclose(lg.t_sim[: lg.n], 5.0 * P, rtol=0, atol=TOL)
+    # included: every tick after the first starts late (catch-up) and misses
+    runner, *_ = make([0.5 * P] * 5, plant_cost=5.0 * P, plant_time="included")
+    res = runner.run([0.0, 0.0], 5)
+    assert res.log.missed[:5].tolist() == [False, True, True, True, True]
+    # tick k starts when tick k-1 and its plant step are done: 5.5 P later each time
+    np.testing.assert_allclose(res.log.start[:5], 5.5 * P * np.arange(5), rtol=0, atol=TOL)
+
+
+# ------------------------------------------------------------------------------- misses and lateness
+def test_misses_are_counted_exactly_with_catch_up() -> None:
+    """Overruns: tick 1 (1.2 P) and tick 3 (1.5 P) miss; tick 4 starts late (catch-up) and misses with 0.8 P;
+    tick 5 starts late too but meets its deadline."""
+    compute = [0.5 * P, 1.2 * P, 0.3 * P, 1.5 * P, 0.8 * P, 0.1 * P, 0.95 * P]
+    runner, *_ = make(compute)
+    res = runner.run([0.0, 0.0], len(compute))
+    lg = res.log
+    # by hand: start_k = max(k P, finish_{k-1}); finish = start + compute; lateness = finish - (k + 1) P
+    start = [0.0, 1.0, 2.2, 3.0, 4.5, 5.3, 6.0]
+    finish = [0.5, 2.2, 2.5, 4.5, 5.3, 5.4, 6.95]
+    lateness = [f - (k + 1) for k, f in enumerate(finish)]
+    np.testing.assert_allclose(lg.start[: lg.n] / P, start, rtol=0, atol=TOL / P)
+    np.testing.assert_allclose(lg.finish[: lg.n] / P, finish, rtol=0, atol=TOL / P)
+    np.testing.assert_allclose(lg.lateness[: lg.n] / P, lateness, rtol=0, atol=TOL / P)
+    np.testing.assert_allclose(lg.start_lateness[: lg.n] / P, [0, 0, 0.2, 0, 0.5, 0.3, 0], rtol=0, atol=TOL / P)
+    assert lg.missed[: lg.n].tolist() == [False, True, False, True, True, False, False]
+    assert res.summary.misses == 3
+    np.testing.assert_allclose(lg.response / P, np.array(finish) - np.arange(7), rtol=0, atol=TOL / P)
+
+
+def test_a_tick_just_inside_its_deadline_is_not_a_miss() -> None:
+    runner, *_ = make([P - 1e-5, P + 1e-5, 0.1 * P])
+    lg = runner.run([0.0, 0.0], 3).log
+    assert lg.missed[:3].tolist() == [False, True, False]
+    assert lg.lateness[0] == pytest.approx(-1e-5, abs=TOL)
+    assert lg.lateness[1] == pytest.approx(1e-5, abs=TOL)
+
+
+# ------------------------------------------------------------------------------- miss policies
+def test_hold_policy_applies_the_last_applied_input() -> None:
+    """Controller returns 10 + k. Misses at ticks 0, 2, 3: the plant gets u0, then u_1 twice more (held)."""
+    compute = [1.5 * P, 0.2 * P, 1.8 * P, 0.5 * P, 0.2 * P]
+    runner, ctrl, plant, _ = make(compute, miss_policy="hold")
+    res = runner.run([0.0, 0.0], 5, u0=[-3.0])
+    assert res.log.missed[:5].tolist() == [True, False, True, True, False]
+    assert plant.inputs == [-3.0, 11.0, 11.0, 11.0, 14.0]
+    np.testing.assert_array_equal(res.log.u[:5, 0], plant.inputs)
+
+
+def test_ancillary_policy_applies_the_law_at_the_sample() -> None:
+    """The fallback is ``ancillary(t_k, x_k)``, evaluated before the controller: never the late input."""
+    seen: list[tuple[float, float]] = []
+
+    def law(t: float, x: np.ndarray) -> np.ndarray:
+        seen.append((t, float(x[0])))
+        return np.array([-100.0 - x[0]])
+
+    compute = [0.2 * P, 1.4 * P, 0.2 * P, 2.2 * P]
+    runner, ctrl, plant, clock = make(compute, miss_policy="ancillary", ancillary=law)
+    res = runner.run([0.0, 0.0], 4)
+    assert res.log.missed[:4].tolist() == [False, True, False, True]
+    # x[0] counts plant steps, so x_k[0] = k
+    assert plant.inputs == [10.0, -101.0, 12.0, -103.0]
+    assert seen == [(pytest.approx(k * P), float(k)) for k in range(4)]
+    # the law is evaluated on the loop clock before the step: its time is part of the compute time
+    assert np.all(np.isfinite(res.log.t_ancillary[:4]))
+
+
+def test_ancillary_policy_without_a_law_is_rejected() -> None:
+    clock = FakeClock()
+    with pytest.raises(ValueError, match="`miss_policy`"):
+        FixedRateRunner(FakeController(clock, [0.0]), FakePlant(clock),
+                        FixedRateSettings(period=P, miss_policy="ancillary"), clock=clock, sleep=clock.sleep)
+
+
+def test_on_applied_reports_the_input_the_plant_gets() -> None:
+    got: list[tuple[int, float, bool]] = []
+    runner, *_ = make([0.2 * P, 1.3 * P, 0.2 * P])
+    runner.run([0.0, 0.0], 3, u0=[5.0], on_applied=lambda k, u, missed: got.append((k, float(u[0]), missed)))
+    assert got == [(0, 10.0, False), (1, 10.0, True), (2, 12.0, False)]
+
+
+# ------------------------------------------------------------------------------- phase split, summary
+def test_phase_split_is_copied_from_the_controller_log() -> None:
+    compute = [0.4 * P, 0.2 * P, 0.8 * P, 0.6 * P]
+    runner, *_ = make(compute, with_log=True)
+    lg = runner.run([0.0, 0.0], 4).log
+    # even ticks wrote a log record, odd ticks did not (NaN / -1)
+    np.testing.assert_allclose(lg.t_prepare[:4], [0.1 * P, np.nan, 0.2 * P, np.nan], rtol=1e-12)
+    np.testing.assert_allclose(lg.t_feedback[:4], [0.2 * P, np.nan, 0.4 * P, np.nan], rtol=1e-12)
+    assert lg.qp_iter[:4].tolist() == [7, -1, 9, -1]
+    assert lg.status[:4].tolist() == [0, -1, 1, -1]
+
+
+def test_summary_numbers() -> None:
+    compute = [0.1 * P * (k + 1) for k in range(9)] + [1.5 * P]   # 0.1 P .. 0.9 P, then one overrun
+    runner, *_ = make(compute, with_log=True)
+    res = runner.run([0.0, 0.0], 10)
+    s = res.summary
+    c = np.array(compute)
+    assert s.ticks == 10 and s.misses == 1 and s.miss_rate == pytest.approx(0.1)
+    assert s.compute_p50 == pytest.approx(np.percentile(c, 50), abs=TOL)
+    assert s.compute_p50 == pytest.approx(0.55 * P, abs=TOL)       # linear interpolation of 0.5 P and 0.6 P
+    assert s.compute_p99 == pytest.approx(0.9 * P + 0.91 * 0.6 * P, abs=TOL)
+    assert s.compute_max == pytest.approx(1.5 * P, abs=TOL)
+    assert s.lateness_max == pytest.approx(0.5 * P, abs=TOL)
+    assert s.start_jitter_max == pytest.approx(0.0, abs=TOL)
+    assert s.interval_std == pytest.approx(0.0, abs=TOL)
+    # the log recorded even ticks: iterations 7, 9, ..., 15; tick 2 was "inaccurate" (1), none failed
+    assert s.qp_iter_p50 == pytest.approx(11.0) and s.qp_iter_max == 15 and s.qp_failures == 0
+    assert s.prepare_p50 == pytest.approx(0.25 * np.median(c[::2]), abs=TOL)
+    text = str(s)
+    assert "deadline misses  1 / 10" in text
+    assert f"{1e3 * 1.5 * P:7.3f}" in text
+
+
+def test_summary_of_start_jitter() -> None:
+    clock = FakeClock()
+    clock.overshoot = 0.2 * P
+    runner, *_ = make([0.1 * P] * 5, clock=clock)
+    s = runner.run([0.0, 0.0], 5).summary
+    assert s.start_jitter_max == pytest.approx(0.2 * P, abs=TOL)
+    # intervals between starts: 1.2 P, then P, P, P
+    assert s.interval_std == pytest.approx(np.std([1.2 * P, P, P, P]), abs=TOL)
+
+
+def test_summarize_of_an_empty_log_is_defined() -> None:
+    s = summarize(TickLog(3, 1), FixedRateSettings(period=P))
+    assert s.ticks == 0 and s.misses == 0 and math.isnan(s.compute_p50)
+    assert "0 / 0" in str(s)
+
+
+# ------------------------------------------------------------------------------- stopping, settings
+def test_plant_failure_and_stop_predicate_end_the_run_with_a_reason() -> None:
+    runner, *_ = make([0.1 * P] * 6, fail_at=3)
+    res = runner.run([0.0, 0.0], 6)
+    assert res.log.n == 4 and res.summary.ticks == 4
+    assert "plant failed after tick 3" in (res.stop_reason or "")
+    assert np.isnan(res.x[4:]).all() and np.isfinite(res.x[:4]).all()
+    runner, *_ = make([0.1 * P] * 6)
+    res = runner.run([0.0, 0.0], 6, stop=lambda x: "fell" if x[0] >= 2 else None)
+    assert res.log.n == 2 and res.stop_reason == "fell" and "stopped early: fell" in str(res.summary)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"period": 0.0}, "period"), ({"period": -1e-3}, "period"), ({"period": math.nan}, "period"),
+    ({"period": P, "rate_scale": 0.0}, "rate_scale"), ({"period": P, "rate_scale": -2.0}, "rate_scale"),
+    ({"period": P, "rate_scale": math.inf}, "rate_scale"),
+    ({"period": P, "miss_policy": "skip"}, "miss_policy"),
+    ({"period": P, "spin": -1e-4}, "spin"),
+    ({"period": P, "plant_time": "sometimes"}, "plant_time"),
+])
+def test_bad_settings_name_the_field(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        FixedRateSettings(**kwargs)
+
+
+def test_bad_run_arguments() -> None:
+    runner, *_ = make([0.1 * P])
+    with pytest.raises(SettingsError, match="`n_ticks`"):
+        runner.run([0.0, 0.0], 0)
+    with pytest.raises(SettingsError, match="`x0`"):
+        runner.run([0.0, math.nan], 1)
