@@ -61,6 +61,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_realtime(args: argparse.Namespace) -> int:
+    from .realtime import FixedRateSettings, run_realtime
+    from .scenarios import get_scenario
+
+    sc = get_scenario(args.scenario)
+    st = FixedRateSettings(period=sc.h, rate_scale=args.rate_scale, miss_policy=args.policy, spin=args.spin)
+    res, _ = run_realtime(sc, args.controller, settings=st, ticks=args.ticks, mpc_always=args.mpc_always,
+                          k_m=args.k_m, k_a=args.k_a, progress=_Progress(f"{sc.name}/{args.controller} realtime"))
+    print(f"{sc.name} / {args.controller} ({'MPC every tick' if args.mpc_always else 'Algorithm 1'})")
+    print(res.summary)
+    if args.hist:
+        from .plots import plot_tick_histogram
+
+        fig = plot_tick_histogram(res, args.hist, title=f"{sc.name} / {args.controller}: fixed-rate loop, "
+                                  f"rate_scale {args.rate_scale:g}, policy {args.policy}")
+        print(f"wrote {fig}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rti-tube", description="RTI dynamic tube-MPC: the paper's examples.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -71,6 +90,18 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out")
     r.add_argument("--tolerance", type=float, default=None, help="override the MPC switching tolerance")
     r.set_defaults(func=_cmd_run)
+    rt = sub.add_parser("realtime", help="run a scenario in the fixed-rate wall-clock loop; print deadline misses")
+    rt.add_argument("scenario")
+    rt.add_argument("--controller", default="p3", choices=("p3", "p3_fixed_alpha", "p2"))
+    rt.add_argument("--rate-scale", type=float, default=1.0, help="wall-clock seconds per simulated second")
+    rt.add_argument("--ticks", type=int, default=None, help="ticks to run (default: the whole grid)")
+    rt.add_argument("--policy", default="hold", choices=("hold", "ancillary"), help="input of a missed tick")
+    rt.add_argument("--spin", type=float, default=5e-4, help="busy-wait window before each release [s]")
+    rt.add_argument("--mpc-always", action="store_true", help="MPC at every tick (not Algorithm 1)")
+    rt.add_argument("--k-m", type=float, default=None, help="override the policy gain k_m")
+    rt.add_argument("--k-a", type=float, default=None, help="override the policy gain k_a")
+    rt.add_argument("--hist", default=None, help="write a histogram of tick times against the deadline (PNG)")
+    rt.set_defaults(func=_cmd_realtime)
     return p
 
 

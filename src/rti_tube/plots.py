@@ -11,8 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .experiment import RunResult  # noqa: E402
+from .realtime import RealtimeResult  # noqa: E402
 
-__all__ = ["plot_run", "plot_comparison"]
+__all__ = ["plot_run", "plot_comparison", "plot_tick_histogram"]
 
 _UNITS = {"two_mass": ("m", "m/s", "N", "x"), "inertia_wheel": ("rad", "rad/s", "N m", "q")}
 
@@ -104,6 +105,50 @@ def plot_comparison(results: list[RunResult], system: str, path: str | Path, *, 
     for a in axs:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
+    fig.suptitle(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "") -> Path:
+    """Fixed-rate loop ticks against their deadline: histogram of compute and response times
+    (left) and the per-tick phase split with misses marked (right), in wall-clock milliseconds."""
+    log, s = res.log, res.settings
+    n = log.n
+    dl = 1e3 * s.wall_period
+    comp = 1e3 * log.compute[:n]
+    resp = 1e3 * log.response
+    fig, axs = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+    ax = axs[0]
+    hi = max(float(np.max(resp)) if n else dl, 1.5 * dl)
+    bins = np.linspace(0.0, hi, 60)
+    ax.hist(np.clip(comp, 0.0, hi), bins=bins, alpha=0.7, label="compute (start to finish)")
+    ax.hist(np.clip(resp, 0.0, hi), bins=bins, histtype="step", lw=1.5, color="k",
+            label="response (release to finish)")
+    ax.axvline(dl, color="C3", lw=2, label=f"deadline {dl:.3g} ms")
+    ax.set(xlabel="tick time [ms] (wall clock)", ylabel="ticks [count]",
+           title=f"(a) {res.summary.misses} / {n} deadline misses")
+    ax.legend(fontsize=8)
+    ax = axs[1]
+    k = np.arange(n)
+    tp = np.nan_to_num(1e3 * log.t_prepare[:n])
+    tf = np.nan_to_num(1e3 * log.t_feedback[:n])
+    other = np.maximum(comp - tp - tf, 0.0)
+    ax.bar(k, tp, width=1.0, label="prepare", color="C0")
+    ax.bar(k, tf, width=1.0, bottom=tp, label="feedback", color="C1")
+    ax.bar(k, other, width=1.0, bottom=tp + tf, label="other", color="C7")
+    ax.plot(k, resp, "k.", ms=3, label="response")
+    miss = log.missed[:n]
+    if miss.any():
+        ax.plot(k[miss], resp[miss], "x", color="C3", ms=6, label="missed")
+    ax.axhline(dl, color="C3", lw=2)
+    ax.set(xlabel="tick k", ylabel="time [ms] (wall clock)", title="(b) per tick", yscale="log")
+    ax.legend(fontsize=8)
+    for a in axs:
+        a.grid(alpha=0.3)
     fig.suptitle(title)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
