@@ -330,3 +330,75 @@ def test_bad_run_arguments() -> None:
         runner.run([0.0, 0.0], 0)
     with pytest.raises(SettingsError, match="`x0`"):
         runner.run([0.0, math.nan], 1)
+
+
+# ------------------------------------------------------------------------------- Algorithm 1 wiring
+class JumpClock:
+    """Every read advances one second: every tick of a 0.25 s period misses, whatever the real compute time."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        self.now += 1.0
+        return self.now
+
+    def sleep(self, dt: float) -> None:  # never needed: the clock is always past the release
+        raise AssertionError("no sleep expected")
+
+
+@pytest.fixture(scope="module")
+def two_mass_setup():
+    from rti_tube.experiment import build
+    from rti_tube.scenarios import get_scenario
+
+    sc = get_scenario("two_mass")
+    return sc, build(sc)
+
+
+def test_ancillary_fallback_of_algorithm_1_is_the_ida_pbc_law_alone(two_mass_setup) -> None:
+    """Missed ticks get ``u_ida(x_k; alpha_{k-1}, c_{k-1}, y_d(t_k), dtil_{k-1})``; tick 0 (no MPC before) gets u_ff."""
+    from rti_tube.realtime import run_realtime
+
+    sc, setup = two_mass_setup
+    clock = JumpClock()
+    res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h, miss_policy="ancillary"), ticks=5,
+                            mpc_always=True, k_m=2.0, k_a=0.5, warmup_ticks=2, setup=setup, clock=clock,
+                            sleep=clock.sleep)
+    lg, sl = res.log, sup.log
+    assert res.summary.misses == 5 and lg.missed[:5].all()
+    np.testing.assert_allclose(lg.u[0], sup.ff.input_at(0.0), rtol=1e-12)
+    for k in range(1, 5):
+        t = k * sc.h
+        u_ida = sup.design.u_ida(res.x[k], alpha=sl.alpha[k - 1], c=sl.c[k - 1], r=sup.y_ref(t), dtil=sl.dtil[k - 1])
+        np.testing.assert_allclose(lg.u[k], u_ida, rtol=1e-12)
+        # not the policy (52) that the late tick computed: k_m u_1 + k_a (u_ida - u_1) with this tick's plan
+        assert not np.allclose(lg.u[k], sl.u_applied[k], rtol=1e-6)
+    # the plant received the fallback: one period of u_ff(0) from x0 gives the second measured state
+    from rti_tube.sim.plant import Plant
+
+    plant = Plant(setup.plant_model, delta=setup.delta)
+    plant.reset(np.asarray(sc.x0))
+    np.testing.assert_allclose(res.x[1], plant.step(sup.ff.input_at(0.0), sc.h), rtol=1e-9, atol=1e-12)
+
+
+def test_hold_fallback_of_algorithm_1_holds_the_first_input(two_mass_setup) -> None:
+    from rti_tube.realtime import run_realtime
+
+    sc, setup = two_mass_setup
+    clock = JumpClock()
+    res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h), ticks=4, mpc_always=True,
+                            warmup_ticks=2, setup=setup, clock=clock, sleep=clock.sleep)
+    assert res.summary.misses == 4
+    np.testing.assert_allclose(res.log.u[:4], np.repeat(sup.ff.input_at(0.0)[None, :], 4, axis=0), rtol=1e-12)
+    assert res.summary.qp_iter_p50 > 0     # the supervisor's RTI log was read through `sup.ctrl`
+
+
+def test_run_realtime_rejects_a_period_other_than_the_grid_step(two_mass_setup) -> None:
+    from rti_tube.realtime import run_realtime
+
+    sc, setup = two_mass_setup
+    with pytest.raises(ValueError, match="`period`"):
+        run_realtime(sc, settings=FixedRateSettings(period=1.04 * sc.h), setup=setup)
+    with pytest.raises(ValueError, match="`ticks`"):
+        run_realtime(sc, ticks=sc.n_intervals + 1, setup=setup)
