@@ -72,8 +72,12 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # type: igno
                 d = np.asarray(b.stats.data)
                 tr.write_line(f"{ex}: {key[1]:28s} median {1e3 * np.median(d):.3f} ms  p99 {1e3 * np.percentile(d, 99):.3f} ms"
                               f"  max {1e3 * d.max():.3f} ms")
-    sc = sorted(((int(b.param.split("-")[-1]) if b.param else 0, _median(b)) for k, b in by.items()
-                 if k[0] == "scaling"), key=lambda p: p[0])
+    def _n_of(b) -> int:  # type: ignore[no-untyped-def]
+        tag = b.param or b.name
+        digits = "".join(ch for ch in tag.split("N-")[-1] if ch.isdigit())
+        return int(digits) if digits else 0
+
+    sc = sorted(((_n_of(b), _median(b)) for k, b in by.items() if k[0] == "scaling"), key=lambda p: p[0])
     if len(sc) >= 3:
         N = np.array([p[0] for p in sc], dtype=float)
         T = np.array([p[1] for p in sc])
