@@ -39,10 +39,18 @@ Which input the plant receives over ``[t_k, t_k + period)``
 
   - ``"hold"``: the input applied over the previous period (what a D/A converter does when no
     new value is written); ``u0`` before the first applied input;
-  - ``"ancillary"``: ``ancillary(t_k, x_k)``, a law evaluated at the sample *before* the
-    controller runs, so that it uses no result of the late computation (it stands for a
-    high-priority ancillary task that an overrunning MPC cannot block). For Algorithm 1 it is
+  - ``"ancillary"``: ``ancillary(t_k, x_k, n_done)``, a law evaluated when tick ``k`` starts,
+    *before* the controller runs (it stands for a high-priority ancillary task that an
+    overrunning MPC cannot block). ``n_done`` is the number of ticks that had finished by the
+    release ``D_k``: the law may use their results only (when the loop is behind, the ticks that
+    finished after ``D_k`` were not available at the sample). For Algorithm 1 it is
     :func:`supervisor_ancillary`: the IDA-PBC law ``u_ida`` alone, without the MPC term.
+
+Overruns are not skipped: the plant advances one period per tick and every tick runs the
+controller, so a loop slower than its period falls further behind (``start_lateness`` grows) and
+every later tick misses too. :attr:`RealtimeSummary.overruns` counts the ticks whose compute time
+alone exceeds the wall-clock period (they would miss even if started on time). Skipping releases
+would need a controller that can jump ticks (``RTIController.prepare`` shifts by one node only).
 
   The controller's own state still advanced as if ``u_k`` were applied; ``on_applied`` tells the
   caller what the plant really received (the scenario wiring feeds it to the observer).
@@ -190,6 +198,8 @@ def _fmt_ms(v: float) -> str:
 class RealtimeSummary:
     """Deadline misses and tick-time percentiles of one run (times in seconds).
 
+    ``misses``: ticks that finished after their deadline; ``overruns``: ticks whose compute time
+    alone exceeds the wall-clock period (a miss can also come from a late start, after an overrun).
     Percentiles are ``numpy.percentile`` (linear interpolation) over the ticks run. ``start_jitter``
     is ``start - release``; ``interval_std`` the standard deviation of ``start_{k+1} - start_k``.
     The phase entries are over the ticks whose controller log has a record (``NaN`` if none).
@@ -197,6 +207,7 @@ class RealtimeSummary:
 
     ticks: int
     misses: int
+    overruns: int
     miss_policy: str
     period: float
     wall_period: float
@@ -226,7 +237,8 @@ class RealtimeSummary:
         lines = [
             f"fixed-rate loop: {self.ticks} ticks, period {1e3 * self.period:.4g} ms x rate_scale {rs:.4g} "
             f"= deadline {1e3 * self.wall_period:.4g} ms wall clock, miss policy {self.miss_policy!r}",
-            f"  deadline misses  {self.misses} / {self.ticks} ({100 * self.miss_rate:.1f} %)",
+            f"  deadline misses  {self.misses} / {self.ticks} ({100 * self.miss_rate:.1f} %); "
+            f"overruns (compute > period) {self.overruns}",
             f"  compute [ms]     p50 {_fmt_ms(self.compute_p50)}  p99 {_fmt_ms(self.compute_p99)}  "
             f"max {_fmt_ms(self.compute_max)}",
             f"  response [ms]    p99 {_fmt_ms(self.response_p99)}  lateness max {_fmt_ms(self.lateness_max)}"
@@ -255,6 +267,7 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
     return RealtimeSummary(
         ticks=n,
         misses=int(np.count_nonzero(log.missed[:n])),
+        overruns=int(np.count_nonzero(comp > settings.wall_period)),
         miss_policy=settings.miss_policy,
         period=settings.period,
         wall_period=settings.wall_period,
@@ -311,18 +324,19 @@ class FixedRateRunner:
         ``step(u, h) -> x``, advanced by ``settings.period`` each tick, already reset to ``x0``.
     settings : FixedRateSettings
     ancillary : callable, optional
-        ``ancillary(t, x) -> u``: the fallback of ``miss_policy="ancillary"`` (required then).
+        ``ancillary(t, x, n_done) -> u``: the fallback of ``miss_policy="ancillary"`` (required
+        then); ``n_done`` is the number of ticks finished by this tick's release.
     clock, sleep : callable
         The wall clock [s] and the sleep function; injectable (tests use a fake clock).
     """
 
     def __init__(self, controller: Controller, plant: PlantLike, settings: FixedRateSettings, *,
-                 ancillary: Callable[[float, FloatArray], ArrayLike] | None = None,
+                 ancillary: Callable[[float, FloatArray, int], ArrayLike] | None = None,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> None:
         if not isinstance(settings, FixedRateSettings):
             raise SettingsError(f"`settings` must be a FixedRateSettings, got {type(settings).__name__}.")
         if settings.miss_policy == "ancillary" and ancillary is None:
-            raise SettingsError("`miss_policy` 'ancillary' needs an `ancillary(t, x)` law "
+            raise SettingsError("`miss_policy` 'ancillary' needs an `ancillary(t, x, n_done)` law "
                                 "(for Algorithm 1: supervisor_ancillary(sup)).")
         if not callable(getattr(controller, "step", None)):
             raise SettingsError("`controller` must have a step(x, t) method.")
@@ -393,6 +407,7 @@ class FixedRateRunner:
         rlog = _rti_log(self.controller)
         clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
         paused = 0.0            # simulator time excluded from the loop clock so far [s]
+        n_done = 0              # ticks finished by the current release
         stop_reason: str | None = None
         tau0 = clock()
         for k in range(K):
@@ -408,8 +423,11 @@ class FixedRateRunner:
             tk = t0 + k * h
             # ---- compute: the ancillary fallback at the sample (before the MPC), then the controller
             if use_anc:
+                while n_done < k and log.finish[n_done] <= release:
+                    n_done += 1
                 a0 = clock()
-                np.copyto(u_anc, np.asarray(self.ancillary(tk, x), dtype=np.float64).reshape(m))  # type: ignore[misc]
+                np.copyto(u_anc, np.asarray(self.ancillary(tk, x, n_done),  # type: ignore[misc]
+                                            dtype=np.float64).reshape(m))
                 log.t_ancillary[k] = clock() - a0
             n_before = rlog.n if rlog is not None else 0
             u = ctrl.step(x, tk)
@@ -461,18 +479,19 @@ class FixedRateRunner:
 
 
 # ----------------------------------------------------------------------------- Algorithm 1 wiring
-def supervisor_ancillary(sup: Supervisor) -> Callable[[float, FloatArray], FloatArray]:
-    """The ancillary law alone of Algorithm 1, as a fallback ``law(t, x)`` for ``miss_policy="ancillary"``.
+def supervisor_ancillary(sup: Supervisor) -> Callable[[float, FloatArray, int], FloatArray]:
+    """The ancillary law alone of Algorithm 1, as a fallback ``law(t, x, n_done)`` for ``miss_policy="ancillary"``.
 
-    Evaluated at the sample ``(t_k, x_k)`` *before* ``sup.step`` of tick ``k``, it uses only what
-    the supervisor knew after tick ``k - 1`` (the last row of its log):
+    Evaluated at the sample ``(t_k, x_k)`` *before* ``sup.step`` of tick ``k``, it uses only the
+    supervisor's log row ``j = n_done - 1``: the last tick finished by the release of tick ``k``
+    (``j = k - 1`` while the loop keeps up):
 
-    * MPC on at tick ``k - 1`` and the controller has an IDA-PBC design (P3): the IDA-PBC law
-      alone, ``u_ida(x_k; alpha_{k-1}, c_{k-1}, r = y_d(t_k), dtil_{k-1})`` (eq. 24/34) -- the
-      policy (52) without the MPC input ``u_1``, i.e. ``k_m = k_a = 1``, with the tube rate
-      ``alpha`` of the last MPC plan and the tube width and disturbance estimate of the last tick;
-    * otherwise (the MPC was off, tick 0, or P2 without an ancillary design): ``u_ff(t_k)``, what
-      Algorithm 1 applies without the MPC (step iii).
+    * MPC on at tick ``j`` and the controller has an IDA-PBC design (P3): the IDA-PBC law alone,
+      ``u_ida(x_k; alpha_j, c_j, r = y_d(t_k), dtil_j)`` (eq. 24/34) -- the policy (52) without
+      the MPC input ``u_1``, i.e. ``k_m = k_a = 1``, with the tube rate ``alpha`` of that MPC plan
+      and the tube width and disturbance estimate of that tick;
+    * otherwise (the MPC was off, no tick done yet, or P2 without an ancillary design):
+      ``u_ff(t_k)``, what Algorithm 1 applies without the MPC (step iii).
 
     The value differs from :meth:`Supervisor.inner_law`, which keeps the MPC term
     ``(k_m - k_a) u_1`` and so is the policy with a stale ``u_1``, not the ancillary law alone.
@@ -480,8 +499,8 @@ def supervisor_ancillary(sup: Supervisor) -> Callable[[float, FloatArray], Float
     design = sup.design
     lg = sup.log
 
-    def law(t: float, x: FloatArray) -> FloatArray:
-        i = lg.n - 1
+    def law(t: float, x: FloatArray, n_done: int) -> FloatArray:
+        i = min(n_done, lg.n) - 1
         if design is None or i < 0 or not lg.used_mpc[i] or not math.isfinite(lg.alpha[i]):
             return sup.ff.input_at(t)
         return design.u_ida(x, alpha=float(lg.alpha[i]), c=float(lg.c[i]), r=sup.y_ref(t), dtil=lg.dtil[i])
@@ -530,7 +549,7 @@ class _ScenarioPlant:
 
 def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSettings | None = None,
                  ticks: int | None = None, mpc_always: bool = False, k_m: float | None = None,
-                 k_a: float | None = None, warmup_ticks: int = 20, setup: Any = None,
+                 k_a: float | None = None, warmup_ticks: int = 20, setup: Any = None, rti_settings: Any = None,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
                  progress: Callable[[int, int], None] | None = None) -> tuple[RealtimeResult, Supervisor]:
     """Run a scenario's Algorithm 1 loop in the fixed-rate runner (wired as :func:`run_scenario`).
@@ -542,7 +561,8 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
 
     ``settings.period`` defaults to the scenario's ``h``; a different period would desynchronize
     the controller's grid, so it must equal ``h`` (a deadline other than ``h`` is
-    ``rate_scale = deadline / h``). Returns the result and the supervisor (its log).
+    ``rate_scale = deadline / h``). ``rti_settings`` (an ``RTISettings``) replaces the
+    scenario controller's default settings. Returns the result and the supervisor (its log).
     """
     from .control.supervisor import Supervisor, SupervisorSettings
     from .experiment import CONTROLLERS, _controller, _diverged, _PlantInputObserver, build
@@ -559,6 +579,10 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
         raise SettingsError(f"`ticks` must lie in [1, {sc.n_intervals}] (the scenario's grid), got {ticks}.")
     setup = setup or build(sc)
     ctrl = _controller(setup, controller)
+    if rti_settings is not None and ctrl is not None:
+        from .control.rti import RTIController
+
+        ctrl = RTIController(ctrl.tr, rti_settings)
     km = sc.k_m if k_m is None else float(k_m)
     ka = sc.k_a if k_a is None else float(k_a)
     if controller == "p2":

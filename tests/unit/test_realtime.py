@@ -194,6 +194,7 @@ def test_misses_are_counted_exactly_with_catch_up() -> None:
     np.testing.assert_allclose(lg.start_lateness[: lg.n] / P, [0, 0, 0.2, 0, 0.5, 0.3, 0], rtol=0, atol=TOL / P)
     assert lg.missed[: lg.n].tolist() == [False, True, False, True, True, False, False]
     assert res.summary.misses == 3
+    assert res.summary.overruns == 2          # ticks 1 and 3; tick 4 missed only because it started late
     np.testing.assert_allclose(lg.response / P, np.array(finish) - np.arange(7), rtol=0, atol=TOL / P)
 
 
@@ -220,8 +221,8 @@ def test_ancillary_policy_applies_the_law_at_the_sample() -> None:
     """The fallback is ``ancillary(t_k, x_k)``, evaluated before the controller: never the late input."""
     seen: list[tuple[float, float]] = []
 
-    def law(t: float, x: np.ndarray) -> np.ndarray:
-        seen.append((t, float(x[0])))
+    def law(t: float, x: np.ndarray, n_done: int) -> np.ndarray:
+        seen.append((t, float(x[0]), n_done))
         return np.array([-100.0 - x[0]])
 
     compute = [0.2 * P, 1.4 * P, 0.2 * P, 2.2 * P]
@@ -230,7 +231,8 @@ def test_ancillary_policy_applies_the_law_at_the_sample() -> None:
     assert res.log.missed[:4].tolist() == [False, True, False, True]
     # x[0] counts plant steps, so x_k[0] = k
     assert plant.inputs == [10.0, -101.0, 12.0, -103.0]
-    assert seen == [(pytest.approx(k * P), float(k)) for k in range(4)]
+    # n_done: ticks finished by the release; tick 1 finished at 2.4 P, after the release of tick 2
+    assert seen == [(pytest.approx(k * P), float(k), n) for k, n in zip(range(4), [0, 1, 1, 3])]
     # the law is evaluated on the loop clock before the step: its time is part of the compute time
     assert np.all(np.isfinite(res.log.t_ancillary[:4]))
 
@@ -267,7 +269,7 @@ def test_summary_numbers() -> None:
     res = runner.run([0.0, 0.0], 10)
     s = res.summary
     c = np.array(compute)
-    assert s.ticks == 10 and s.misses == 1 and s.miss_rate == pytest.approx(0.1)
+    assert s.ticks == 10 and s.misses == 1 and s.overruns == 1 and s.miss_rate == pytest.approx(0.1)
     assert s.compute_p50 == pytest.approx(np.percentile(c, 50), abs=TOL)
     assert s.compute_p50 == pytest.approx(0.55 * P, abs=TOL)       # linear interpolation of 0.5 P and 0.6 P
     assert s.compute_p99 == pytest.approx(0.9 * P + 0.91 * 0.6 * P, abs=TOL)
@@ -279,7 +281,7 @@ def test_summary_numbers() -> None:
     assert s.qp_iter_p50 == pytest.approx(11.0) and s.qp_iter_max == 15 and s.qp_failures == 0
     assert s.prepare_p50 == pytest.approx(0.25 * np.median(c[::2]), abs=TOL)
     text = str(s)
-    assert "deadline misses  1 / 10" in text
+    assert "deadline misses  1 / 10" in text and "overruns (compute > period) 1" in text
     assert f"{1e3 * 1.5 * P:7.3f}" in text
 
 
@@ -356,30 +358,80 @@ def two_mass_setup():
     return sc, build(sc)
 
 
-def test_ancillary_fallback_of_algorithm_1_is_the_ida_pbc_law_alone(two_mass_setup) -> None:
-    """Missed ticks get ``u_ida(x_k; alpha_{k-1}, c_{k-1}, y_d(t_k), dtil_{k-1})``; tick 0 (no MPC before) gets u_ff."""
+def test_ancillary_fallback_of_algorithm_1_is_the_ida_pbc_law_alone(two_mass_setup, monkeypatch) -> None:
+    """Compute times [1.5, 0.2, 1.5, 1.2, 0.2, 0.2] P: ticks 0, 2, 3 miss.
+
+    A missed tick k gets ``u_ida(x_k; alpha_j, c_j, y_d(t_k), dtil_j)`` with ``j`` the last tick finished by its
+    release: j = 1 for tick 2, and j = 1 again for tick 3 (tick 2 finished at 3.5 P, after the release 3 P);
+    tick 0 (no tick done) gets ``u_ff(0)``; on-time ticks get the supervisor's policy.
+    """
+    from rti_tube.control.supervisor import Supervisor
     from rti_tube.realtime import run_realtime
 
     sc, setup = two_mass_setup
-    clock = JumpClock()
-    res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h, miss_policy="ancillary"), ticks=5,
-                            mpc_always=True, k_m=2.0, k_a=0.5, warmup_ticks=2, setup=setup, clock=clock,
+    clock = FakeClock()
+    original = Supervisor.step
+    count = {"n": 0}
+
+    def timed_step(self, x, t):  # the real step, then a fake compute time on the fake clock
+        u = original(self, x, t)
+        clock.now += (1.5, 0.2, 1.5, 1.2, 0.2, 0.2)[count["n"]] * sc.h
+        count["n"] += 1
+        return u
+
+    monkeypatch.setattr(Supervisor, "step", timed_step)
+    first = {"seen": False}
+
+    def read() -> float:  # the unpaced warm-up calls step too: count ticks from the runner's first clock read
+        if not first["seen"]:
+            first["seen"] = True
+            count["n"] = 0
+        return clock()
+
+    res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h, miss_policy="ancillary", spin=0.0),
+                            ticks=6, mpc_always=True, k_m=2.0, k_a=0.5, warmup_ticks=2, setup=setup, clock=read,
                             sleep=clock.sleep)
     lg, sl = res.log, sup.log
-    assert res.summary.misses == 5 and lg.missed[:5].all()
+    assert lg.missed[:6].tolist() == [True, False, True, True, False, False]
     np.testing.assert_allclose(lg.u[0], sup.ff.input_at(0.0), rtol=1e-12)
-    for k in range(1, 5):
-        t = k * sc.h
-        u_ida = sup.design.u_ida(res.x[k], alpha=sl.alpha[k - 1], c=sl.c[k - 1], r=sup.y_ref(t), dtil=sl.dtil[k - 1])
+    for k, j in ((2, 1), (3, 1)):
+        u_ida = sup.design.u_ida(res.x[k], alpha=sl.alpha[j], c=sl.c[j], r=sup.y_ref(k * sc.h), dtil=sl.dtil[j])
         np.testing.assert_allclose(lg.u[k], u_ida, rtol=1e-12)
         # not the policy (52) that the late tick computed: k_m u_1 + k_a (u_ida - u_1) with this tick's plan
         assert not np.allclose(lg.u[k], sl.u_applied[k], rtol=1e-6)
+    for k in (1, 4, 5):
+        np.testing.assert_allclose(lg.u[k], sl.u_applied[k], rtol=1e-12)
     # the plant received the fallback: one period of u_ff(0) from x0 gives the second measured state
     from rti_tube.sim.plant import Plant
 
     plant = Plant(setup.plant_model, delta=setup.delta)
     plant.reset(np.asarray(sc.x0))
     np.testing.assert_allclose(res.x[1], plant.step(sup.ff.input_at(0.0), sc.h), rtol=1e-9, atol=1e-12)
+
+
+def test_supervisor_ancillary_reads_the_row_of_the_last_finished_tick() -> None:
+    """``law(t, x, n_done)`` uses alpha, c, dtil of log row ``n_done - 1``; u_ff when that row had no MPC."""
+    from types import SimpleNamespace
+
+    from rti_tube.realtime import supervisor_ancillary
+
+    class Design:
+        def u_ida(self, x, *, alpha, c, r, dtil):
+            return np.array([1000 * alpha + 100 * c + 10 * dtil[0] + r[0] + x[0]])
+
+    log = SimpleNamespace(n=4, used_mpc=np.array([True, False, True, True]), alpha=np.array([1.0, np.nan, 3.0, 4.0]),
+                          c=np.array([0.1, np.nan, 0.3, 0.4]), dtil=np.array([[0.01], [0.02], [0.03], [0.04]]))
+    sup = SimpleNamespace(design=Design(), log=log, ff=SimpleNamespace(input_at=lambda t: np.array([-7.0 - t])),
+                          y_ref=lambda t: np.array([0.5]))
+    law = supervisor_ancillary(sup)  # type: ignore[arg-type]
+    x = np.array([0.25])
+    assert law(2.0, x, 0)[0] == pytest.approx(-9.0)                     # nothing finished: u_ff(t)
+    assert law(2.0, x, 1)[0] == pytest.approx(1000 + 10 + 0.1 + 0.75)   # row 0
+    assert law(2.0, x, 2)[0] == pytest.approx(-9.0)                     # row 1: MPC off -> u_ff
+    assert law(2.0, x, 3)[0] == pytest.approx(3000 + 30 + 0.3 + 0.75)   # row 2, not the newest row 3
+    assert law(2.0, x, 9)[0] == pytest.approx(4000 + 40 + 0.4 + 0.75)   # never beyond the log
+    sup.design = None                                                   # P2: no ancillary design
+    assert supervisor_ancillary(sup)(2.0, x, 3)[0] == pytest.approx(-9.0)  # type: ignore[arg-type]
 
 
 def test_hold_fallback_of_algorithm_1_holds_the_first_input(two_mass_setup) -> None:
