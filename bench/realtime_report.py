@@ -11,9 +11,12 @@ activation: ``RTIController.reset`` and a cold QP):
 * ``other``: the tick's compute time outside ``prepare + feedback`` (Algorithm 1's own work: observer,
   tube width, ``u_ida``, copies).
 
-Configurations: the sampling period ``h = 0.15 / 120 = 1.25 ms`` at ``rate_scale`` 1; a 1.3 ms deadline
-on the same grid (``rate_scale = 1.3 / 1.25 = 1.04``); the literal ``h = 1.3 ms`` grid (``tf = 0.156 s``,
-120 intervals); and the inexact-Jacobian RTI (frozen constraint matrix). Wall-clock numbers on a shared
+Configurations: the sampling period ``h = 0.15 / 120 = 1.25 ms`` at ``rate_scale`` 1 (hold fallback,
+ancillary fallback, Algorithm 1's switching instead of the MPC at every tick); the same 50x slower than
+real time, where nothing misses, so the ticks are those of the nominal closed loop (at real rate the
+misses change the loop and with it the QPs); a 1.3 ms deadline on the same grid
+(``rate_scale = 1.3 / 1.25 = 1.04``); the literal ``h = 1.3 ms`` grid (``tf = 0.156 s``, 120
+intervals); and the inexact-Jacobian RTI (frozen constraint matrix), at real rate and 50x slower. Wall-clock numbers on a shared
 2-core machine: run several times.
 
     python bench/realtime_report.py [--repeats 3] [--only NAME]
@@ -40,29 +43,33 @@ def _ms(a: np.ndarray) -> str:
 
 
 def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings | None = None, repeats: int = 3,
-        policy: str = "hold") -> None:
+        policy: str = "hold", mpc_always: bool = True) -> None:
     sc = get_scenario("inertia_wheel_printed")
     sc = sc.with_(**sc_over) if sc_over else sc
     setup = build(sc)
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("compute", "prepare", "feedback", "solve", "update",
                                                             "other", "iter", "missed", "start_late")}
+    rti_txt = "default" if rti is None else (f"jacobian={rti.jacobian!r}, refresh_tol={rti.refresh_tol}, "
+                                             f"feedback_max_iter={rti.feedback_max_iter}")
     print(f"\n=== {label}: h = {1e3 * sc.h:.4g} ms, deadline {1e3 * sc.h * rate_scale:.4g} ms, "
-          f"{sc.n_intervals} intervals, policy {policy}, RTI {rti or 'default'}")
+          f"{sc.n_intervals} intervals, policy {policy}, RTI {rti_txt}, "
+          f"{'MPC every tick' if mpc_always else 'Algorithm 1'}")
     for r in range(repeats):
         st = FixedRateSettings(period=sc.h, rate_scale=rate_scale, miss_policy=policy)  # type: ignore[arg-type]
-        res, sup = run_realtime(sc, "p3", settings=st, mpc_always=True, k_m=1.0, k_a=0.0, setup=setup,
+        res, sup = run_realtime(sc, "p3", settings=st, mpc_always=mpc_always, k_m=1.0, k_a=0.0, setup=setup,
                                 rti_settings=rti)
         print(f"--- run {r + 1}/{repeats}: load average {os.getloadavg()[0]:.2f}")
         print(res.summary)
         lg, n = res.log, res.log.n
         rl = sup.ctrl.log  # type: ignore[union-attr]
-        sl = slice(rl.n - n, rl.n)  # the paced run's records (after the warm-up)
-        k = slice(1, n)             # steady ticks: without the activation tick 0
+        k = np.arange(1, n)[lg.qp_iter[1:n] >= 0]     # MPC ticks after the activation tick 0
+        nr = int(np.count_nonzero(lg.qp_iter[:n] >= 0))
+        rec = np.arange(rl.n - nr, rl.n)[np.cumsum(lg.qp_iter[:n] >= 0)[k] - 1]  # their rows in the RTI log
         pooled["compute"].append(lg.compute[k])
         pooled["prepare"].append(lg.t_prepare[k])
         pooled["feedback"].append(lg.t_feedback[k])
-        pooled["solve"].append(rl.osqp_solve[sl][k])
-        pooled["update"].append(rl.osqp_update[sl][k])
+        pooled["solve"].append(rl.osqp_solve[rec])
+        pooled["update"].append(rl.osqp_update[rec])
         pooled["other"].append(lg.compute[k] - lg.t_prepare[k] - lg.t_feedback[k])
         pooled["iter"].append(lg.qp_iter[k].astype(float))
         pooled["missed"].append(lg.missed[k].astype(float))
@@ -70,7 +77,7 @@ def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings 
         print(f"    tick 0 (activation): compute {1e3 * lg.compute[0]:.3f} ms, feedback "
               f"{1e3 * lg.t_feedback[0]:.3f} ms, {lg.qp_iter[0]} iterations, missed {bool(lg.missed[0])}")
     P = {k: np.concatenate(v) for k, v in pooled.items()}
-    print(f"--- pooled over {repeats} runs, ticks 1..{sc.n_intervals - 1} ({P['compute'].size} ticks):")
+    print(f"--- pooled over {repeats} runs, MPC ticks after tick 0 ({P['compute'].size} ticks):")
     print(f"    misses {int(P['missed'].sum())} / {P['missed'].size}")
     for name in ("compute", "prepare", "feedback", "solve", "update", "other", "start_late"):
         print(f"    {name:10s} [ms] {_ms(P[name])}")
@@ -84,11 +91,21 @@ def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings 
 
 CONFIGS = {
     "h1.25": dict(label="IWP, h = 1.25 ms (0.15 s / 120), real rate", sc_over={}),
+    "ancillary": dict(label="IWP, h = 1.25 ms, real rate, ancillary fallback", sc_over={}, policy="ancillary"),
+    "algorithm1": dict(label="IWP, h = 1.25 ms, real rate, Algorithm 1 switching", sc_over={}, mpc_always=False),
+    "nominal": dict(label="IWP, h = 1.25 ms, 50x slower than real time (no misses: the nominal loop's ticks)",
+                    sc_over={}, rate_scale=50.0),
     "deadline1.3": dict(label="IWP, h = 1.25 ms grid, 1.3 ms deadline (rate_scale 1.04)", sc_over={},
                         rate_scale=1.3 / 1.25),
     "h1.3": dict(label="IWP, literal h = 1.3 ms grid (tf = 0.156 s), real rate", sc_over={"tf": 0.156}),
     "frozen": dict(label="IWP, h = 1.25 ms, inexact-Jacobian RTI (frozen matrix, refresh_tol 1.0)", sc_over={},
                    rti=RTISettings(jacobian="frozen", refresh_tol=1.0)),
+    "cap10": dict(label="IWP, h = 1.25 ms, real rate, feedback iteration cap 10", sc_over={},
+                  rti=RTISettings(feedback_max_iter=10)),
+    "frozen_cap10": dict(label="IWP, h = 1.25 ms, real rate, inexact-Jacobian RTI with feedback iteration cap 10",
+                         sc_over={}, rti=RTISettings(jacobian="frozen", refresh_tol=1.0, feedback_max_iter=10)),
+    "frozen_nominal": dict(label="IWP, h = 1.25 ms, inexact-Jacobian RTI, 50x slower than real time", sc_over={},
+                           rti=RTISettings(jacobian="frozen", refresh_tol=1.0), rate_scale=50.0),
 }
 
 if __name__ == "__main__":

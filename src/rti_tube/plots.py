@@ -114,38 +114,51 @@ def plot_comparison(results: list[RunResult], system: str, path: str | Path, *, 
 
 
 def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "") -> Path:
-    """Fixed-rate loop ticks against their deadline: histogram of compute and response times
-    (left) and the per-tick phase split with misses marked (right), in wall-clock milliseconds."""
+    """Fixed-rate loop ticks against their deadline, in wall-clock milliseconds: (a) histogram of
+    compute and response times (log bins), (b) the per-tick phase split of the compute time, (c) the
+    response and start lateness per tick (the backlog after overruns) with the misses marked."""
     log, s = res.log, res.settings
     n = log.n
     dl = 1e3 * s.wall_period
     comp = 1e3 * log.compute[:n]
     resp = 1e3 * log.response
-    fig, axs = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
+    late = 1e3 * log.start_lateness[:n]
+    miss = log.missed[:n]
+    k = np.arange(n)
+    fig, axs = plt.subplots(1, 3, figsize=(17, 4.6), constrained_layout=True)
     ax = axs[0]
-    hi = max(float(np.max(resp)) if n else dl, 1.5 * dl)
-    bins = np.linspace(0.0, hi, 60)
-    ax.hist(np.clip(comp, 0.0, hi), bins=bins, alpha=0.7, label="compute (start to finish)")
-    ax.hist(np.clip(resp, 0.0, hi), bins=bins, histtype="step", lw=1.5, color="k",
-            label="response (release to finish)")
+    pos = np.concatenate([comp, resp, [dl]])
+    pos = pos[np.isfinite(pos) & (pos > 0)]
+    lo, hi = (0.5 * pos.min(), 2.0 * pos.max()) if pos.size else (0.1 * dl, 10 * dl)
+    bins = np.geomspace(lo, hi, 60)
+    ax.hist(comp, bins=bins, alpha=0.7, label="compute (start to finish)")
+    ax.hist(resp, bins=bins, histtype="step", lw=1.5, color="k", label="response (release to finish)")
     ax.axvline(dl, color="C3", lw=2, label=f"deadline {dl:.3g} ms")
-    ax.set(xlabel="tick time [ms] (wall clock)", ylabel="ticks [count]",
-           title=f"(a) {res.summary.misses} / {n} deadline misses")
+    sm = res.summary
+    ax.set(xscale="log", xlabel="tick time [ms] (wall clock)", ylabel="ticks [count]",
+           title=f"(a) {sm.misses} / {n} missed, {sm.overruns} overruns; compute p50 "
+                 f"{1e3 * sm.compute_p50:.3g}, p99 {1e3 * sm.compute_p99:.3g} ms")
     ax.legend(fontsize=8)
     ax = axs[1]
-    k = np.arange(n)
     tp = np.nan_to_num(1e3 * log.t_prepare[:n])
     tf = np.nan_to_num(1e3 * log.t_feedback[:n])
     other = np.maximum(comp - tp - tf, 0.0)
     ax.bar(k, tp, width=1.0, label="prepare", color="C0")
     ax.bar(k, tf, width=1.0, bottom=tp, label="feedback", color="C1")
-    ax.bar(k, other, width=1.0, bottom=tp + tf, label="other", color="C7")
-    ax.plot(k, resp, "k.", ms=3, label="response")
-    miss = log.missed[:n]
+    ax.bar(k, other, width=1.0, bottom=tp + tf, label="other (outside the RTI phases)", color="C7")
+    ax.axhline(dl, color="C3", lw=2, label="deadline")
+    top = max(2.0 * dl, 1.2 * float(np.percentile(comp, 95))) if n else 2.0 * dl
+    ax.set_ylim(0.0, top)
+    ax.set(xlabel="tick k", ylabel="compute time [ms] (wall clock)",
+           title="(b) phase split per tick (axis clipped at the p95)")
+    ax.legend(fontsize=8)
+    ax = axs[2]
+    ax.plot(k, resp, ".-", ms=3, lw=0.8, color="k", label="response (release to finish)")
+    ax.plot(k, np.maximum(late, 1e-4), ".", ms=3, color="C2", label="start lateness (start - release)")
     if miss.any():
-        ax.plot(k[miss], resp[miss], "x", color="C3", ms=6, label="missed")
-    ax.axhline(dl, color="C3", lw=2)
-    ax.set(xlabel="tick k", ylabel="time [ms] (wall clock)", title="(b) per tick", yscale="log")
+        ax.plot(k[miss], resp[miss], "x", color="C3", ms=5, label="missed")
+    ax.axhline(dl, color="C3", lw=2, label="deadline")
+    ax.set(yscale="log", xlabel="tick k", ylabel="time [ms] (wall clock)", title="(c) response and backlog per tick")
     ax.legend(fontsize=8)
     for a in axs:
         a.grid(alpha=0.3)

@@ -454,3 +454,12 @@ def test_run_realtime_rejects_a_period_other_than_the_grid_step(two_mass_setup) 
         run_realtime(sc, settings=FixedRateSettings(period=1.04 * sc.h), setup=setup)
     with pytest.raises(ValueError, match="`ticks`"):
         run_realtime(sc, ticks=sc.n_intervals + 1, setup=setup)
+
+
+def test_tick_histogram_is_written(tmp_path) -> None:
+    from rti_tube.plots import plot_tick_histogram
+
+    runner, *_ = make([0.5 * P, 1.5 * P, 0.2 * P, 0.9 * P], with_log=True)
+    res = runner.run([0.0, 0.0], 4)
+    out = plot_tick_histogram(res, tmp_path / "sub" / "ticks.png", title="fake")
+    assert out.is_file() and out.stat().st_size > 10_000
