@@ -26,6 +26,32 @@ from .pattern import CSCPattern, build_coo_pattern, build_csc_pattern
 __all__ = ["QPAssembler"]
 
 
+def _coordinates(lin: tuple[IntArray, IntArray, FloatArray], blocks: list[KernelBlock]
+                 ) -> tuple[IntArray, IntArray, list[tuple[KernelBlock, IntArray, FloatArray]]]:
+    """All ``(row, col)`` of a linear part and its blocks' Jacobian contributions, in that order."""
+    rows, cols = [lin[0]], [lin[1]]
+    per_block = []
+    for b in blocks:
+        br, bc, bcoef = _block_coords(b)
+        ok = br >= 0
+        rows.append(br[ok])
+        cols.append(bc[ok])
+        per_block.append((b, br, bcoef))
+    return np.concatenate(rows), np.concatenate(cols), per_block
+
+
+def _assign_positions(per_block: list[tuple[KernelBlock, IntArray, FloatArray]], positions: IntArray,
+                      offset: int) -> None:
+    """Give each block the data position of each of its contributions (``-1``: no target)."""
+    for b, br, _ in per_block:
+        ok = br >= 0
+        cnt = int(ok.sum())
+        pos = np.full(br.shape, -1, dtype=np.int64)
+        pos[ok] = positions[offset:offset + cnt]
+        offset += cnt
+        b.pos = pos
+
+
 def _block_coords(b: KernelBlock) -> tuple[IntArray, IntArray, FloatArray]:
     """Row, column and coefficient of each Jacobian contribution of a block, shape (K, nnz, T)."""
     jr, jc = b.kernel.jac_rows, b.kernel.jac_cols
@@ -63,57 +89,26 @@ class QPAssembler:
         self.reg = float(reg)
         nv, nc, nr = nlp.n_var, nlp.n_con, nlp.n_res
         self.D = nlp.var_scale.copy()
-        # ---------------- constraint pattern
-        lr, lc, lv = nlp.con_lin.arrays()
-        coords_r = [lr]
-        coords_c = [lc]
-        blocks = []
-        for b in nlp.con_blocks:
-            br, bc, bcoef = _block_coords(b)
-            blocks.append((b, br, bc, bcoef))
-            ok = br >= 0
-            coords_r.append(br[ok])
-            coords_c.append(bc[ok])
-        pat, pos_all = build_csc_pattern(nc, nv, np.concatenate(coords_r), np.concatenate(coords_c))
+        # ---------------- constraint pattern (CSC)
+        lin = nlp.con_lin.arrays()
+        rows, cols, per_block = _coordinates(lin, nlp.con_blocks)
+        pat, pos_all = build_csc_pattern(nc, nv, rows, cols)
         self.A_pattern: CSCPattern = pat
-        self._lin_pos = pos_all[: lr.shape[0]]
-        self._lin_rows, self._lin_cols, self._lin_vals = lr, lc, lv
-        off = lr.shape[0]
-        self._con_blocks: list[tuple[KernelBlock, FloatArray]] = []  # (block, unscaled coef)
-        for b, br, bc, bcoef in blocks:
-            ok = br >= 0
-            cnt = int(ok.sum())
-            pos = np.full(br.shape, -1, dtype=np.int64)
-            pos[ok] = pos_all[off:off + cnt]
-            off += cnt
-            b.pos = pos
-            self._con_blocks.append((b, bcoef))
-        # ---------------- residual (cost) Jacobian pattern, COO
-        rr, rc, rv = nlp.res_lin.arrays()
-        coords_r, coords_c = [rr], [rc]
-        rblocks = []
-        for b in nlp.res_blocks:
-            br, bc, bcoef = _block_coords(b)
-            rblocks.append((b, br, bc, bcoef))
-            ok = br >= 0
-            coords_r.append(br[ok])
-            coords_c.append(bc[ok])
-        ur, uc, rpos_all = build_coo_pattern(np.concatenate(coords_r), np.concatenate(coords_c), nv)
+        self._lin_rows, self._lin_cols, self._lin_vals = lin
+        self._lin_pos = pos_all[: lin[0].shape[0]]
+        _assign_positions(per_block, pos_all, lin[0].shape[0])
+        self._con_blocks: list[tuple[KernelBlock, FloatArray]] = [(b, coef) for b, _, coef in per_block]
+        # ---------------- residual (cost) Jacobian pattern (COO)
+        self._res_lin = nlp.res_lin.arrays()
+        rows, cols, per_block = _coordinates(self._res_lin, nlp.res_blocks)
+        ur, uc, rpos_all = build_coo_pattern(rows, cols, nv)
         self._J_rows, self._J_cols = ur, uc
         self._J_const = np.zeros(ur.shape[0])
-        np.add.at(self._J_const, rpos_all[: rr.shape[0]], rv)
-        self._res_lin = (rr, rc, rv)
-        off = rr.shape[0]
-        self._res_blocks: list[KernelBlock] = []
-        for b, br, bc, bcoef in rblocks:
-            ok = br >= 0
-            cnt = int(ok.sum())
-            pos = np.full(br.shape, -1, dtype=np.int64)
-            pos[ok] = rpos_all[off:off + cnt]
-            off += cnt
-            b.pos = pos
-            b.mult = bcoef
-            self._res_blocks.append(b)
+        np.add.at(self._J_const, rpos_all[: self._res_lin[0].shape[0]], self._res_lin[2])
+        _assign_positions(per_block, rpos_all, self._res_lin[0].shape[0])
+        for b, _, coef in per_block:
+            b.mult = coef  # residual weights and D are applied per tick / in the pair scales
+        self._res_blocks: list[KernelBlock] = [b for b, _, _ in per_block]
         self._J = np.zeros(ur.shape[0])
         # ---------------- Hessian pattern: pairs of residual-Jacobian entries in the same row
         order = np.lexsort((uc, ur))

@@ -172,6 +172,15 @@ def _check_weight(w: ArrayLike, name: str, size: int) -> FloatArray:
     return arr
 
 
+def _check_terminal(terminal: str, terminal_weight: float, min_hard_nodes: int, rho_inf: float) -> None:
+    """Validation shared by P2 and P3."""
+    one_of(terminal, "terminal", ("hard", "soft"))
+    nonnegative(terminal_weight, "terminal_weight")
+    if int(min_hard_nodes) < 2:
+        raise SettingsError(f"`min_hard_nodes` must be >= 2, got {min_hard_nodes}.")
+    in_closed_interval(rho_inf, "rho_inf", 0.0, 1.0)
+
+
 def _check_reference(ref: Reference, model: MechanicalModel, h: float) -> None:
     if not isinstance(ref, Reference):
         raise SettingsError("`reference` must be a Reference.")
@@ -290,11 +299,7 @@ class BaselineMPCProblem:
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
         object.__setattr__(self, "R", _check_weight(self.R, "R", self.model.m))
-        one_of(self.terminal, "terminal", ("hard", "soft"))
-        nonnegative(self.terminal_weight, "terminal_weight")
-        if int(self.min_hard_nodes) < 2:
-            raise SettingsError(f"`min_hard_nodes` must be >= 2, got {self.min_hard_nodes}.")
-        in_closed_interval(self.rho_inf, "rho_inf", 0.0, 1.0)
+        _check_terminal(self.terminal, self.terminal_weight, self.min_hard_nodes, self.rho_inf)
 
     @property
     def h(self) -> float:
@@ -380,11 +385,7 @@ class TubeMPCProblem:
             a = positive(self.fixed_alpha, "fixed_alpha")
             if a < self.alpha_min:
                 raise SettingsError(f"`fixed_alpha` ({a}) is below `alpha_min` ({self.alpha_min}).")
-        one_of(self.terminal, "terminal", ("hard", "soft"))
-        nonnegative(self.terminal_weight, "terminal_weight")
-        if int(self.min_hard_nodes) < 2:
-            raise SettingsError(f"`min_hard_nodes` must be >= 2, got {self.min_hard_nodes}.")
-        in_closed_interval(self.rho_inf, "rho_inf", 0.0, 1.0)
+        _check_terminal(self.terminal, self.terminal_weight, self.min_hard_nodes, self.rho_inf)
 
     @property
     def model(self) -> MechanicalModel:
