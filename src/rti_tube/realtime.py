@@ -46,14 +46,16 @@ Which input the plant receives over ``[t_k, t_k + period)``
     finished after ``D_k`` were not available at the sample). For Algorithm 1 it is
     :func:`supervisor_ancillary`: the IDA-PBC law ``u_ida`` alone, without the MPC term.
 
-Overruns are not skipped: the plant advances one period per tick and every tick runs the
-controller, so a loop slower than its period falls further behind (``start_lateness`` grows) and
-every later tick misses too. :attr:`RealtimeSummary.overruns` counts the ticks whose compute time
-alone exceeds the wall-clock period (they would miss even if started on time). Skipping releases
-would need a controller that can jump ticks (``RTIController.prepare`` shifts by one node only).
+  The controller's own state still advanced as if ``u_k`` were applied; ``log.u`` and
+  ``on_applied`` give what the plant really received (the scenario wiring of
+  :func:`run_realtime` passes it to the disturbance observer).
 
-  The controller's own state still advanced as if ``u_k`` were applied; ``on_applied`` tells the
-  caller what the plant really received (the scenario wiring feeds it to the observer).
+Overruns are not skipped: the plant advances one period per tick and every tick runs the
+controller, so after an overrun the following ticks start late and miss until the backlog is
+worked off; a loop slower than its period falls further behind for good (``start_lateness``
+grows). :attr:`RealtimeSummary.overruns` counts the ticks whose compute time alone exceeds the
+wall-clock period (they would miss even if started on time). Skipping releases would need a
+controller that can jump ticks (``RTIController.prepare`` shifts by one node only).
 """
 
 from __future__ import annotations
@@ -562,7 +564,8 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     ``settings.period`` defaults to the scenario's ``h``; a different period would desynchronize
     the controller's grid, so it must equal ``h`` (a deadline other than ``h`` is
     ``rate_scale = deadline / h``). ``rti_settings`` (an ``RTISettings``) replaces the
-    scenario controller's default settings. Returns the result and the supervisor (its log).
+    scenario controller's default settings. The input "held" before tick 0 (the hold fallback
+    of a miss there) is ``u_ff(0)``. Returns the result and the supervisor (its log).
     """
     from .control.supervisor import Supervisor, SupervisorSettings
     from .experiment import CONTROLLERS, _controller, _diverged, _PlantInputObserver, build
@@ -593,7 +596,8 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always),
                      observer=obs, capacity=max(K, warmup_ticks) + 1)
-    plant = Plant(setup.plant_model, delta=setup.delta)
+    # the same plant as run_scenario (a plant integrator field may be in the scenario, issue 4)
+    plant = Plant(setup.plant_model, delta=setup.delta, integrator=getattr(sc, "plant_integrator", "Radau"))
     wrapped = _ScenarioPlant(plant, sup, sc.inner_substeps, obs)
     x0 = np.asarray(sc.x0, dtype=np.float64)
 
