@@ -1,63 +1,146 @@
-"""The ``rti-tube`` command line: list and run the paper's scenarios, write metrics and figures."""
+"""The ``rti-tube`` command line: list, run and reproduce the paper's scenarios.
+
+* ``rti-tube list`` -- the scenarios of Sect. 5;
+* ``rti-tube run SCENARIO [--controller C] [--out DIR] [--tolerance TOL] [--set KEY=VALUE ...]
+  [--scenario-file FILE.json]`` -- one closed loop: metrics (JSON) and the paper-style figure;
+* ``rti-tube reproduce [--out DIR] [--jobs N] [--only NAME ...] [--docs FILE.md]`` -- every scenario and
+  comparison of Sect. 5, all figures and a summary table (markdown and JSON).
+
+Bad input (an unknown scenario, a reference that does not cover the horizon, a tolerance <= 0, a
+malformed override) ends with a one-line error on stderr and exit code 2.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
-from .errors import RtiTubeError
+from .errors import RtiTubeError, SettingsError
 
 __all__ = ["main"]
 
 
 class _Progress:
-    """A one-line text progress bar on stderr (no dependency)."""
+    """A one-line text progress bar on stderr (no dependency); one line per step when not a terminal."""
 
-    def __init__(self, label: str, enabled: bool = True) -> None:
+    def __init__(self, label: str, enabled: bool = True, *, every_line: bool | None = None) -> None:
         self.label = label
-        self.enabled = enabled and sys.stderr.isatty()
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.every_line = (not self.tty) if every_line is None else every_line
+        self.t0 = time.perf_counter()
 
-    def __call__(self, k: int, K: int) -> None:
+    def __call__(self, k: int, K: int, what: str = "") -> None:
         if not self.enabled:
             return
         w = 30
         f = int(w * k / max(K, 1))
-        sys.stderr.write(f"\r{self.label} [{'#' * f}{'.' * (w - f)}] {k}/{K}")
-        if k >= K:
-            sys.stderr.write("\n")
+        el = time.perf_counter() - self.t0
+        line = f"{self.label} [{'#' * f}{'.' * (w - f)}] {k}/{K} {el:5.0f} s {what}"
+        if self.tty and not self.every_line:
+            sys.stderr.write("\r" + line[:150].ljust(150))
+            if k >= K:
+                sys.stderr.write("\n")
+        elif self.every_line or k >= K:
+            sys.stderr.write(line + "\n")
         sys.stderr.flush()
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError:
+        return text
+    return tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
+
+
+def _scenario_from_args(args: argparse.Namespace) -> Any:
+    from .scenarios import ReferenceSpec, Scenario, get_scenario
+
+    sc = get_scenario(args.scenario)
+    changes: dict[str, Any] = {}
+    if args.scenario_file:
+        try:
+            data = json.loads(Path(args.scenario_file).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SettingsError(f"cannot read scenario file {args.scenario_file!r}: {exc}") from None
+        if not isinstance(data, dict):
+            raise SettingsError(f"scenario file {args.scenario_file!r} must hold a JSON object of overrides.")
+        changes.update(data)
+    for item in args.set or ():
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise SettingsError(f"--set expects KEY=VALUE, got {item!r}.")
+        changes[key.strip()] = _parse_value(val.strip())
+    if args.tolerance is not None:
+        changes["tolerance"] = args.tolerance
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    for key in changes:
+        if key not in fields:
+            raise SettingsError(f"unknown scenario field {key!r}; known: {', '.join(sorted(fields))}.")
+    if isinstance(changes.get("reference"), dict):
+        ref = changes["reference"]
+        try:
+            changes["reference"] = ReferenceSpec(kind=ref["kind"], times=tuple(ref["times"]), values=tuple(ref["values"]))
+        except (KeyError, TypeError) as exc:
+            raise SettingsError(f"`reference` needs kind, times and values: {exc}") from None
+    for key in ("x0", "plant_params", "disturbance"):
+        if isinstance(changes.get(key), list):
+            changes[key] = tuple(tuple(x) if isinstance(x, list) else x for x in changes[key])
+    try:
+        return sc.with_(**changes) if changes else sc
+    except TypeError as exc:
+        raise SettingsError(str(exc)) from None
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
     from .scenarios import SCENARIOS
 
     for name, sc in SCENARIOS.items():
-        print(f"{name:28s} {sc.figure:12s} {sc.description}")
+        print(f"{name:28s} {sc.figure:20s} {sc.description}")
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .experiment import build, run_scenario
     from .plots import plot_run
-    from .scenarios import get_scenario
 
-    sc = get_scenario(args.scenario)
-    if args.tolerance is not None:
-        if not args.tolerance > 0:
-            raise RtiTubeError(f"--tolerance must be > 0, got {args.tolerance}.")
-        sc = sc.with_(tolerance=args.tolerance)
+    sc = _scenario_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     setup = build(sc)
-    res = run_scenario(sc, args.controller, setup=setup, progress=_Progress(f"{sc.name}/{args.controller}"))
+    res = run_scenario(sc, args.controller, setup=setup, progress=_Progress(f"{sc.name}/{args.controller}",
+                                                                              every_line=False))
     stem = f"{sc.name}_{args.controller}"
     (out / f"{stem}.json").write_text(json.dumps(res.metrics, indent=2))
     fig = plot_run(res, sc.system, out / f"{stem}.png", title=f"{sc.name} ({sc.figure}): {args.controller}")
     print(json.dumps(res.metrics, indent=2))
     print(f"wrote {out / (stem + '.json')} and {fig}")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    if args.jobs is not None and args.jobs < 1:
+        raise SettingsError(f"--jobs must be >= 1, got {args.jobs}.")
+    jobs = args.jobs if args.jobs is not None else max(1, min(2, os.cpu_count() or 1))
+    if args.docs is not None and not Path(args.docs).is_file():
+        raise SettingsError(f"--docs: no such file {args.docs!r}.")
+    t0 = time.perf_counter()
+    rep = reproduce(args.out, jobs=jobs, only=args.only, progress=_Progress("reproduce"), docs=args.docs)
+    out = Path(args.out)
+    n_fail = sum(1 for r in rep.summary["runs"] if not r["finished"])
+    print(f"{len(rep.specs)} runs ({n_fail} diverged, as recorded), {len(rep.figures)} figures in "
+          f"{time.perf_counter() - t0:.0f} s; wrote {out / 'summary.md'}, {out / 'summary.json'}, {out / 'runs'}/*.json, "
+          f"{out / 'figures'}/*.png" + (f"; updated {args.docs}" if args.docs else ""))
     return 0
 
 
@@ -81,15 +164,27 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from .experiment import CONTROLLERS
+
     p = argparse.ArgumentParser(prog="rti-tube", description="RTI dynamic tube-MPC: the paper's examples.")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("list", help="list the scenarios").set_defaults(func=_cmd_list)
     r = sub.add_parser("run", help="run one scenario, write metrics (JSON) and a figure")
     r.add_argument("scenario")
-    r.add_argument("--controller", default="p3", choices=("p3", "p3_fixed_alpha", "p2", "ff"))
+    r.add_argument("--controller", default="p3", choices=CONTROLLERS)
     r.add_argument("--out", default="out")
-    r.add_argument("--tolerance", type=float, default=None, help="override the MPC switching tolerance")
+    r.add_argument("--tolerance", type=float, default=None, help="override the MPC switching tolerance (> 0)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scenario field (JSON value), e.g. --set tf=40 --set k_v=0.5")
+    r.add_argument("--scenario-file", default=None, metavar="FILE.json",
+                   help="JSON object of scenario overrides, e.g. {\"reference\": {\"kind\": \"linear\", ...}}")
     r.set_defaults(func=_cmd_run)
+    q = sub.add_parser("reproduce", help="run every scenario and comparison of Sect. 5; figures and a summary")
+    q.add_argument("--out", default="out/reproduce")
+    q.add_argument("--jobs", type=int, default=None, help="worker processes (default: min(2, CPUs))")
+    q.add_argument("--only", nargs="+", default=None, metavar="SCENARIO", help="restrict to these scenarios")
+    q.add_argument("--docs", default=None, metavar="FILE.md", help="rewrite the generated blocks of this markdown file")
+    q.set_defaults(func=_cmd_reproduce)
     rt = sub.add_parser("realtime", help="run a scenario in the fixed-rate wall-clock loop; print deadline misses")
     rt.add_argument("scenario")
     rt.add_argument("--controller", default="p3", choices=("p3", "p3_fixed_alpha", "p2"))
@@ -112,7 +207,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except (RtiTubeError, ValueError) as exc:
-        print(f"rti-tube: error: {exc}", file=sys.stderr)
+        msg = " ".join(str(exc).split())
+        print(f"rti-tube: error: {msg}", file=sys.stderr)
         return 2
 
 

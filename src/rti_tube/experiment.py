@@ -146,7 +146,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     sup = Supervisor(st.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                               mpc_always=mpc_always), observer=obs,
                      capacity=sc.n_intervals + 1)
-    plant = Plant(st.plant_model, delta=st.delta)
+    plant = Plant(st.plant_model, delta=st.delta, integrator=sc.plant_integrator)
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
     sup.reset(x)
     K = sc.n_intervals
@@ -230,7 +230,7 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     """The metrics of one run (JSON-serialisable).
 
     Errors are ``e_k = y_d(t_k) - y(x_k)`` at the grid times; the relative error divides by
-    ``max |y_d|``. "After the MPC phase" means after the last tick at which the MPC was on
+    ``max |y_d|`` (``max_rel_error_pointwise``: by ``|y_d(t_k)|``; the paper does not say which). "After the MPC phase" means after the last tick at which the MPC was on
     (``None`` when it is still on at the end). Input effort is ``sum |u_k|^2 h`` of the input
     the plant received (tick average with an inner loop); ``max_abs_input`` is its peak.
     """
@@ -242,6 +242,7 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     finite = np.isfinite(e)
     e_f = e[finite]
     scale = float(np.max(np.abs(yd))) if np.max(np.abs(yd)) > 0 else 1.0
+    pw = finite & (np.abs(yd) > 1e-12)
     used = res.log["used_mpc"]
     tk = res.log["t"]
     windows = _windows(tk, used, sc.h)
@@ -268,6 +269,7 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
         "diverged_at_s": diverged_at,
         "max_abs_error": float(np.max(np.abs(e_f))) if e_f.size else None,
         "max_rel_error": float(np.max(np.abs(e_f)) / scale) if e_f.size else None,
+        "max_rel_error_pointwise": float(np.max(np.abs(e[pw]) / np.abs(yd[pw]))) if np.any(pw) else None,
         "rms_error": float(np.sqrt(np.mean(e_f**2))) if e_f.size else None,
         "final_abs_error": float(abs(e[-1])) if finite[-1] else None,
         "tolerance": sc.tolerance,

@@ -1,7 +1,17 @@
-"""Figures laid out like the paper's panels (the only matplotlib import in src/)."""
+"""Figures laid out like the paper's panels (the only matplotlib import in src/).
+
+* :func:`plot_run` -- the nine panels of Figs. 3, 5-7, 9, 11, 12 for one closed-loop run;
+* :func:`plot_comparison` -- output and output error of several runs on the same scenario
+  (Figs. 4a, b and 10), optionally a second group of runs below (Fig. 4c, d: policy gains).
+
+Shaded spans mark the ticks at which the MPC was on. A run that diverged is drawn up to its
+last finite sample, its title says when it diverged, and panels whose values span many decades
+use a symmetric-log axis.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -9,108 +19,211 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 
+from ._typing import FloatArray  # noqa: E402
 from .experiment import RunResult  # noqa: E402
 from .realtime import RealtimeResult  # noqa: E402
 
 __all__ = ["plot_run", "plot_comparison", "plot_tick_histogram"]
 
-_UNITS = {"two_mass": ("m", "m/s", "N", "x"), "inertia_wheel": ("rad", "rad/s", "N m", "q")}
+#: (position unit, velocity unit, input unit, coordinate symbol, output name) per system.
+_UNITS = {"two_mass": ("m", "m/s", "N", "x", "x2"), "inertia_wheel": ("rad", "rad/s", "N m", "q", "q2")}
+_MPC_SPAN = dict(color="tab:orange", alpha=0.13, lw=0)
+
+
+def _grid_times(res: RunResult) -> tuple[FloatArray, float]:
+    tk = res.log["t"]
+    h = float(tk[1] - tk[0]) if tk.shape[0] > 1 else 1.0
+    return np.arange(res.x.shape[0]) * h, h
+
+
+def _shade_mpc(ax: Axes, res: RunResult, h: float, label: bool = False) -> None:
+    first = True
+    for a, b in res.metrics.get("mpc_windows_s", []):
+        ax.axvspan(a, b + h, label="MPC on" if (label and first) else None, **_MPC_SPAN)
+        first = False
+
+
+def _maybe_symlog(ax: Axes, *arrays: FloatArray, typical: float) -> None:
+    vals = np.concatenate([np.abs(np.asarray(a, dtype=np.float64)).ravel() for a in arrays])
+    vals = vals[np.isfinite(vals)]
+    if vals.size and vals.max() > 1e3 * typical:
+        ax.set_yscale("symlog", linthresh=typical)
+
+
+def _title(res: RunResult, title: str | None) -> str:
+    t = title or f"{res.scenario}: {res.controller}"
+    d = res.metrics.get("diverged_at_s")
+    return t + (f"  --  diverged (state left its bound) at t = {d:.4g} s" if d is not None else "")
 
 
 def plot_run(res: RunResult, system: str, path: str | Path, *, title: str | None = None) -> Path:
-    """Nine panels as in Fig. 3/9: error, inputs, positions, velocities, phase portrait, alpha,
-    alpha', planned c per MPC iteration, tube geometry."""
-    pu, vu, fu, sym = _UNITS[system]
-    t = np.arange(res.x.shape[0]) * (res.log["t"][1] - res.log["t"][0] if res.log["t"].shape[0] > 1 else 1.0)
+    """Nine panels as in Fig. 3/9: error, inputs, positions, velocities, phase portrait of the
+    unactuated coordinate, alpha, alpha', planned c per MPC iteration, tube geometry."""
+    pu, vu, fu, sym, yname = _UNITS[system]
+    t, h = _grid_times(res)
     tk = res.log["t"]
     used = res.log["used_mpc"]
-    fig, axs = plt.subplots(3, 3, figsize=(15, 11), constrained_layout=True)
+    tf = float(t[-1])
+    fig, axs = plt.subplots(3, 3, figsize=(15, 11.5), constrained_layout=True)
     yd = res.y_ref[:, 0]
     y = res.x[:, 1]
+    scale = max(float(np.max(np.abs(yd))), 1e-12)
+    tol = res.metrics.get("tolerance")
+
     ax = axs[0, 0]
-    ax.plot(t, 100 * (yd - y) / max(np.max(np.abs(yd)), 1e-12), color="C3")
+    _shade_mpc(ax, res, h, label=True)
+    ax.plot(t, 100 * (yd - y) / scale, color="C3", label=f"100 (y_d - {yname}) / max|y_d|")
+    if tol is not None:
+        ax.axhline(100 * tol / scale, color="k", ls=":", lw=1, label="+/- tolerance")
+        ax.axhline(-100 * tol / scale, color="k", ls=":", lw=1)
+    _maybe_symlog(ax, 100 * (yd - y) / scale, typical=100 * (tol or scale) / scale)
     ax.set(xlabel="t [s]", ylabel="relative output error [%]", title="(a) output error")
+    ax.legend(fontsize=8, loc="best")
+
     ax = axs[0, 1]
-    ax.step(tk, res.log["u_applied"][:, 0], where="post", label="u (applied)")
-    ax.step(tk, res.log["u_ff"][:, 0], where="post", ls="--", label="u_ff (P1)")
-    ufb = np.where(used, res.log["u_applied"][:, 0], np.nan)
-    ax.step(tk, ufb, where="post", lw=2.5, alpha=0.6, label="u_fb (MPC on)")
+    _shade_mpc(ax, res, h)
+    u_pl = res.log["u_plant"][:, 0]
+    ax.step(tk, u_pl, where="post", color="C0", label="u (applied, tick mean)")
+    ax.step(tk, res.log["u_ff"][:, 0], where="post", ls="--", color="C1", label="u_ff (P1)")
+    ufb = np.where(used, u_pl, np.nan)
+    ax.step(tk, ufb, where="post", lw=2.5, alpha=0.7, color="C2", label="u_fb = pi (MPC on)")
+    _maybe_symlog(ax, u_pl, typical=max(float(np.max(np.abs(res.log["u_ff"][:, 0]))), 1e-6))
     ax.set(xlabel="t [s]", ylabel=f"input [{fu}]", title="(b) inputs")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
+
     ax = axs[0, 2]
+    _shade_mpc(ax, res, h)
     ax.plot(t, res.x[:, 0], label=f"{sym}1")
     ax.plot(t, y, label=f"{sym}2 (output)")
-    ax.plot(t, yd, "k--", label="reference")
+    ax.plot(t, yd, "k--", label="reference y_d")
+    _maybe_symlog(ax, res.x[:, :2], typical=scale)
     ax.set(xlabel="t [s]", ylabel=f"position [{pu}]", title="(c) positions")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
+
     ax = axs[1, 0]
     ax.plot(t, res.x[:, 2], label=f"{sym}1'")
     ax.plot(t, res.x[:, 3], label=f"{sym}2'")
+    _maybe_symlog(ax, res.x[:, 2:], typical=1.0)
     ax.set(xlabel="t [s]", ylabel=f"velocity [{vu}]", title="(d) velocities")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
+
     ax = axs[1, 1]
-    ax.plot(res.x[:, 0], res.x[:, 2])
-    ax.plot(res.x[0, 0], res.x[0, 2], "o", label="start")
-    ax.set(xlabel=f"{sym}1 [{pu}]", ylabel=f"{sym}1' [{vu}]", title=f"(e) phase portrait of {sym}1")
-    ax.legend(fontsize=8)
+    ax.plot(res.x[:, 0], res.x[:, 2], color="C0", label="trajectory")
+    ax.plot(res.x[0, 0], res.x[0, 2], "o", color="C1", label="start")
+    ok = np.flatnonzero(np.isfinite(res.x[:, 0]))
+    if ok.size:
+        ax.plot(res.x[ok[-1], 0], res.x[ok[-1], 2], "s", color="C3", label="end")
+    ax.set(xlabel=f"{sym}1 [{pu}]", ylabel=f"{sym}1' [{vu}]", title=f"(e) phase portrait of {sym}1 (unactuated)")
+    ax.legend(fontsize=8, loc="best")
+
+    al = np.where(used, res.log["alpha"], np.nan)
     ax = axs[1, 2]
-    ax.plot(tk, res.log["alpha"], "o-", ms=3)
+    ax.plot(tk, al, "o-", ms=3)
     ax.set(xlabel="t [s]", ylabel="alpha [-]", title="(f) alpha (first node of P3)")
     ax = axs[2, 0]
-    al = res.log["alpha"]
     dal = np.full_like(al, np.nan)
-    dal[1:] = np.diff(al) / max(tk[1] - tk[0], 1e-12) if tk.shape[0] > 1 else np.nan
+    if tk.shape[0] > 1:
+        dal[1:] = np.diff(al) / h
     ax.plot(tk, dal, "o-", ms=3)
-    ax.set(xlabel="t [s]", ylabel="alpha' [1/s]", title="(g) alpha'")
+    ax.set(xlabel="t [s]", ylabel="alpha' [1/s]", title="(g) alpha' (difference of first nodes)")
+    for a in (axs[1, 2], axs[2, 0]):
+        if not np.any(np.isfinite(a.get_lines()[0].get_ydata())):
+            a.text(0.5, 0.5, "no P3 tick", transform=a.transAxes, ha="center", va="center", color="0.4")
+
     ax = axs[2, 1]
-    h = tk[1] - tk[0] if tk.shape[0] > 1 else 1.0
-    for t0, c in res.plans_c[:60]:
-        ax.plot(t0 + h * np.arange(c.shape[0]), c, lw=0.8)
-    ax.set(xlabel="t [s]", ylabel="c [J]", title="(h) planned tube width per MPC iteration")
+    plans = res.plans_c
+    if plans:
+        cmap = plt.get_cmap("viridis")
+        t_first = [p[0] for p in plans]
+        lo, hi = min(t_first), max(t_first)
+        for t0, c in plans:
+            ax.plot(t0 + h * np.arange(c.shape[0]), c, lw=0.9, color=cmap(0.0 if hi == lo else (t0 - lo) / (hi - lo)))
+        sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(lo, hi if hi > lo else lo + h))
+        fig.colorbar(sm, ax=ax, label="MPC tick time [s]", pad=0.01)
+        _maybe_symlog(ax, *[p[1] for p in plans], typical=max(float(np.nanmax(np.abs(plans[0][1]))), 1e-6))
+    else:
+        ax.text(0.5, 0.5, "no P3 tick", transform=ax.transAxes, ha="center", va="center", color="0.4")
+    ax.set(xlabel="t [s]", ylabel="planned c [J]", title="(h) c planned at each MPC iteration")
+
     ax = axs[2, 2]
-    c1 = res.log["c"]
-    ax.plot(tk, c1, "b-", label="c (first node)")
-    ax.plot(tk, -c1, "b:", label="-c")
+    c1 = np.where(used, res.log["c"], np.nan)
+    ax.plot(tk, c1, "o-", ms=3, color="b", label="c (first node)")
+    ax.plot(tk, -c1, "o:", ms=2, color="b", label="-c (mirror, as in the paper)")
+    if not np.any(np.isfinite(c1)):
+        ax.text(0.5, 0.5, "no P3 tick", transform=ax.transAxes, ha="center", va="center", color="0.4")
     ax.set(xlabel="t [s]", ylabel="c [J]", title="(i) tube geometry")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="best")
+
     for a in axs.flat:
         a.grid(alpha=0.3)
-    for a in (axs[1, 2], axs[2, 0], axs[2, 2]):
-        a.ticklabel_format(axis="y", useOffset=False)
-        a.set_xlim(t[0], t[-1])
-    fig.suptitle(title or f"{res.scenario}: {res.controller}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    for a in (axs[0, 0], axs[0, 1], axs[0, 2], axs[1, 0], axs[1, 2], axs[2, 0], axs[2, 1], axs[2, 2]):
+        a.set_xlim(0.0, tf)
+    for a in (axs[1, 2], axs[2, 0]):
+        if a.get_yscale() == "linear":
+            a.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3), useOffset=False)
+    fig.suptitle(_title(res, title))
+    return _save(fig, path)
 
 
-def plot_comparison(results: list[RunResult], system: str, path: str | Path, *, title: str = "") -> Path:
-    """Output and output error of several controllers on the same scenario (Fig. 4, 10)."""
-    pu = _UNITS[system][0]
-    fig, axs = plt.subplots(1, 2, figsize=(13, 4.5), constrained_layout=True)
-    for r in results:
-        h = r.log["t"][1] - r.log["t"][0] if r.log["t"].shape[0] > 1 else 1.0
-        t = np.arange(r.x.shape[0]) * h
-        axs[0].plot(t, r.x[:, 1], label=r.controller)
-        axs[1].plot(t, r.y_ref[:, 0] - r.x[:, 1], label=r.controller)
+def _comparison_axes(axs: Sequence[Axes], results: Sequence[RunResult], labels: Sequence[str], system: str,
+                     tag: tuple[str, str], tf: float) -> None:
+    pu, yname = _UNITS[system][0], _UNITS[system][4]
+    tol = results[0].metrics.get("tolerance") if results else None
+    styles = ["-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1))]
+    for i, (r, lab) in enumerate(zip(results, labels)):
+        t, _ = _grid_times(r)
+        ls = styles[i % len(styles)]
+        d = r.metrics.get("diverged_at_s")
+        lab2 = lab + (f" (diverged at {d:.3g} s)" if d is not None else "")
+        axs[0].plot(t, r.x[:, 1], ls=ls, lw=1.6, label=lab2, color=f"C{i}")
+        axs[1].plot(t, r.y_ref[:, 0] - r.x[:, 1], ls=ls, lw=1.6, label=lab2, color=f"C{i}")
     if results:
-        r = results[0]
-        h = r.log["t"][1] - r.log["t"][0] if r.log["t"].shape[0] > 1 else 1.0
-        axs[0].plot(np.arange(r.x.shape[0]) * h, r.y_ref[:, 0], "k--", label="reference")
-    axs[0].set(xlabel="t [s]", ylabel=f"output [{pu}]", title="(a) output")
-    axs[1].set(xlabel="t [s]", ylabel=f"output error [{pu}]", title="(b) output error")
+        t, _ = _grid_times(results[0])
+        axs[0].plot(t, results[0].y_ref[:, 0], "k", lw=0.8, alpha=0.6, label="reference y_d")
+        if tol is not None:
+            axs[1].axhline(tol, color="k", ls=":", lw=1, label="+/- tolerance")
+            axs[1].axhline(-tol, color="k", ls=":", lw=1)
+        finite = [np.abs(r.y_ref[:, 0] - r.x[:, 1]) for r in results]
+        _maybe_symlog(axs[1], *finite, typical=tol or 1.0)
+        _maybe_symlog(axs[0], *[r.x[:, 1] for r in results], typical=max(float(np.max(np.abs(results[0].y_ref))), 1e-9))
+    axs[0].set(xlabel="t [s]", ylabel=f"output {yname} [{pu}]", title=f"({tag[0]}) output")
+    axs[1].set(xlabel="t [s]", ylabel=f"output error y_d - {yname} [{pu}]", title=f"({tag[1]}) output error")
     for a in axs:
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+        a.set_xlim(0.0, tf)
+        a.legend(fontsize=8, loc="best")
+
+
+def plot_comparison(results: Sequence[RunResult], system: str, path: str | Path, *, title: str = "",
+                    labels: Sequence[str] | None = None, second: Sequence[RunResult] | None = None,
+                    second_labels: Sequence[str] | None = None, second_title: str = "") -> Path:
+    """Output and output error of several controllers on the same scenario (Fig. 4a, b; Fig. 10).
+
+    With ``second``, a second row compares another group (Fig. 4c, d: policy gains).
+    """
+    labels = list(labels) if labels is not None else [r.controller for r in results]
+    rows = 2 if second else 1
+    fig, axs = plt.subplots(rows, 2, figsize=(14, 4.8 * rows), constrained_layout=True, squeeze=False)
+    tf = float(_grid_times(results[0])[0][-1]) if results else 1.0
+    _comparison_axes(axs[0], results, labels, system, ("a", "b"), tf)
+    if second:
+        sl = list(second_labels) if second_labels is not None else [r.controller for r in second]
+        _comparison_axes(axs[1], second, sl, system, ("c", "d"), tf)
+        if second_title:
+            axs[1, 0].set_title(f"(c) output -- {second_title}")
+            axs[1, 1].set_title(f"(d) output error -- {second_title}")
     fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
     plt.close(fig)
-    return path
+    return p
 
 
 def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "") -> Path:

@@ -43,6 +43,17 @@ class ReferenceSpec:
         if np.any(np.diff(self.times) <= 0):
             raise SettingsError("reference `times` must increase.")
 
+    def covers(self, t0: float, tf: float) -> bool:
+        """Whether the reference is defined on ``[t0, tf]``.
+
+        Passage-point references (``"pchip"``, ``"linear"``) are defined between their first and
+        last point only; ``"pulse"`` and ``"smoothstep"`` hold their end values and cover any span.
+        """
+        if self.kind in ("pulse", "smoothstep"):
+            return True
+        tol = 1e-9 * max(1.0, abs(tf))
+        return self.times[0] <= t0 + tol and self.times[-1] >= tf - tol
+
     def __call__(self, t: FloatArray) -> FloatArray:
         tt = np.asarray(t, dtype=np.float64)
         T, V = np.asarray(self.times), np.asarray(self.values)
@@ -102,6 +113,11 @@ class Scenario:
         The run stops (diverged) when ``|q1|`` exceeds it [rad]; inertia wheel ``pi/2`` (fallen).
     blowup_bound : float
         The run stops (diverged) when ``max |x|`` exceeds it.
+    plant_integrator : {"Radau", "BDF", "DOP853", "genalpha"}
+        Integrator of the true plant (``Plant(integrator=...)``). Under a zero-order hold the plant
+        sees its open-loop dynamics, which are not stiff for either example; the two-mass
+        scenarios use ``"DOP853"`` (ten times faster than Radau, same states to ~1e-9:
+        ``tests/paper``), the inertia wheel keeps Radau.
     """
 
     name: str
@@ -136,6 +152,7 @@ class Scenario:
     N_receding: int = 40
     fall_angle: float | None = None
     blowup_bound: float = 1e6
+    plant_integrator: Literal["Radau", "BDF", "DOP853", "genalpha"] = "Radau"
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -146,6 +163,14 @@ class Scenario:
         positive(self.tolerance, "tolerance")
         if self.inner_substeps < 1:
             raise SettingsError("`inner_substeps` must be >= 1.")
+        if len(self.x0) != 4:
+            raise SettingsError(f"`x0` must be a state (q, dq) of length 4, got {len(self.x0)} values.")
+        if not self.reference.covers(0.0, self.tf):
+            raise SettingsError(f"the reference of {self.name!r} is defined on [{self.reference.times[0]}, "
+                                f"{self.reference.times[-1]}] s and does not cover the horizon [0, {self.tf}] s.")
+        one_of(self.plant_integrator, "plant_integrator", ("Radau", "BDF", "DOP853", "genalpha"))
+        if self.horizon == "receding" and self.N_receding < 2:
+            raise SettingsError(f"`N_receding` must be >= 2, got {self.N_receding}.")
 
     @property
     def h(self) -> float:
@@ -155,9 +180,11 @@ class Scenario:
     def sampled_reference(self) -> Reference:
         """The reference on the grid; fails if it does not cover ``[0, tf]``."""
         t = self.h * np.arange(self.n_intervals + 1)
+        if not self.reference.covers(0.0, self.tf):
+            raise SettingsError(f"the reference of {self.name!r} does not cover [0, {self.tf}] s.")
         vals = self.reference(t)
         if not np.all(np.isfinite(vals)):
-            raise SettingsError(f"the reference of {self.name!r} does not cover [0, {self.tf}] s.")
+            raise SettingsError(f"the reference of {self.name!r} is not finite on [0, {self.tf}] s.")
         return Reference(vals, self.h)
 
     def with_(self, **changes: object) -> Scenario:
@@ -168,11 +195,26 @@ class Scenario:
 _TM_POINTS_T = (0.0, 2.0, 4.0, 6.0, 24.0, 26.0, 28.0, 30.0)
 _TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
 _TM = dict(system="two_mass", x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
-           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, k_v=1.0, eps_or_mu=1.0, plant_params=(("b", 9.0),))
+           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, k_v=1.0, eps_or_mu=1.0, plant_params=(("b", 9.0),),
+           plant_integrator="DOP853")
+_TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
 
+#: Inertia wheel, Sect. 5.2 as printed: q(0) = (0, 0.01) rad, q'(0) = (0.1874, 0.1074) rad/s.
 _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
-_IWP = dict(system="inertia_wheel", x0=_IWP_X0, tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0,
-            gamma_obj=0.7, eps_or_mu=1.0, observer_gamma=50.0, fall_angle=float(np.pi / 2))
+#: q2 reference (our design, the paper gives none): a rest-to-rest quintic of the wheel angle
+#: from its initial value 0.01 rad to 0.1 rad over the whole horizon.
+_IWP_REF = ReferenceSpec(kind="smoothstep", times=(0.0, 0.15), values=(0.01, 0.1))
+_IWP = dict(system="inertia_wheel", tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7,
+            eps_or_mu=1.0, k_v=0.8, observer_gamma=3.5, reference=_IWP_REF, fall_angle=float(np.pi / 2))
+#: The working tuning (docs/reproduction.md, "inertia wheel: a tuning that works"): the policy
+#: applies the MPC input alone (k_m = 1, k_a = 0) and P3 runs on a receding 8-node (8.75 ms)
+#: window; every other number is printed.
+_IWP_WORKING = dict(k_m=1.0, k_a=0.0, horizon="receding", N_receding=8)
+#: Larger angles (Figs. 11, 12; our design): the pendulum starts beyond the angle at which gravity
+#: balances the printed disturbance (q1* = asin(0.2229/a3) = 0.525 rad), so it leans slowly
+#: further out and q1 stays above 0.2 rad (Fig. 11) and 1 rad (Fig. 12) over the horizon.
+_IWP_X0_FIG11 = (0.6, 0.01, 0.1874, 0.1074)
+_IWP_X0_FIG12 = (1.0, 0.01, 0.1874, 0.1074)
 
 SCENARIOS: dict[str, Scenario] = {}
 
@@ -182,7 +224,11 @@ def _add(s: Scenario) -> None:
 
 
 _add(Scenario(name="two_mass", figure="Fig. 3, 4", description="two-mass-spring-damper, linear spring, smooth reference",
-              reference=ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y), **_TM))  # type: ignore[arg-type]
+              reference=_TM_SMOOTH, **_TM))  # type: ignore[arg-type]
+_add(Scenario(name="two_mass_free_ic", figure="Fig. 3 (P1 free IC)",
+              description="as two_mass, but P1 chooses its own initial state (the paper's reading); the plant "
+                          "still starts at the printed x0",
+              reference=_TM_SMOOTH, ff_ic="free", **_TM))  # type: ignore[arg-type]
 _add(Scenario(name="two_mass_linear_interp", figure="Fig. 5",
               description="two-mass-spring-damper, same passage points, linear interpolation",
               reference=ReferenceSpec(kind="linear", times=_TM_POINTS_T, values=_TM_POINTS_Y), **_TM))  # type: ignore[arg-type]
@@ -190,13 +236,25 @@ _add(Scenario(name="two_mass_pulse", figure="Fig. 6", description="two-mass-spri
               reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5)), **_TM))  # type: ignore[arg-type]
 _add(Scenario(name="two_mass_nonlinear", figure="Fig. 7",
               description="two-mass-spring-damper, nonlinear spring k1 = k10 + k11 x1^2 (k10 = 5, k11 = 0.05)",
-              spring="nonlinear", reference=ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y),
-              **_TM))  # type: ignore[arg-type]
+              spring="nonlinear", reference=_TM_SMOOTH, **_TM))  # type: ignore[arg-type]
 _add(Scenario(name="inertia_wheel_printed", figure="Fig. 9, 10",
-              description="inertia-wheel pendulum with the paper's printed tuning (k_v = 0.8, k_m = 20, k_a = -4): "
-                          "unstable under a zero-order hold (E18)",
-              reference=ReferenceSpec(kind="smoothstep", times=(0.0, 0.15), values=(0.01, 0.1)),
-              k_m=20.0, k_a=-4.0, k_v=0.8, **_IWP))  # type: ignore[arg-type]
+              description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls (E14, E18)",
+              x0=_IWP_X0, k_m=20.0, k_a=-4.0, **_IWP))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel", figure="Fig. 9, 10",
+              description="inertia-wheel pendulum, working tuning: k_m = 1, k_a = 0, receding 8-node P3",
+              x0=_IWP_X0, **{**_IWP, **_IWP_WORKING}))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel_q1_02_printed", figure="Fig. 11",
+              description="inertia wheel, larger angles (q1 >= 0.2), printed k_m = 10, k_a = -5",
+              x0=_IWP_X0_FIG11, k_m=10.0, k_a=-5.0, **_IWP))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel_q1_02", figure="Fig. 11",
+              description="inertia wheel, larger angles (q1 >= 0.2), working tuning",
+              x0=_IWP_X0_FIG11, **{**_IWP, **_IWP_WORKING}))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel_q1_1_printed", figure="Fig. 12",
+              description="inertia wheel, larger angles (q1 >= 1), printed k_m = 2, k_a = -1.2",
+              x0=_IWP_X0_FIG12, k_m=2.0, k_a=-1.2, **_IWP))  # type: ignore[arg-type]
+_add(Scenario(name="inertia_wheel_q1_1", figure="Fig. 12",
+              description="inertia wheel, larger angles (q1 >= 1), working tuning",
+              x0=_IWP_X0_FIG12, **{**_IWP, **_IWP_WORKING}))  # type: ignore[arg-type]
 
 
 def get_scenario(name: str) -> Scenario:
