@@ -90,3 +90,18 @@ def test_carried_pseudo_acceleration_keeps_the_shifted_plan_consistent(two_mass)
     np.testing.assert_allclose(ctrl.tr.nlp.hi[ra], a1)
     ctrl.reset(X0_TM, 0.0)  # a reset goes back to a_0 = ddq_0 (A2)
     assert np.all(ctrl.tr.nlp.lo[ra] == 0.0) and np.all(ctrl.tr.nlp.hi[ra] == 0.0)
+
+
+def test_prepare_after_skipped_ticks_shifts_by_the_elapsed_ticks(two_mass):
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=12))
+    ctrl.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
+    ctrl.feedback(X0_TM, 0.0)
+    plan = ctrl.plan.copy()
+    ctrl.prepare(3 * H_TM)  # ticks 1 and 2 were skipped
+    u_plan = ctrl.tr.node_values(plan, "u")[:, 0]
+    u_bar = ctrl.tr.node_values(ctrl._xbar, "u")[:, 0]
+    np.testing.assert_array_equal(u_bar[:-3], u_plan[3:])
+    np.testing.assert_array_equal(u_bar[-3:], u_plan[-1])
+    ctrl.feedback(X0_TM, 3 * H_TM)
+    with pytest.raises(ValueError, match="time went back"):
+        ctrl.prepare(H_TM)

@@ -172,6 +172,8 @@ class RTIController:
         self._xbar = np.zeros(nv)     # linearization point (shifted plan)
         self._y = np.zeros(nc)        # scaled dual of the current plan
         self._ybar = np.zeros(nc)
+        self._x_tmp = np.zeros(nv)
+        self._y_tmp = np.zeros(nc)
         self._shift_x = tr.var.shift_map()
         self._shift_y = tr.nlp.rows.shift_map()
         self._u_idx = tr.var.at("u", 0)
@@ -237,19 +239,25 @@ class RTIController:
 
     # ------------------------------------------------------------- phases
     def prepare(self, t: float, *, dtil: ArrayLike | None = None) -> None:
-        """Preparation phase for the tick at time ``t`` (shift, linearize, update the QP)."""
+        """Preparation phase for the tick at time ``t`` (shift, linearize, update the QP).
+
+        The plan is shifted by one node per tick elapsed since the current plan (a controller
+        that skipped ticks, e.g. after a missed deadline, continues from its stale plan).
+        """
         if self.status is RTIStatus.NOT_STARTED:
             raise SettingsError("call reset() before prepare().")
         t_start = time.perf_counter()
         k = self.tick_index(t)
-        if k == self._k + 1:
-            K.take_into(self._x, self._shift_x, self._xbar)
-            K.take_into(self._y, self._shift_y, self._ybar)
-        elif k == self._k:
-            np.copyto(self._xbar, self._x)
-            np.copyto(self._ybar, self._y)
-        else:
-            raise SettingsError(f"prepare() for tick {k} after a plan for tick {self._k}: call reset() to jump.")
+        jump = k - self._k
+        if jump < 0:
+            raise SettingsError(f"prepare() for tick {k} after a plan for tick {self._k}: time went back; call reset().")
+        np.copyto(self._xbar, self._x)
+        np.copyto(self._ybar, self._y)
+        for _ in range(min(jump, self.tr.N - 1)):  # one node per elapsed tick (skipped ticks included)
+            K.take_into(self._xbar, self._shift_x, self._x_tmp)
+            np.copyto(self._xbar, self._x_tmp)
+            K.take_into(self._ybar, self._shift_y, self._y_tmp)
+            np.copyto(self._ybar, self._y_tmp)
         tr = self.tr
         tr.set_window(k)
         if dtil is not None:
