@@ -11,6 +11,7 @@ use a symmetric-log axis.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from ._typing import FloatArray  # noqa: E402
 from .experiment import RunResult  # noqa: E402
@@ -49,7 +51,7 @@ def _maybe_symlog(ax: Axes, *arrays: FloatArray, typical: float) -> None:
     vals = np.concatenate([np.abs(np.asarray(a, dtype=np.float64)).ravel() for a in arrays])
     vals = vals[np.isfinite(vals)]
     if vals.size and vals.max() > 1e3 * typical:
-        ax.set_yscale("symlog", linthresh=typical)
+        ax.set_yscale("symlog", linthresh=10.0 ** math.ceil(math.log10(typical)))
 
 
 def _title(res: RunResult, title: str | None) -> str:
@@ -115,6 +117,7 @@ def plot_run(res: RunResult, system: str, path: str | Path, *, title: str | None
     ok = np.flatnonzero(np.isfinite(res.x[:, 0]))
     if ok.size:
         ax.plot(res.x[ok[-1], 0], res.x[ok[-1], 2], "s", color="C3", label="end")
+    ax.xaxis.set_major_locator(MaxNLocator(6))
     ax.set(xlabel=f"{sym}1 [{pu}]", ylabel=f"{sym}1' [{vu}]", title=f"(e) phase portrait of {sym}1 (unactuated)")
     ax.legend(fontsize=8, loc="best")
 
@@ -162,7 +165,7 @@ def plot_run(res: RunResult, system: str, path: str | Path, *, title: str | None
         a.set_xlim(0.0, tf)
     for a in (axs[1, 2], axs[2, 0]):
         if a.get_yscale() == "linear":
-            a.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3), useOffset=False)
+            a.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3), useOffset=True)
     fig.suptitle(_title(res, title))
     return _save(fig, path)
 

@@ -66,6 +66,7 @@ class FigureSpec:
     title: str
     second: tuple[str, ...] = ()
     second_title: str = ""
+    second_first_label: str = ""
 
 
 def _slug(s: str) -> str:
@@ -159,10 +160,12 @@ FIGURES: tuple[FigureSpec, ...] = (
                "Fig. 3 variant -- P1 with a free initial state (the paper's reading); plant from the printed x0"),
     FigureSpec("fig04_two_mass_comparison.png", "Fig. 4", "comparison", _cmp_keys("two_mass"),
                "Fig. 4 -- two-mass, smooth reference: (a, b) controllers on the b = 9 plant; (c, d) policy gains",
-               second=_policy_keys("two_mass"), second_title="k_m varied, k_a = 1"),
+               second=_policy_keys("two_mass"), second_title="k_m varied, k_a = 1",
+               second_first_label="P3, k_m = 1, k_a = 1 (printed)"),
     FigureSpec("fig04_two_mass_free_ic_comparison.png", "Fig. 4 (P1 free IC)", "comparison", _cmp_keys("two_mass_free_ic"),
                "Fig. 4 variant -- P1 with a free initial state: (a, b) controllers; (c, d) policy gains",
-               second=_policy_keys("two_mass_free_ic"), second_title="k_m varied, k_a = 1"),
+               second=_policy_keys("two_mass_free_ic"), second_title="k_m varied, k_a = 1",
+               second_first_label="P3, k_m = 1, k_a = 1 (printed)"),
     FigureSpec("fig05_two_mass_linear_interp.png", "Fig. 5", "run", (_key("two_mass_linear_interp", _P3),),
                "Fig. 5 -- two-mass, same passage points, linear interpolation: P3"),
     FigureSpec("fig06_two_mass_pulse.png", "Fig. 6", "run", (_key("two_mass_pulse", _P3),),
@@ -275,7 +278,8 @@ def reproduce(out: str | Path, *, jobs: int = 2, only: Iterable[str] | None = No
             rep.figures.append(plot_comparison([results[k] for k in f.keys], system, path, title=f.title,
                                                labels=[label_of[k] for k in f.keys],
                                                second=[results[k] for k in f.second] or None,
-                                               second_labels=[label_of[k] for k in f.second],
+                                               second_labels=[f.second_first_label if (i == 0 and f.second_first_label)
+                                                              else label_of[k] for i, k in enumerate(f.second)],
                                                second_title=f.second_title))
         if progress:
             progress(len(specs) + i + 1, total, f.file)
@@ -444,9 +448,10 @@ def summarize(specs: list[RunSpec], results: dict[str, RunResult], figs: list[Fi
 
 
 def _win(ws: list[Any], h: float) -> str:
+    """MPC windows as first-to-last tick times (the paper's "0.100 <= t <= 0.111")."""
     if not ws:
         return "none"
-    parts = [f"{a:.4g}-{b + h:.4g}" for a, b in ws[:3]]
+    parts = [f"{a:.4g}-{b:.4g}" for a, b in ws[:3]]
     return ", ".join(parts) + (f", ... ({len(ws)} windows)" if len(ws) > 3 else "")
 
 
