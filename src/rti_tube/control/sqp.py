@@ -102,7 +102,8 @@ def _merit(tr: Transcription, x: FloatArray, mu: float) -> float:
 
 
 def solve_sqp(transcription: Transcription, x0: FloatArray, settings: SQPSettings | None = None, *,
-              engine: QPIteration | None = None, raise_on_failure: bool = True) -> SQPResult:
+              y0: FloatArray | None = None, engine: QPIteration | None = None,
+              raise_on_failure: bool = True) -> SQPResult:
     """Solve the transcribed NLP to convergence from the guess ``x0``.
 
     Parameters
@@ -111,6 +112,9 @@ def solve_sqp(transcription: Transcription, x0: FloatArray, settings: SQPSetting
         With its data (window, state, ...) already set.
     x0 : ndarray, shape (n_var,)
     settings : SQPSettings
+    y0 : ndarray, shape (n_con,), optional
+        Dual warm start in the scaled QP's units (e.g. a previous ``SQPResult.y``, shifted);
+        default zero.
     engine : QPIteration, optional
         Reuse an existing engine (its backend must be accurate enough).
     raise_on_failure : bool
@@ -123,7 +127,12 @@ def solve_sqp(transcription: Transcription, x0: FloatArray, settings: SQPSetting
     if x.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(x)):
         raise SettingsError(f"`x0` must be a finite vector of length {tr.nlp.n_var}.")
     it.setup(x) if not it.ready else it.linearize(x)
-    y = np.zeros(tr.nlp.n_con)
+    if y0 is None:
+        y = np.zeros(tr.nlp.n_con)
+    else:
+        y = np.array(y0, dtype=np.float64, copy=True)
+        if y.shape != (tr.nlp.n_con,) or not np.all(np.isfinite(y)):
+            raise SettingsError(f"`y0` must be a finite vector of length {tr.nlp.n_con}.")
     mu = 1.0
     history: list[dict[str, float]] = []
     status = SQPStatus.MAX_ITER
