@@ -204,6 +204,8 @@ _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
 #: q2 reference (our design, the paper gives none): a rest-to-rest quintic of the wheel angle
 #: from its initial value 0.01 rad to 0.1 rad over the whole horizon.
 _IWP_REF = ReferenceSpec(kind="smoothstep", times=(0.0, 0.15), values=(0.01, 0.1))
+#: The printed numbers of Sect. 5.2.1; the observer gain is the printed gamma = 3.5 with the library's
+#: default form Gamma = gamma I (E8).
 _IWP = dict(system="inertia_wheel", tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7,
             eps_or_mu=1.0, k_v=0.8, observer_gamma=3.5, reference=_IWP_REF, fall_angle=float(np.pi / 2))
 #: The working tuning (docs/reproduction.md, "inertia wheel: a tuning that works"): the policy
