@@ -216,3 +216,34 @@ def test_invalid_settings_raise_before_any_solve(two_mass):
         TubeMPCProblem(design=two_mass.design, reference=ref, horizon=Horizon(N=5, h=H_TM), fixed_alpha=1e-5)
     with pytest.raises(ValueError, match="sqp_iterations"):
         RTISettings(sqp_iterations=0)
+
+
+def test_failed_qp_reinitializes_a_consistent_plan(two_mass):
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20))
+    x = X0_TM.copy()
+    ctrl.reset(x, 0.0, U=np.full((20, 1), 7.0))
+    ctrl.feedback(x, 0.0)
+    x_meas = x + np.array([0.05, -0.05, 0.1, 0.0])
+    ctrl.prepare(H_TM)
+    ctrl.engine.backend.set_max_iter(1)
+    ctrl.feedback(x_meas, H_TM)
+    ctrl.engine.backend.set_max_iter(ctrl.settings.osqp.max_iter)
+    assert ctrl.status is RTIStatus.FAILED
+    tr = ctrl.tr
+    viol = tr.nlp.violation(ctrl.plan)
+    rows = np.concatenate([tr.nlp.rows.index(k).ravel() for k in ("x_init", "a_init", "c_mot", "gen_alpha", "c_int")])
+    assert np.max(viol[rows]) < 1e-8  # the replacement plan starts at the measured state and obeys the model
+    u = ctrl.step(x_meas, 2 * H_TM)
+    assert ctrl.status is RTIStatus.OK and np.all(np.isfinite(u))
+
+
+def test_tube_width_at_activation_respects_alpha_c_le_kv(two_mass):
+    ff = two_mass_feedforward(two_mass.model)
+    prob = two_mass_p3(two_mass.design, N=12, fixed_alpha=0.5)
+    sup = Supervisor(ff, RTIController(prob), SupervisorSettings(tolerance=1e-9, mpc_always=True))
+    x = X0_TM + np.array([0.0, 0.0, 3.0, 0.0])  # a fast start: H_d far above k_v / alpha = 2 J
+    assert two_mass.design.H_d(x, r=ff.y_ref[0]) > 2.0
+    sup.reset(x)
+    sup.step(x, 0.0)
+    assert sup.log.c[0] == pytest.approx(2.0)  # (k_v - margin) / fixed_alpha
+    assert sup.ctrl.status is RTIStatus.OK

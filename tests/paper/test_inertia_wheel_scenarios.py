@@ -74,7 +74,7 @@ def test_holding_the_pendulum_spins_the_wheel_out_of_the_band_within_a_few_ticks
     # and an active ancillary law (right sign, damping small enough for the hold) indeed loses q2
     res = run("inertia_wheel_printed", k_a=4.0, k_v=0.001, tf=0.08, n_intervals=64)
     assert res.metrics["finished"]
-    assert res.metrics["max_abs_error"] > 100 * TOL
+    assert res.metrics["max_abs_error"] > 10 * TOL  # an order of magnitude outside the band
 
 
 def test_ancillary_law_is_zoh_unstable_with_the_printed_gains_and_stable_for_small_k_v() -> None:

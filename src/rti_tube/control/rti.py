@@ -77,6 +77,11 @@ class RTISettings:
     feedback_max_iter : int, optional
         Iteration cap of the QP solve in ``feedback`` (a capped iterate is applied with status
         ``INACCURATE``); ``None``: the backend's ``max_iter``.
+    reinit_on_failure : bool
+        After a failed QP, rebuild the plan by marching the model from the measured state with
+        the shifted plan's inputs (a dynamically consistent linearization point, duals reset),
+        instead of carrying the failed linearization into the next tick. The input applied at
+        the failing tick is the shifted plan's first input either way.
     capacity : int
         Ticks the log holds before it grows.
     """
@@ -89,6 +94,7 @@ class RTISettings:
     refresh_tol: float = 0.05
     presolve: bool = False
     feedback_max_iter: int | None = None
+    reinit_on_failure: bool = True
     capacity: int = 4096
 
     def __post_init__(self) -> None:
@@ -332,6 +338,8 @@ class RTIController:
                 np.copyto(self._y, self._ybar)
                 status = RTIStatus.FAILED
                 self.failures += 1
+                if st.reinit_on_failure:
+                    self._reinitialize(xv)
                 break
         if capped:
             eng.backend.set_max_iter(st.osqp.max_iter)
@@ -345,6 +353,19 @@ class RTIController:
         self._presolved = False
         self._presolve_iter = 0
         return self._u_view
+
+    def _reinitialize(self, x: FloatArray) -> None:
+        """Replace the plan by the model marched from ``x`` with the plan's inputs (after a failure)."""
+        tr = self.tr
+        U = tr.node_values(self._xbar, "u").copy()
+        dtil = tr.aux_block.zdata[0, tr.model.layout.dtil].copy() if tr.kind == "P3" else None
+        try:
+            guess = tr.guess(x, U, c0=self._c0 if tr.kind == "P3" else None, dtil=dtil)
+        except Exception:  # noqa: BLE001 - a diverging march keeps the shifted plan
+            return
+        if np.all(np.isfinite(guess)):
+            np.copyto(self._x, guess)
+            self._y[:] = 0.0
 
     def step(self, x: ArrayLike, t: float, *, c0: float | None = None, dtil: ArrayLike | None = None) -> FloatArray:
         """``prepare(t)`` then ``feedback(x, t)``; the first call after ``reset`` skips the shift."""

@@ -129,6 +129,14 @@ class Supervisor:
         self._u_prev = np.zeros(m)
         self._dtil = np.zeros(n)
         self._ref = feedforward.y_ref
+        self._c_cap = np.inf
+        if controller is not None and self.design is not None:
+            prob = controller.tr.problem
+            kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))
+            a_low = prob.fixed_alpha if prob.fixed_alpha is not None else prob.alpha_min  # type: ignore[union-attr]
+            self._c_cap = (kv - prob.kv_margin) / a_low  # type: ignore[union-attr]
+            if prob.c_max is not None:  # type: ignore[union-attr]
+                self._c_cap = min(self._c_cap, prob.c_max)  # type: ignore[union-attr]
 
     # --------------------------------------------------------------- API
     def reset(self, x0: ArrayLike, t0: float = 0.0) -> None:
@@ -149,14 +157,21 @@ class Supervisor:
         k = min(max(self.ff.index(t), 0), self._ref.shape[0] - 1)
         return self._ref[k]
 
-    def step(self, x: ArrayLike, t: float) -> FloatArray:
-        """One tick of Algorithm 1: returns the input to hold over ``[t, t + h)``."""
+    def step(self, x: ArrayLike, t: float, *, u_applied_prev: ArrayLike | None = None) -> FloatArray:
+        """One tick of Algorithm 1: returns the input to hold over ``[t, t + h)``.
+
+        ``u_applied_prev``: the input the plant actually received over the last period, when it
+        differs from what this supervisor returned (an inner ancillary loop, a missed deadline);
+        the observer is updated with it.
+        """
         xv = np.asarray(x, dtype=np.float64)
         if not np.all(np.isfinite(xv)):
             raise SettingsError(f"the measured state must be finite, got {xv}.")
         s = self.settings
         n = xv.shape[0] // 2
         # observer and tube width along the measured trajectory (with last tick's input)
+        if u_applied_prev is not None:
+            self._u_prev[:] = np.asarray(u_applied_prev, dtype=np.float64)
         if self._x_prev is not None:
             if self.observer is not None:
                 self._dtil[:] = self.observer.update(self._x_prev, self._u_prev, xv, self.ff.h)
@@ -176,7 +191,10 @@ class Supervisor:
             k = ctrl.tick_index(t)
             if not self._active:
                 if self.design is not None:
-                    self._c = max(self.design.H_d(xv, r=yd, dtil=self._dtil), s.c_min)
+                    # the tube starts at the state's energy; it cannot exceed what alpha c <= k_v
+                    # (and c <= c_max) allows, in which case the state starts outside the tube
+                    # and the outside-tube part of Proposition 1 (u0 on) applies
+                    self._c = min(max(self.design.H_d(xv, r=yd, dtil=self._dtil), s.c_min), self._c_cap)
                 ctrl.reset(xv, t, U=self.ff.window(k, ctrl.tr.N), c0=self._c if self.design is not None else None,
                            dtil=self._dtil if self.design is not None else None)
                 u1 = ctrl.feedback(xv, t, c0=self._c if self.design is not None else None)
