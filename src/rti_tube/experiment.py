@@ -109,9 +109,11 @@ def _controller(setup: Setup, kind: str) -> RTIController | None:
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
                                   scaling=setup.scaling)
     else:
+        # the IWP's V_d is periodic in q1: {H_d < c} is a bounded tube only for c < c_max (E13)
+        c_max = iwp.max_tube_width(setup.design) if sc.system == "inertia_wheel" else None
         prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
-                              fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None)
+                              fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max)
     return RTIController(prob, RTISettings())
 
 

@@ -247,3 +247,19 @@ def test_tube_width_at_activation_respects_alpha_c_le_kv(two_mass):
     sup.step(x, 0.0)
     assert sup.log.c[0] == pytest.approx(2.0)  # (k_v - margin) / fixed_alpha
     assert sup.ctrl.status is RTIStatus.OK
+
+
+def test_supervisor_at_the_last_sample_falls_back_to_the_feedforward(two_mass):
+    ff = two_mass_feedforward(two_mass.model)
+    ref = two_mass_reference()
+    prob = TubeMPCProblem(design=two_mass.design, reference=ref, horizon=Horizon(N=121, h=H_TM, mode="shrinking"),
+                          R=0.5, gamma_obj=0.7, scaling=two_mass_p3(two_mass.design).scaling)
+    sup = Supervisor(ff, RTIController(prob), SupervisorSettings(tolerance=1e-9, mpc_always=True))
+    x = X0_TM.copy()
+    sup.reset(x)
+    t_end = (ref.K - 1) * H_TM
+    sup.step(x, t_end - H_TM)  # two nodes left: the MPC runs
+    assert sup.active
+    u = sup.step(x, t_end)     # one node left: no window, the feed-forward is applied
+    assert not sup.active
+    np.testing.assert_allclose(u, ff.input_at(t_end))

@@ -182,6 +182,10 @@ class RTIController:
         self._y_tmp = np.zeros(nc)
         self._shift_x = tr.var.shift_map()
         self._shift_y = tr.nlp.rows.shift_map()
+        if tr.mode == "receding":
+            # the active terminal row stays at the last node: keep its multiplier there
+            rt = tr.nlp.rows.index("terminal")
+            self._shift_y[rt.ravel()] = rt.ravel()
         self._u_idx = tr.var.at("u", 0)
         self._x0_idx = np.concatenate([tr.var.at("q", 0), tr.var.at("dq", 0)])
         self._x_pred = np.zeros(self._x0_idx.shape[0])
@@ -205,6 +209,12 @@ class RTIController:
     @property
     def h(self) -> float:
         return self.tr.h
+
+    def can_run(self, t: float) -> bool:
+        """Whether a window starting at ``t`` has at least 2 nodes (always, for a receding horizon)."""
+        if self.tr.mode != "shrinking":
+            return True
+        return self.tick_index(t) <= self.tr.reference.K - 2
 
     def tick_index(self, t: float) -> int:
         """Grid index of time ``t`` on the reference grid."""

@@ -178,11 +178,13 @@ class Supervisor:
             if self._active and self.design is not None:
                 terms = self.design.kernels.tube_terms.value(
                     self.design.point(xv, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
-                self._c = backward_euler_width(self._c, self.ff.h, float(terms[0]), self._alpha, float(terms[2]))
+                self._c = min(backward_euler_width(self._c, self.ff.h, float(terms[0]), self._alpha, float(terms[2])),
+                              self._c_cap)
         yd = self.y_ref(t)
         e = float(np.max(np.abs(yd - self.model.output(xv[:n]))))
         u_ff = self.ff.input_at(t)
-        use_mpc = self.ctrl is not None and (s.mpc_always or e > s.tolerance)
+        use_mpc = (self.ctrl is not None and (s.mpc_always or e > s.tolerance)
+                   and self.ctrl.can_run(t))  # a shrinking window needs >= 2 nodes left
         i = self.log.n
         status = 0
         if use_mpc:
