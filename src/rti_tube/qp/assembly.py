@@ -98,6 +98,7 @@ class QPAssembler:
         self._lin_pos = pos_all[: lin[0].shape[0]]
         _assign_positions(per_block, pos_all, lin[0].shape[0])
         self._con_blocks: list[tuple[KernelBlock, FloatArray]] = [(b, coef) for b, _, coef in per_block]
+        self._con_block_list: list[KernelBlock] = [b for b, _, _ in per_block]
         # ---------------- residual (cost) Jacobian pattern (COO)
         self._res_lin = nlp.res_lin.arrays()
         rows, cols, per_block = _coordinates(self._res_lin, nlp.res_blocks)
@@ -200,6 +201,17 @@ class QPAssembler:
         self.linearize(xbar)
 
     # ------------------------------------------------------------- the tick
+    @staticmethod
+    def _evaluate(blocks: list[KernelBlock], xbar: FloatArray, values: FloatArray, data: FloatArray) -> None:
+        """Gather, evaluate and scatter every block: values into ``values``, Jacobians into ``data``."""
+        for b in blocks:
+            K.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
+            b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
+            K.accumulate_rows(values, b.rows, b.rcoef, b.OUT)
+            if b.kernel.nnz:
+                b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
+                K.accumulate_entries(data, b.pos, b.mult, b.JOUT)
+
     def linearize(self, xbar: FloatArray) -> None:
         """Evaluate all kernel blocks at ``xbar`` and write ``P, q, A, l, u`` in place."""
         nlp = self.nlp
@@ -207,27 +219,15 @@ class QPAssembler:
         g[:] = 0.0
         K.coo_matvec_add(self._lin_rows, self._lin_cols, self._lin_vals, xbar, g)
         np.copyto(self.A_data, self._A_const)
-        for b, _ in self._con_blocks:
-            K.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
-            b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
-            K.accumulate_rows(g, b.rows, b.rcoef, b.OUT)
-            if b.kernel.nnz:
-                b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
-                K.accumulate_entries(self.A_data, b.pos, b.mult, b.JOUT)
+        self._evaluate(self._con_block_list, xbar, g, self.A_data)
         K.bounds_delta(nlp.lo, nlp.hi, g, self.E, INF, self.l, self.u)
-        # cost
+        # cost: weighted residuals, their Jacobian, the Gauss-Newton Hessian and the gradient
         rho = self.rho
         np.copyto(rho, nlp.res_offset)
         rr, rc, rv = self._res_lin
         K.coo_matvec_add(rr, rc, rv, xbar, rho)
         np.copyto(self._J, self._J_const)
-        for b in self._res_blocks:
-            K.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
-            b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
-            K.accumulate_rows(rho, b.rows, b.rcoef, b.OUT)
-            if b.kernel.nnz:
-                b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
-                K.accumulate_entries(self._J, b.pos, b.mult, b.JOUT)
+        self._evaluate(self._res_blocks, xbar, rho, self._J)
         rho *= nlp.res_weight
         K.weight_entries(self._J, self._J_rows, nlp.res_weight)
         K.gauss_newton_hessian(self._J, self._pa, self._pb, self._ppos, self._pscale, self._reg_pos, self.reg,
