@@ -30,7 +30,7 @@ from .transcription.problems import (BaselineMPCProblem, FeedforwardProblem, Hor
 
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "build", "run_scenario"]
 
-CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff")
+CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled")
 
 
 @dataclass
@@ -111,13 +111,19 @@ def _controller(setup: Setup, kind: str) -> RTIController | None:
     else:
         # the IWP's V_d is periodic in q1: {H_d < c} is a bounded tube only for c < c_max (E13)
         c_max = iwp.max_tube_width(setup.design) if sc.system == "inertia_wheel" else None
+        coupled = {}
+        if kind == "p3_coupled":
+            # issue 6: the prediction is driven by the applied policy pi = k_m u + k_a u_aux, with the
+            # P2 tracking term and a soft terminal (with k_m = k_a the MPC input has no authority)
+            coupled = dict(prediction="policy", k_m=sc.k_m, k_a=sc.k_a, tracking_Q=sc.p2_Q, terminal="soft")
         prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
-                              fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max)
+                              fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
+                              **coupled)  # type: ignore[arg-type]
     return RTIController(prob, RTISettings())
 
 
-def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff"] = "p3", *,
+def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"] = "p3", *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, progress: Any = None) -> RunResult:
     """Run Algorithm 1 (or the feed-forward alone) on the scenario's plant.
@@ -125,7 +131,8 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     Parameters
     ----------
     sc : Scenario
-    controller : {"p3", "p3_fixed_alpha", "p2", "ff"}
+    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"}
+        ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (issue 6).
     setup : Setup, optional
         Reuse a built setup (same scenario) to skip P1.
     mpc_always : bool
@@ -143,7 +150,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None
-    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha"):
+    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha", "p3_coupled"):
         obs = _PlantInputObserver(st.model, observer_gain(st.model, sc.observer_gamma))
     sup = Supervisor(st.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                               mpc_always=mpc_always), observer=obs,

@@ -340,6 +340,28 @@ class IdaPbcDesign:
         z = self.model.layout.pack(r=r, dtil=dtil)
         return self.kernels.q_star.value(z, self.theta)
 
+    def output_error_gain(self, r: ArrayLike | None = None, dtil: ArrayLike | None = None) -> FloatArray:
+        """``kappa_j = C_j H^-1 C_j^T``: inside the tube ``{H_d <= c}``, ``|y_j - y*_j| <= sqrt(2 kappa_j c)``.
+
+        ``H`` is the Hessian of ``V'_d`` at ``q*(r, dtil)`` and ``C`` the output Jacobian there.
+        Since ``H_d >= V'_d``, the bound is exact for a quadratic ``V'_d`` (the two-mass system:
+        ``H = diag(3, 6)``, ``kappa = 1/6`` for ``y = x2``) and a second-order estimate otherwise
+        (the inertia wheel, whose ``V_d`` contains ``cos q1``; valid for small ``c``). Issue 6,
+        tube-tightened output limits.
+        """
+        model = self.model
+        S = self.symbols
+        n, ny = model.n, model.ny
+        rv = np.zeros(ny) if r is None else as_vector(r, "r", ny)
+        dv = np.zeros(n) if dtil is None else as_vector(dtil, "dtil", n)
+        qs = self.q_star(rv, dv)
+        subs = {**dict(zip(S.r, map(sp.Float, rv))), **dict(zip(S.dtil, map(sp.Float, dv))),
+                **dict(zip(S.q, map(sp.Float, qs)))}
+        Vp = self.numeric(self.V_d_prime_sym)
+        H = np.array([[float(sp.diff(Vp, a, b).xreplace(subs)) for b in S.q] for a in S.q])
+        C = model.kernels.output.jacobian(model.layout.pack(q=qs), model.theta)[:, model.layout.q]
+        return np.einsum("ij,ij->i", C @ np.linalg.inv(H), C)
+
     def terms(self, x: ArrayLike, *, alpha: float = 0.0, c: float = 0.0, r: ArrayLike | None = None,
               dtil: ArrayLike | None = None) -> dict[str, FloatArray]:
         """The parts of the law by name: ``u_es, u_di, u_adpt, u0, sigma, sigma_smooth``."""

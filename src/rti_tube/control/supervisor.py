@@ -132,6 +132,9 @@ class Supervisor:
         self._c_cap = np.inf
         if controller is not None and self.design is not None:
             prob = controller.tr.problem
+            if prob.prediction == "policy" and (prob.k_m, prob.k_a) != (settings.k_m, settings.k_a):  # type: ignore[union-attr]
+                raise SettingsError(f"the controller predicts with (k_m, k_a) = ({prob.k_m}, {prob.k_a}) "  # type: ignore[union-attr]
+                                    f"but the supervisor applies ({settings.k_m}, {settings.k_a}).")
             kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))
             a_low = prob.fixed_alpha if prob.fixed_alpha is not None else prob.alpha_min  # type: ignore[union-attr]
             self._c_cap = (kv - prob.kv_margin) / a_low  # type: ignore[union-attr]

@@ -346,6 +346,25 @@ class TubeMPCProblem:
         Add the current estimate ``dtil`` to the prediction model's residual (not in the paper).
     pseudo_acceleration : {"reset", "carry"}
         As in :class:`BaselineMPCProblem`.
+    prediction : {"nominal", "policy"}
+        ``"nominal"``: ``c_mot`` is driven by the MPC input ``u`` (the paper, A6; the tube then
+        decouples, A7). ``"policy"`` (issue 6, not in the paper): ``c_mot`` is driven by the input
+        the plant will receive, ``pi = k_m u + k_a u_aux`` with ``u_aux + u = u_ida(q, dq; alpha, c)``,
+        so ``alpha`` and ``c`` shape the predicted trajectory through the tube action ``u0``.
+    k_m, k_a : float
+        Policy gains of eq. (52) used by ``prediction="policy"`` (the supervisor must apply the same).
+    tracking_Q : float
+        Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (seed-math 6.4 (a);
+        0: the paper's P3) [1/m^2 s or 1/rad^2 s].
+    u_max : float, optional
+        Limit ``|k_m u + k_a u_aux| <= u_max`` on the applied input at every node [N or N m].
+    y_limits : (float, float), optional
+        Output limits, tightened by the tube on the plan: ``y_lo + m(c) <= y(q) <= y_hi - m(c)``
+        with ``m(c) = sqrt(2 kappa c + eta^2)`` and ``kappa`` from
+        :meth:`IdaPbcDesign.output_error_gain` (inside ``{H_d <= c}``,
+        ``|y - y*| <= sqrt(2 kappa c)``; ``m`` over-approximates it by at most ``eta``).
+    tightening_eta : float
+        ``eta`` of the tightening margin (keeps ``m`` differentiable at ``c = 0``).
     rho_inf : float
     scaling : Scaling
     """
@@ -364,11 +383,31 @@ class TubeMPCProblem:
     min_hard_nodes: int = 5
     predict_disturbance: bool = False
     pseudo_acceleration: Literal["reset", "carry"] = "reset"
+    prediction: Literal["nominal", "policy"] = "nominal"
+    k_m: float = 1.0
+    k_a: float = 1.0
+    tracking_Q: float = 0.0
+    u_max: float | None = None
+    y_limits: tuple[float, float] | None = None
+    tightening_eta: float = 1e-6
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
 
     def __post_init__(self) -> None:
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
+        one_of(self.prediction, "prediction", ("nominal", "policy"))
+        for name in ("k_m", "k_a"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v):
+                raise SettingsError(f"`{name}` must be finite, got {v}.")
+        nonnegative(self.tracking_Q, "tracking_Q")
+        if self.u_max is not None:
+            positive(self.u_max, "u_max")
+        if self.y_limits is not None:
+            lo, hi = (float(v) for v in self.y_limits)
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {self.y_limits}.")
+        positive(self.tightening_eta, "tightening_eta")
         if not isinstance(self.design, IdaPbcDesign):
             raise SettingsError("`design` must be an IdaPbcDesign.")
         _check_reference(self.reference, self.design.model, self.horizon.h)

@@ -50,6 +50,22 @@ def _alpha_c_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
     return mod["alpha_c"]
 
 
+def _tightening_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
+    """Kernel ``(y(q) + m(c), y(q) - m(c))``, ``m(c) = sqrt(2 kappa c + eta^2)`` (issue 6)."""
+    import sympy as sp
+
+    S = model.symbols  # type: ignore[attr-defined]
+    ny = model.ny
+    kap = sp.symbols(f"_kappa1:{ny + 1}", real=True)
+    eta = sp.Symbol("_tight_eta", real=True)
+    y = list(model.h_sym)  # type: ignore[attr-defined]
+    mrg = [sp.sqrt(2 * kap[j] * S.c + eta**2) for j in range(ny)]
+    exprs = tuple([y[j] + mrg[j] for j in range(ny)] + [y[j] - mrg[j] for j in range(ny)])
+    mod = compile_kernels(f"tightening_{model.name}", S.flat(), (*model.param_symbols, *kap, eta),  # type: ignore[attr-defined]
+                          [KernelSpec("y_tight", exprs, jacobian=True, wrt=S.decision())])
+    return mod["y_tight"]
+
+
 class Transcription:
     """A transcribed P1, P2 or P3 and its data: the window start, measured state, estimate, tube width.
 
@@ -106,7 +122,13 @@ class Transcription:
             row_kinds += [("c_tube", 1, nodes), ("c_int", 1, intervals), ("c_init", 1, [0]), ("c_aux", m, nodes),
                           ("c_alpha", 1, intervals), ("c_alpha_last", 1, [self.N - 1]), ("alpha_c", 1, nodes),
                           ("alpha_bound", 1, nodes), ("c_bound", 1, nodes)]
+            if problem.u_max is not None:  # type: ignore[union-attr]
+                row_kinds += [("u_applied", m, nodes)]
+            if problem.y_limits is not None:  # type: ignore[union-attr]
+                row_kinds += [("y_tight", 2 * ny, nodes)]
             res_kinds += [("alpha", 1, nodes), ("effort", m, nodes), ("terminal_soft", ny, nodes)]
+            if problem.tracking_Q > 0.0:  # type: ignore[union-attr]
+                res_kinds += [("track", ny, nodes)]
         nlp = SparseNLP(var, RowLayout(row_kinds), RowLayout(res_kinds))
         self.nlp = nlp
         self.var = var
@@ -139,7 +161,11 @@ class Transcription:
         n, N, h = model.n, self.N, self.h
         rows = nlp.rows
         # c_mot: M ddq + g - A u (+ dtil if predicted) = 0 at every node (eq. 8).
-        u_src: list[tuple[str, float]] = [("u", 1.0)]
+        prob = self.problem
+        if self.kind == "P3" and prob.prediction == "policy":  # type: ignore[union-attr]
+            u_src: list[tuple[str, float]] = [("u", float(prob.k_m)), ("u_aux", float(prob.k_a))]  # type: ignore[union-attr]
+        else:
+            u_src = [("u", 1.0)]
         self.mot_block = self._block("c_mot", model.kernels.res, model.theta,
                                      {"q": [("q", 1.0)], "dq": [("dq", 1.0)], "ddq": [("ddq", 1.0)], "u": u_src},
                                      rows.index("c_mot"), 1.0, "con")
@@ -216,6 +242,25 @@ class Transcription:
         rcb = rows.index("c_bound")[:, 0]
         nlp.con_lin.add(rcb, var.index("c")[:, 0], 1.0)
         nlp.lo[rcb], nlp.hi[rcb] = 0.0, (INF if prob.c_max is None else prob.c_max)
+        if prob.u_max is not None:
+            # |pi| = |k_m u + k_a u_aux| <= u_max: the input the plant receives (issue 6)
+            rua = rows.index("u_applied")
+            for j in range(m):
+                nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
+                nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
+            nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
+        if prob.y_limits is not None:
+            kappa = design.output_error_gain()
+            rty = rows.index("y_tight")
+            ny = self.model.ny
+            self.tight_block = self._block("y_tight", _tightening_kernel(self.model), np.concatenate(
+                [self.model.theta, kappa, [prob.tightening_eta]]), {"q": [("q", 1.0)], "c": [("c", 1.0)]},
+                rty, 1.0, "con")
+            lo, hi = prob.y_limits
+            nlp.lo[rty[:, :ny].ravel()], nlp.hi[rty[:, :ny].ravel()] = -INF, hi   # y + m(c) <= y_hi
+            nlp.lo[rty[:, ny:].ravel()], nlp.hi[rty[:, ny:].ravel()] = lo, INF    # y - m(c) >= y_lo
+            # node 0 is the measured state (and c_0 the controller's width): nothing left to choose
+            nlp.lo[rty[0]], nlp.hi[rty[0]] = -INF, INF
 
     def _build_cost(self) -> None:
         nlp, var, model, h = self.nlp, self.var, self.model, self.h
@@ -225,7 +270,8 @@ class Transcription:
         if "track" in rr:
             self.track_block = self._block("track", model.kernels.output, model.theta, {"q": [("q", 1.0)]},
                                            rr.index("track"), 1.0, "res")
-            Qd = _diag(prob.Q, "Q")  # type: ignore[arg-type]
+            Qd = (_diag(prob.Q, "Q") if self.kind != "P3"  # type: ignore[arg-type]
+                  else np.full(model.ny, float(prob.tracking_Q)))  # type: ignore[union-attr]
             self._track_w = np.sqrt(h * Qd)
             nlp.res_weight[rr.index("track")] = self._track_w[None, :]
         if "effort" in rr:
@@ -397,10 +443,21 @@ class Transcription:
             x[var.index("alpha")[:, 0]] = a
             x[var.index("c")[:, 0]] = cs
             x[var.index("dc")[:, 0]] = dcs
+            policy = prob.prediction == "policy"  # type: ignore[union-attr]
+            km, ka = float(prob.k_m), float(prob.k_a)  # type: ignore[union-attr]
             for i in range(N):
                 xi = np.concatenate([Q[i], DQ[i]])
                 ui = d.u_ida(xi, alpha=a, c=cs[i], r=self._yref[i], dtil=dt, smooth=True)
-                x[var.index("u_aux")[i]] = ui - Uv[i]
+                if policy and km != ka:
+                    # the march used U as the plant input: choose u, u_aux with k_m u + k_a u_aux = U
+                    # and u + u_aux = u_ida (both constraints hold exactly)
+                    u_mpc = (Uv[i] - ka * ui) / (km - ka)
+                    x[var.at("u", i)] = u_mpc
+                    x[var.at("u_aux", i)] = ui - u_mpc
+                else:
+                    # (with policy prediction and k_m = k_a the plant input is k_a u_ida whatever u is;
+                    # this guess violates c_mot there and the first iteration corrects it)
+                    x[var.at("u_aux", i)] = ui - Uv[i]
         return x
 
     def project_tube(self, x: FloatArray) -> None:

@@ -1,0 +1,95 @@
+"""Issue 6, items 1-2: the coupled P3 (prediction driven by the applied policy) and tube-tightened limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine_problems import X0_TM, two_mass_feedforward, two_mass_p3
+from rti_tube.control.rti import RTIController
+from rti_tube.control.sqp import solve_sqp
+from rti_tube.control.supervisor import Supervisor, SupervisorSettings
+from rti_tube.transcription.transcribe import transcribe
+
+N = 16
+U7 = np.full((N, 1), 7.0)
+
+
+def solve(design, **kw):  # type: ignore[no-untyped-def]
+    tr = transcribe(two_mass_p3(design, N=N, **kw))
+    tr.set_state(X0_TM)
+    tr.set_tube_width(0.3)
+    return tr, solve_sqp(tr, tr.guess(X0_TM, U7, c0=0.3))
+
+
+@pytest.mark.parametrize("prediction, coupled", [("nominal", False), ("policy", True)])
+def test_alpha_changes_the_predicted_plan_only_when_coupled(two_mass, prediction, coupled):
+    plans = []
+    for alpha in (0.01, 0.3):
+        tr, res = solve(two_mass.design, fixed_alpha=alpha, prediction=prediction, k_m=2.0, k_a=1.0,
+                        tracking_Q=100.0, terminal="soft")
+        plans.append(tr.node_values(res.x, "q"))
+    diff = np.max(np.abs(plans[0] - plans[1]))
+    if coupled:
+        assert diff > 1e-3  # alpha acts on the plan through u0 = -alpha c s in pi
+    else:
+        assert diff < 1e-12  # the literal P3: the tube never reaches the nominal block (A7)
+
+
+def test_tightened_output_limits_hold_on_the_plan_and_move_alpha(two_mass):
+    lo, hi = 0.2, 2.2
+    tr, res = solve(two_mass.design, prediction="policy", k_m=2.0, k_a=1.0, tracking_Q=100.0, terminal="soft",
+                    y_limits=(lo, hi), u_max=15.0)
+    kappa = two_mass.design.output_error_gain()[0]
+    y = tr.node_values(res.x, "q")[:, 1]
+    c = tr.node_values(res.x, "c")[:, 0]
+    m = np.sqrt(2 * kappa * c + 1e-12)
+    assert np.all(y[1:] + m[1:] <= hi + 1e-7) and np.all(y[1:] - m[1:] >= lo - 1e-7)
+    assert np.max(y[1:] + m[1:]) == pytest.approx(hi, abs=1e-6)  # the limit is active
+    alpha = tr.node_values(res.x, "alpha")[:, 0]
+    assert alpha.max() > 10 * tr.problem.alpha_min  # the optimizer narrows the tube to keep the margin
+    pi = 2.0 * tr.node_values(res.x, "u")[:, 0] + tr.node_values(res.x, "u_aux")[:, 0]
+    assert np.max(np.abs(pi)) <= 15.0 + 1e-7
+
+
+def test_output_error_gain_bounds_the_output_inside_the_tube(two_mass, rng):
+    """|y - y*| <= sqrt(2 kappa c) on {H_d <= c}, tight for the two-mass system's quadratic V_d."""
+    d = two_mass.design
+    r = np.array([1.2])
+    kappa = d.output_error_gain(r)[0]
+    assert kappa == pytest.approx(1.0 / 6.0)
+    qs = d.q_star(r)
+    c = 0.5
+    worst = 0.0
+    for _ in range(400):
+        v = rng.normal(size=2)
+        lo_, hi_ = 0.0, 5.0  # bisect the ray q* + s v to the level set H_d = c (p = 0)
+        for _ in range(80):
+            mid = 0.5 * (lo_ + hi_)
+            if d.H_d(np.concatenate([qs + mid * v, [0.0, 0.0]]), r=r) < c:
+                lo_ = mid
+            else:
+                hi_ = mid
+        worst = max(worst, abs((qs + lo_ * v)[1] - r[0]))
+    bound = np.sqrt(2 * kappa * c)
+    assert worst <= bound + 1e-9
+    assert worst >= 0.99 * bound  # and it is attained (up to the sampling of directions)
+
+
+def test_supervisor_gains_must_match_the_predicted_policy(two_mass):
+    ff = two_mass_feedforward(two_mass.model)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=N, prediction="policy", k_m=2.0, k_a=1.0))
+    with pytest.raises(ValueError, match="predicts"):
+        Supervisor(ff, ctrl, SupervisorSettings(tolerance=0.12, k_m=1.0, k_a=1.0))
+    Supervisor(ff, ctrl, SupervisorSettings(tolerance=0.12, k_m=2.0, k_a=1.0))
+
+
+def test_coupled_settings_validate(two_mass):
+    with pytest.raises(ValueError, match="prediction"):
+        two_mass_p3(two_mass.design, prediction="closed")
+    with pytest.raises(ValueError, match="y_limits"):
+        two_mass_p3(two_mass.design, y_limits=(1.0, 0.0))
+    with pytest.raises(ValueError, match="u_max"):
+        two_mass_p3(two_mass.design, u_max=0.0)
+    with pytest.raises(ValueError, match="tracking_Q"):
+        two_mass_p3(two_mass.design, tracking_Q=-1.0)
