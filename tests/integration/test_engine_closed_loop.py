@@ -263,3 +263,31 @@ def test_supervisor_at_the_last_sample_falls_back_to_the_feedforward(two_mass):
     u = sup.step(x, t_end)     # one node left: no window, the feed-forward is applied
     assert not sup.active
     np.testing.assert_allclose(u, ff.input_at(t_end))
+
+
+def test_shadow_mode_removes_the_cold_start_at_activation(two_mass):
+    """With shadow=True the RTI runs while the MPC is off; the applied inputs of Algorithm 1 are the
+    feed-forward until the MPC switches on, and the activation tick is warm-started."""
+    ff = two_mass_feedforward(two_mass.model)
+    iters = {}
+    for shadow in (False, True):
+        ctrl = RTIController(two_mass_p3(two_mass.design, N=20))
+        sup = Supervisor(ff, ctrl, SupervisorSettings(tolerance=0.12, shadow=shadow))
+        plant = rt.Plant(two_mass.plant_model)
+        x = plant.reset(X0_TM)
+        sup.reset(x)
+        first_mpc_iter = None
+        for k in range(30):
+            t = k * H_TM
+            if k == 12:  # push the plant off the reference: the MPC switches on
+                x = x + np.array([0.0, 0.4, 0.0, 0.0])
+                plant.reset(x, t)
+            u = sup.step(x, t)
+            if not sup.active:
+                np.testing.assert_allclose(u, ff.input_at(t))
+            elif first_mpc_iter is None:
+                first_mpc_iter = int(ctrl.log.qp_iter[-1])
+            x = plant.step(u, H_TM)
+        assert first_mpc_iter is not None
+        iters[shadow] = first_mpc_iter
+    assert iters[True] < iters[False]

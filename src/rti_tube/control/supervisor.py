@@ -47,6 +47,10 @@ class SupervisorSettings:
         Lower bound of the tube width at activation [J].
     mpc_always : bool
         Keep the MPC on at every tick (for comparisons; not Algorithm 1).
+    shadow : bool
+        Keep the RTI running (not applied) while the MPC is off, so that switching it on costs
+        a warm-started tick instead of a cold start (the applied input is Algorithm 1's either
+        way; the compute is spent every tick).
     """
 
     tolerance: float
@@ -54,6 +58,7 @@ class SupervisorSettings:
     k_a: float = 1.0
     c_min: float = 0.0
     mpc_always: bool = False
+    shadow: bool = False
 
     def __post_init__(self) -> None:
         positive(self.tolerance, "tolerance")
@@ -128,6 +133,7 @@ class Supervisor:
         self._x_prev: FloatArray | None = None
         self._u_prev = np.zeros(m)
         self._dtil = np.zeros(n)
+        self._shadow_warm = False
         self._ref = feedforward.y_ref
         self._c_cap = np.inf
         if controller is not None and self.design is not None:
@@ -146,6 +152,7 @@ class Supervisor:
         """Forget the past; the observer (if any) starts with ``dtil = 0``."""
         x = np.asarray(x0, dtype=np.float64)
         self._active = False
+        self._shadow_warm = False
         self._x_prev = None
         self.log.n = 0
         if self.observer is not None:
@@ -200,6 +207,7 @@ class Supervisor:
                     # (and c <= c_max) allows, in which case the state starts outside the tube
                     # and the outside-tube part of Proposition 1 (u0 on) applies
                     self._c = min(max(self.design.H_d(xv, r=yd, dtil=self._dtil), s.c_min), self._c_cap)
+            if not self._active and not self._shadow_warm:
                 ctrl.reset(xv, t, U=self.ff.window(k, ctrl.tr.N), c0=self._c if self.design is not None else None,
                            dtil=self._dtil if self.design is not None else None)
                 u1 = ctrl.feedback(xv, t, c0=self._c if self.design is not None else None)
@@ -222,6 +230,9 @@ class Supervisor:
             self.log.u_mpc[i] = self._u1
         else:
             self._u[:] = u_ff
+            if s.shadow and self.ctrl is not None and self.ctrl.can_run(t):
+                self._shadow_tick(xv, t, yd)
+        self._shadow_warm = bool(s.shadow and self.ctrl is not None and (use_mpc or self._shadow_warm))
         self._active = bool(use_mpc)
         self.log.t[i] = t
         self.log.e[i] = e
@@ -234,6 +245,21 @@ class Supervisor:
         self._x_prev = xv.copy()
         self._u_prev[:] = self._u
         return self._u.copy()
+
+    def _shadow_tick(self, x: FloatArray, t: float, yd: FloatArray) -> None:
+        """One RTI tick that is not applied (``shadow=True``), keeping the controller warm."""
+        ctrl = self.ctrl
+        assert ctrl is not None
+        c0 = None
+        if self.design is not None:
+            c0 = min(max(self.design.H_d(x, r=yd, dtil=self._dtil), self.settings.c_min), self._c_cap)
+        if not self._shadow_warm:
+            ctrl.reset(x, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0,
+                       dtil=self._dtil if self.design is not None else None)
+            ctrl.feedback(x, t, c0=c0)
+        else:
+            ctrl.step(x, t, c0=c0, dtil=self._dtil if self.design is not None else None)
+        self._shadow_warm = True
 
     def inner_law(self, t: float, x: FloatArray) -> FloatArray:
         """The policy as a function of the state within the current tick (for an inner loop).
