@@ -4,7 +4,9 @@
 * ``rti-tube run SCENARIO [--controller C] [--out DIR] [--tolerance TOL] [--set KEY=VALUE ...]
   [--scenario-file FILE.json]`` -- one closed loop: metrics (JSON) and the paper-style figure;
 * ``rti-tube reproduce [--out DIR] [--jobs N] [--only NAME ...] [--docs FILE.md]`` -- every scenario and
-  comparison of Sect. 5, all figures and a summary table (markdown and JSON).
+  comparison of Sect. 5, all figures and a summary table (markdown and JSON);
+* ``rti-tube campaign SPEC [--workers N | --scheduler ADDR] [--out FILE] [--limit K]`` -- a robustness
+  campaign on Dask (:mod:`rti_tube.campaign`): one resumable table and a markdown summary.
 
 Bad input (an unknown scenario, a reference that does not cover the horizon, a tolerance <= 0, a
 malformed override) ends with a one-line error on stderr and exit code 2.
@@ -163,6 +165,24 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign import load_spec, run_campaign
+
+    spec = load_spec(args.spec)
+    out = args.out or str(Path("out") / "campaign" / f"{spec.name}.csv")
+    workers = 0 if args.scheduler else (args.workers if args.workers is not None else max(1, min(2, os.cpu_count() or 1)))
+    where = args.scheduler or (f"a local Dask cluster of {workers} worker processes" if workers else "this process")
+    print(f"campaign {spec.name}: {len(spec.cases())} cases -> {out} on {where}", file=sys.stderr)
+    rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
+                       progress=_Progress(f"campaign {spec.name}"))
+    print(rep.summary)
+    for cid, msg in rep.lost[:5]:
+        print(f"lost (rerun to retry): {cid}: {msg}", file=sys.stderr)
+    print(f"{rep.n_computed} runs in {rep.wall_s:.1f} s ({rep.throughput:.2f} runs/s), {rep.n_skipped} already done, "
+          f"{rep.n_remaining} missing; wrote {rep.table} and {rep.summary_path}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     from .experiment import CONTROLLERS
 
@@ -197,6 +217,14 @@ def _parser() -> argparse.ArgumentParser:
     rt.add_argument("--k-a", type=float, default=None, help="override the policy gain k_a")
     rt.add_argument("--hist", default=None, help="write a histogram of tick times against the deadline (PNG)")
     rt.set_defaults(func=_cmd_realtime)
+    cp = sub.add_parser("campaign", help="run a robustness campaign (TOML/JSON spec) on Dask; resumable table")
+    cp.add_argument("spec", help="campaign spec, .toml or .json (see rti_tube.campaign)")
+    cw = cp.add_mutually_exclusive_group()
+    cw.add_argument("--workers", type=int, default=None, help="local cluster processes (default: min(2, CPUs); 0: in process)")
+    cw.add_argument("--scheduler", default=None, metavar="ADDR", help="a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    cp.add_argument("--out", default=None, metavar="FILE", help="table, .csv or .parquet (default out/campaign/NAME.csv)")
+    cp.add_argument("--limit", type=int, default=None, metavar="K", help="compute at most K missing cases, then stop")
+    cp.set_defaults(func=_cmd_campaign)
     return p
 
 
