@@ -511,8 +511,28 @@ def _violations(x: np.ndarray, bound: float | None, rtol: float) -> tuple[int | 
     return int(over.sum()), float(max(0.0, float(v.max()) - bound)) if v.size else 0.0
 
 
+def _one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """BLAS/LAPACK on one thread while a case runs (threadpoolctl, when installed).
+
+    A Dask nanny starts its workers with ``OPENBLAS_NUM_THREADS=1``, a ``--no-nanny`` worker or this
+    process does not; multithreaded BLAS sums in another order, and the closed loops amplify that
+    round-off (1e-16 in the plant, up to 1e-5 in a tracking error). One thread makes a row the same
+    on every engine, and two single-threaded workers do not oversubscribe two cores.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1)
+
+
 def run_case(case: Case) -> dict[str, Any]:
     """Run one case (on a worker) and return its table row; an exception becomes the row's ``error``."""
+    with _one_blas_thread():
+        return _run_case(case)
+
+
+def _run_case(case: Case) -> dict[str, Any]:
     t0 = time.perf_counter()
     row: dict[str, Any] = {"case_id": case.id, "case_index": case.index, "sample": case.sample,
                            "scenario": case.scenario, "controller": case.controller, "delta_b": case.delta_b,
@@ -867,8 +887,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
                   f"limits {lim}.", ""]
     if run_note:
         lines += [run_note, ""]
-    lines += ["| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate | worst viol. "
-              "(e / u / q1) | sat. ticks p50 | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
+    lines += ["| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate (e / u / q1) | worst viol. "
+              "(e / u / q1) | saturated runs / ticks max | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
               "|" + "---|" * 14]
     for key in order:
         g = groups.get(key, [])
@@ -878,7 +898,11 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
         e = [r["max_abs_error"] for r in ok if r["max_abs_error"] is not None]
         rms = [r["rms_error"] for r in ok if r["rms_error"] is not None]
         viol = [r for r in ok if r.get("violations") is not None]
-        rate = f"{sum(1 for r in viol if r['violations'] > 0) / len(viol):.1%}" if viol else "-"
+        rate = "-"
+        if viol:
+            per = " / ".join(f"{sum(1 for r in viol if (r.get(f'viol_{k}_count') or 0) > 0) / len(viol):.0%}"
+                             if viol[0].get(f"viol_{k}_count") is not None else "-" for k in _LIMITS)
+            rate = f"{sum(1 for r in viol if r['violations'] > 0) / len(viol):.1%} ({per})"
         worst = " / ".join(
             (f"{max(ws):.3g}" if ws else "-") for ws in
             ([r[f"viol_{k}_worst"] for r in ok if r.get(f"viol_{k}_worst") is not None] for k in _LIMITS))
@@ -891,9 +915,11 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
         div = sum(1 for r in ok if not r.get("finished"))
         qpf = sum(r.get("qp_failures") or 0 for r in ok)
         lines.append(f"| {key[0]} | {key[1]} | {len(g)} | {_q(e, .5)} / {_q(e, .9)} / {_q(e, 1)} | {_q(rms, .5)} | "
-                     f"{rate} | {worst} | {_q(sat, .5)} | {_q(eff, .5)} | {crange} | {_q(tick, .5)} | {div} | {qpf} | "
+                     f"{rate} | {worst} | {f'{sum(1 for x in sat if x > 0) / len(sat):.0%} / {max(sat)}' if sat else '-'} | {_q(eff, .5)} | {crange} | {_q(tick, .5)} | {div} | {qpf} | "
                      f"{len(g) - len(ok)} |")
     lines += ["", "e = y_d - y at the grid times (true plant states); viol. rate: share of runs with at least one sample "
-              "beyond a limit; worst viol.: largest excess over the limit; sat. ticks: ticks with |u| at the input "
-              "limit; QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`)."]
+              "beyond a limit (any, then per limit); worst viol.: largest excess over the limit; saturated: runs with a tick at |u| >= the input "
+              "limit (1 - rtol), and the most such ticks in one run; effort: sum u^2 h; QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`); "
+              "diverged: runs that did not finish (non-finite, blow-up or a fallen pendulum). Quantiles are over the "
+              "runs that did not raise."]
     return "\n".join(lines) + "\n"

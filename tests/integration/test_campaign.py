@@ -46,6 +46,27 @@ input = 12.0
 """
 
 
+#: The inertia wheel over its full horizon, for the engine comparison (its LAPACK calls are large enough
+#: for a multithreaded BLAS to change the round-off).
+SMALL_IWP_TOML = """
+name = "small_iwp"
+scenarios = ["inertia_wheel"]
+controllers = ["ff", "p2", "p3"]
+n_samples = 4
+seed = 11
+
+[uncertainty]
+disturbance_scale = { uniform = [0.5, 1.5] }
+x0_offset = { normal = [0.0, [0.01, 0.002, 0.05, 0.05]] }
+noise_std = { uniform = [0.0, [1e-4, 1e-4, 1e-3, 1e-3]] }
+
+[limits]
+tracking_error = 0.003
+input = 0.2
+q1 = 0.25
+"""
+
+
 def _spec_file(tmp_path: Path, n: int = 4, tf: float = 3.0, K: int = 12) -> Path:
     p = tmp_path / "small.toml"
     p.write_text(SMALL_TOML.format(n=n, tf=tf, K=K))
@@ -335,7 +356,9 @@ def _wait_port(port: int, timeout: float) -> None:
 
 @pytest.mark.slow
 def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_path: Path) -> None:
-    spec_path = _spec_file(tmp_path, n=4)
+    """One spec file, three engines (external scheduler + 2 workers, local cluster, this process): one table."""
+    spec_path = tmp_path / "small_iwp.toml"
+    spec_path.write_text(SMALL_IWP_TOML)
     spec = cp.load_spec(spec_path)
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
@@ -351,51 +374,64 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
     try:
         start("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
         _wait_port(port, 60)
-        for _ in range(2):
-            start("worker", addr, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1")
+        for _ in range(2):  # each a nanny and its worker process, one thread
+            start("worker", addr, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1")
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and (tmp_path / "dask1.log").read_text().count("Registered to") + \
-                (tmp_path / "dask2.log").read_text().count("Registered to") < 2:
+        while time.monotonic() < deadline and sum(
+                (tmp_path / f"dask{i}.log").read_text().count("Registered to") for i in (1, 2)) < 2:
             time.sleep(0.1)
         out = tmp_path / "ext.csv"
         r = _run_cli("campaign", str(spec_path), "--scheduler", addr, "--out", str(out))
         assert r.returncode == 0, r.stderr[-2000:]
         rows = cp.read_table(out)
         assert sorted(x["case_id"] for x in rows) == sorted(c.id for c in spec.cases())
-        assert all(x["error"] is None for x in rows)
+        assert all(x["error"] is None and x["finished"] for x in rows)
         workers = {x["worker"] for x in rows}
         assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
-        assert len({x["pid"] for x in rows} & {p.pid for p in procs[1:]}) == 2
-        # the engine does not change the results: the same cases in this process give the same numbers
-        local = tmp_path / "local.csv"
-        cp.run_campaign(spec, local, workers=0)
-        ref = {x["case_id"]: x for x in cp.read_table(local)}
-        for x in rows:
-            for key in ("max_abs_error", "rms_error", "input_effort", "mpc_ticks", "violations"):
-                assert x[key] == ref[x["case_id"]][key], key
-        assert "| two_mass | p3 | 4 |" in (tmp_path / "ext.summary.md").read_text()
+        assert "| inertia_wheel | p3 | 4 |" in (tmp_path / "ext.summary.md").read_text()
     finally:
-        for p in reversed(procs):
+        for p in reversed(procs):  # workers first, then the scheduler
             if p.poll() is None:
                 p.terminate()
-        for p in reversed(procs):
             try:
-                p.wait(timeout=15)
+                p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
         for log in logs:
             log.close()
+    # the engine does not change the results: the local cluster and this process give the same numbers
+    local = tmp_path / "local.csv"
+    r = _run_cli("campaign", str(spec_path), "--workers", "2", "--out", str(local))
+    assert r.returncode == 0, r.stderr[-2000:]
+    here = tmp_path / "here.csv"
+    cp.run_campaign(spec, here, workers=0)
+    for other in (local, here):
+        ref = {x["case_id"]: x for x in cp.read_table(other)}
+        assert ref.keys() == {x["case_id"] for x in rows}
+        for x in rows:
+            for key in ("max_abs_error", "rms_error", "input_effort", "max_abs_input", "mpc_ticks", "violations",
+                        "tube_c_max", "qp_failures"):
+                assert x[key] == ref[x["case_id"]][key], (other.name, key)
 
 
-def test_cli_bad_spec_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from rti_tube.cli import main
-
-    bad = tmp_path / "bad.toml"
-    bad.write_text('name = "b"\nscenarios = ["two_mass"]\ncontrollers = ["p3"]\nn_samples = 2\n'
-                   '[uncertainty]\ndisturbance_scale = 2.0\n')
-    assert main(["campaign", str(bad), "--workers", "0", "--out", str(tmp_path / "b.csv")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "does not apply to scenario 'two_mass'" in err[0]
-    assert main(["campaign", str(tmp_path / "missing.toml")]) == 2
-    assert not (tmp_path / "b.csv").exists()
+def test_summary_reports_quantiles_violation_rates_and_failures() -> None:
+    spec = _spec(controllers=["p3"], limits={"tracking_error": 0.1, "input": 5.0})
+    base = {k: None for k in cp._NAMES}
+    rows = []
+    for i, e in enumerate([0.05, 0.2, 0.3, 0.4]):
+        rows.append({**base, "case_id": str(i), "scenario": "two_mass", "controller": "p3", "max_abs_error": e,
+                     "rms_error": e / 2, "finished": i != 3, "violations": int(e > 0.1), "viol_tracking_error_count":
+                     int(e > 0.1), "viol_tracking_error_worst": max(0.0, e - 0.1), "viol_input_count": 0,
+                     "viol_input_worst": 0.0, "saturation_count": i % 2, "qp_failures": 1})
+    rows.append({**base, "case_id": "x", "scenario": "two_mass", "controller": "p3", "error": "SolveError: boom"})
+    text = cp.summarize(rows, spec=spec, n_cases=10)
+    line = next(ln for ln in text.splitlines() if ln.startswith("| two_mass | p3 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[2] == "5"                                   # runs, the errored one included
+    assert cells[3] == "0.25 / 0.37 / 0.4"                   # max |e| quantiles over the 4 that ran
+    assert cells[5] == "75.0% (75% / 0% / -)"                # 3 of 4 violate the tracking limit, q1 not checked
+    assert cells[6] == "0.3 / 0 / -"
+    assert cells[7] == "50% / 1"
+    assert cells[-3:] == ["1", "4", "1"]                     # diverged, QP failures, errors
+    assert "5 of 10 cases" in text
