@@ -173,8 +173,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     workers = 0 if args.scheduler else (args.workers if args.workers is not None else max(1, min(2, os.cpu_count() or 1)))
     where = args.scheduler or (f"a local Dask cluster of {workers} worker processes" if workers else "this process")
     print(f"campaign {spec.name}: {len(spec.cases())} cases -> {out} on {where}", file=sys.stderr)
-    rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
-                       progress=_Progress(f"campaign {spec.name}"))
+    try:
+        rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
+                           progress=_Progress(f"campaign {spec.name}"))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the rows written so far are in {out}; run the same command to resume", file=sys.stderr)
+        return 130
     print(rep.summary)
     for cid, msg in rep.lost[:5]:
         print(f"lost (rerun to retry): {cid}: {msg}", file=sys.stderr)

@@ -262,7 +262,7 @@ def test_resume_after_limit_and_truncated_line(tmp_path: Path) -> None:
 
 def test_a_second_campaign_on_the_same_table_is_refused(tmp_path: Path) -> None:
     out = tmp_path / "t.csv"
-    t = cp._Table(out)
+    t = cp.CampaignTable(out)
     try:
         with pytest.raises(SettingsError, match="another campaign"):
             cp.run_campaign(_spec(), out, workers=0)
@@ -417,7 +417,7 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
 
 def test_summary_reports_quantiles_violation_rates_and_failures() -> None:
     spec = _spec(controllers=["p3"], limits={"tracking_error": 0.1, "input": 5.0})
-    base = {k: None for k in cp._NAMES}
+    base = {k: None for k in cp.COLUMN_NAMES}
     rows = []
     for i, e in enumerate([0.05, 0.2, 0.3, 0.4]):
         rows.append({**base, "case_id": str(i), "scenario": "two_mass", "controller": "p3", "max_abs_error": e,

@@ -1,0 +1,285 @@
+"""One case of a robustness campaign and how a worker runs it (plant perturbation, measurement noise, row).
+
+:func:`run_case` is the task a Dask worker runs: the nominal scenario's setup (model, design,
+reference, P1 feed-forward) is built once per worker process and reused; the case only changes
+the true plant (damper, spring nonlinearity, disturbance), the initial state and the
+measurement noise. Its row (:data:`rti_tube.campaign_table.COLUMNS`) adds constraint
+violations against the case's limits, computed from the true trajectories.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import hashlib
+import json
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import experiment
+from .errors import SettingsError
+from .scenarios import ReferenceSpec, Scenario, get_scenario
+from .sim.plant import Plant
+from .systems import two_mass as tm
+
+__all__ = ["Case", "run_case", "apply_overrides", "NX", "LIMIT_NAMES"]
+
+#: Both systems have the state (q1, q2, dq1, dq2).
+NX = 4
+#: The limits a run is checked against (``Limits`` fields).
+LIMIT_NAMES = ("tracking_error", "input", "q1")
+
+def apply_overrides(sc: Scenario, overrides: tuple[tuple[str, Any], ...]) -> Scenario:
+    """The scenario with the spec's ``overrides`` (``reference`` as a table of kind, times, values)."""
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    changes: dict[str, Any] = {}
+    for k, v in overrides:
+        if k not in fields or k == "name":
+            raise SettingsError(f"unknown scenario field {k!r} in `overrides`; known: {', '.join(sorted(fields - {'name'}))}.")
+        if k == "reference" and isinstance(v, tuple):
+            v = ReferenceSpec(**dict(v))
+        changes[k] = v
+    try:
+        return sc.with_(**changes) if changes else sc
+    except TypeError as exc:
+        raise SettingsError(f"`overrides`: {exc}") from None
+
+
+
+@dataclass(frozen=True, kw_only=True)
+class Case:
+    """One closed-loop run of a campaign (picklable; sent to the workers)."""
+
+    index: int
+    sample: int
+    scenario: str
+    controller: str
+    delta_b: float | None
+    k11: float | None
+    disturbance_scale: float | None
+    x0_offset: tuple[float, ...]
+    noise_std: tuple[float, ...]
+    noise_seed: int
+    overrides: tuple[tuple[str, Any], ...]
+    limits: tuple[tuple[str, Any], ...]
+
+    @functools.cached_property
+    def id(self) -> str:
+        """16 hex digits of the SHA-256 of the canonical JSON of every field but ``index`` and ``sample``."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("index", "sample")}
+        blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=8)
+def _nominal_setup(sc: Scenario) -> experiment.Setup:
+    """Model, design, reference and P1 of the nominal scenario, built once per worker process."""
+    return experiment.build(sc)
+
+
+@functools.lru_cache(maxsize=4)
+def _nonlinear_two_mass(params: tuple[tuple[str, float], ...]) -> Any:
+    """A nonlinear-spring two-mass plant with the linear model's other parameters (k10 = k1)."""
+    p = dict(params)
+    p["k10"] = p.pop("k1")
+    p.pop("k11", None)
+    return tm.two_mass_spring_damper(spring="nonlinear", **p)
+
+
+def _plant(case: Case, st: experiment.Setup) -> tuple[Any, np.ndarray]:
+    """The case's true plant model and disturbance force."""
+    pm, delta = st.plant_model, st.delta
+    if case.delta_b is not None or case.k11 is not None:
+        changes: dict[str, float] = {}
+        if case.delta_b is not None:
+            changes["b"] = st.model.param("b") + case.delta_b
+        if case.k11 is not None:
+            if "k11" in st.model.params:
+                changes["k11"] = case.k11
+            else:
+                base = dict(pm.params)
+                pm = _nonlinear_two_mass(tuple(sorted(base.items())))
+                changes.update({k: v for k, v in base.items() if k != "k1"})
+                changes["k11"] = case.k11
+        pm = pm.with_params(**changes)
+    if case.disturbance_scale is not None:
+        delta = case.disturbance_scale * np.asarray(st.delta, dtype=np.float64)
+    return pm, delta
+
+
+# Measurement noise without touching experiment.py: while a noisy case runs, experiment.Plant is
+# a subclass whose reset()/step() integrate the true plant but return a noisy measurement; the
+# true states are kept and replace the run's trajectory before its metrics are recomputed.
+_noise = threading.local()
+_noise_lock = threading.Lock()
+_noise_users = 0
+
+
+class _MeasuredPlant(Plant):
+    """The true plant; what ``reset``/``step``/``step_inner`` return (and the inner law sees) is measured."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        cfg = getattr(_noise, "cfg", None)
+        self._cfg = cfg
+        self._true: list[np.ndarray] = []
+        self._inner = False
+        if cfg is not None:
+            cfg["plants"].append(self)
+
+    def _measure(self, x: np.ndarray) -> np.ndarray:
+        if self._cfg is None:
+            return x
+        return x + self._cfg["std"] * self._cfg["rng"].standard_normal(x.shape)
+
+    def reset(self, x0: Any, t0: float = 0.0) -> np.ndarray:
+        x = super().reset(x0, t0)
+        self._true = [x.copy()]
+        return self._measure(x)
+
+    def step(self, u: Any, h: float) -> np.ndarray:
+        x = super().step(u, h)
+        if self._inner:
+            return x
+        self._true.append(x.copy())
+        return self._measure(x)
+
+    def step_inner(self, law: Callable[[float, np.ndarray], Any], h: float, n_sub: int) -> np.ndarray:
+        self._inner = True
+        try:
+            x = super().step_inner(lambda t, xx: law(t, self._measure(xx)), h, n_sub)
+        finally:
+            self._inner = False
+        self._true.append(x.copy())
+        return self._measure(x)
+
+
+@contextlib.contextmanager
+def _measurement_noise(std: np.ndarray, seed: int) -> Iterator[dict[str, Any]]:
+    global _noise_users
+    cfg: dict[str, Any] = {"std": std, "rng": np.random.default_rng(seed), "plants": []}
+    with _noise_lock:
+        if _noise_users == 0:
+            _noise.original = experiment.Plant
+            experiment.Plant = _MeasuredPlant  # type: ignore[misc]
+        _noise_users += 1
+    _noise.cfg = cfg
+    try:
+        yield cfg
+    finally:
+        _noise.cfg = None
+        with _noise_lock:
+            _noise_users -= 1
+            if _noise_users == 0:
+                experiment.Plant = _noise.original  # type: ignore[misc]
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return "local"
+
+
+def _violations(x: np.ndarray, bound: float | None, rtol: float) -> tuple[int | None, float | None]:
+    """Samples of ``|x|`` beyond ``bound (1 + rtol)`` and the largest excess ``max |x| - bound`` (>= 0)."""
+    if bound is None:
+        return None, None
+    v = np.abs(x[np.isfinite(x)])
+    over = v > bound * (1.0 + rtol)
+    return int(over.sum()), float(max(0.0, float(v.max()) - bound)) if v.size else 0.0
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """BLAS/LAPACK on one thread while a case runs (threadpoolctl, when installed).
+
+    A Dask nanny starts its workers with ``OPENBLAS_NUM_THREADS=1``, a ``--no-nanny`` worker or this
+    process does not; multithreaded BLAS sums in another order, and the closed loops amplify that
+    round-off (1e-16 in the plant, up to 1e-5 in a tracking error). One thread makes a row the same
+    on every engine, and two single-threaded workers do not oversubscribe two cores.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1)
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one case (on a worker) and return its table row; an exception becomes the row's ``error``."""
+    with _one_blas_thread():
+        return _run_case(case)
+
+
+def _run_case(case: Case) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"case_id": case.id, "case_index": case.index, "sample": case.sample,
+                           "scenario": case.scenario, "controller": case.controller, "delta_b": case.delta_b,
+                           "k11": case.k11, "disturbance_scale": case.disturbance_scale,
+                           "noise_seed": case.noise_seed, "worker": _worker_name(), "pid": os.getpid()}
+    for i in range(NX):
+        row[f"x0_offset_{i}"] = case.x0_offset[i]
+        row[f"noise_std_{i}"] = case.noise_std[i]
+    try:
+        nominal = apply_overrides(get_scenario(case.scenario), case.overrides)
+        hits = _nominal_setup.cache_info().hits
+        st = _nominal_setup(nominal)
+        row["setup_cached"] = _nominal_setup.cache_info().hits > hits
+        sc = nominal.with_(x0=tuple(float(a) + b for a, b in zip(nominal.x0, case.x0_offset)))
+        pm, delta = _plant(case, st)
+        cst = dataclasses.replace(st, scenario=sc, plant_model=pm, delta=delta)
+        t1 = time.perf_counter()
+        std = np.asarray(case.noise_std, dtype=np.float64)
+        if np.any(std > 0.0):
+            with _measurement_noise(std, case.noise_seed) as cfg:
+                res = experiment.run_scenario(sc, case.controller, setup=cst)  # type: ignore[arg-type]
+            if len(cfg["plants"]) != 1:
+                raise RuntimeError("measurement noise needs experiment.run_scenario to build its plant as "
+                                   "experiment.Plant(...) exactly once")
+            true = np.asarray(cfg["plants"][0]._true)
+            res.x[: true.shape[0]] = true
+            res.metrics = experiment.compute_metrics(res, cst, diverged_at=res.metrics["diverged_at_s"])
+        else:
+            res = experiment.run_scenario(sc, case.controller, setup=cst)  # type: ignore[arg-type]
+        row["wall_s"] = time.perf_counter() - t1
+        row.update(_row_metrics(res, dict(case.limits)))
+    except Exception as exc:  # noqa: BLE001 - recorded in the table: one bad case does not stop a campaign
+        row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
+        row["finished"] = False
+        row.setdefault("wall_s", time.perf_counter() - t0)
+    return row
+
+
+def _row_metrics(res: experiment.RunResult, lim: dict[str, Any]) -> dict[str, Any]:
+    m = res.metrics
+    e = res.y_ref[:, 0] - res.x[:, 1]
+    u = res.log["u_peak"][:, 0]
+    rtol = float(lim["rtol"])
+    out: dict[str, Any] = {k: m.get(k) for k in ("finished", "diverged_at_s", "max_abs_error", "rms_error",
+                                                  "final_abs_error", "max_abs_error_after_mpc", "mpc_ticks",
+                                                  "input_effort", "max_abs_input", "qp_failures")}
+    total = 0
+    for name, sig in (("tracking_error", e), ("input", u), ("q1", res.x[:, 0])):
+        n, worst = _violations(sig, lim[name], rtol)
+        out[f"viol_{name}_count"], out[f"viol_{name}_worst"] = n, worst
+        total += n or 0
+    out["violations"] = total if any(lim[k] is not None for k in LIMIT_NAMES) else None
+    if lim["input"] is not None:
+        uf = np.abs(u[np.isfinite(u)])
+        out["saturation_count"] = int(np.sum(uf >= lim["input"] * (1.0 - rtol)))
+    for key, lo, hi in (("tube_width_range", "tube_c_min", "tube_c_max"), ("alpha_range", "alpha_min", "alpha_max")):
+        r = m.get(key)
+        out[lo], out[hi] = (r[0], r[1]) if r else (None, None)
+    st = m.get("solve_time_ms") or {}
+    out["tick_median_ms"], out["tick_p99_ms"] = st.get("tick_median"), st.get("tick_p99")
+    out["feedback_max_ms"], out["qp_iter_max"] = st.get("feedback_max"), st.get("qp_iter_max")
+    return out

@@ -1,0 +1,224 @@
+"""The campaign table (CSV appended row by row, or Parquet rewritten atomically) and its markdown summary."""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .campaign_case import LIMIT_NAMES, NX
+from .errors import SettingsError
+
+if TYPE_CHECKING:
+    from .campaign import CampaignSpec
+
+__all__ = ["COLUMNS", "COLUMN_NAMES", "CampaignTable", "read_table", "summarize"]
+
+_S, _I, _F, _B = "str", "int", "float", "bool"
+#: The table's columns and types, in order (every row has all of them; empty = not applicable).
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("case_id", _S), ("case_index", _I), ("sample", _I), ("scenario", _S), ("controller", _S),
+    ("delta_b", _F), ("k11", _F), ("disturbance_scale", _F),
+    *((f"x0_offset_{i}", _F) for i in range(NX)), *((f"noise_std_{i}", _F) for i in range(NX)), ("noise_seed", _I),
+    ("finished", _B), ("diverged_at_s", _F), ("error", _S),
+    ("max_abs_error", _F), ("rms_error", _F), ("final_abs_error", _F), ("max_abs_error_after_mpc", _F),
+    ("mpc_ticks", _I), ("input_effort", _F), ("max_abs_input", _F), ("saturation_count", _I),
+    *((f"viol_{k}_{w}", t) for k in LIMIT_NAMES for w, t in (("count", _I), ("worst", _F))), ("violations", _I),
+    ("tube_c_min", _F), ("tube_c_max", _F), ("alpha_min", _F), ("alpha_max", _F),
+    ("tick_median_ms", _F), ("tick_p99_ms", _F), ("feedback_max_ms", _F), ("qp_iter_max", _I), ("qp_failures", _I),
+    ("wall_s", _F), ("setup_cached", _B), ("worker", _S), ("pid", _I),
+)
+COLUMN_NAMES = tuple(c for c, _ in COLUMNS)
+
+
+def _to_text(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return str(v)
+
+
+def _from_text(s: str, kind: str) -> Any:
+    if s == "":
+        return None
+    if kind == _I:
+        return int(s)
+    if kind == _F:
+        return float(s)
+    if kind == _B:
+        return s == "true"
+    return s
+
+
+class CampaignTable:
+    """The campaign's table: read existing rows, append new ones (CSV per row, Parquet rewritten atomically)."""
+
+    def __init__(self, path: Path, *, parquet_flush_s: float = 2.0) -> None:
+        self.path = path
+        self.parquet = path.suffix == ".parquet"
+        self.flush_s = parquet_flush_s
+        self.truncated_bytes = 0
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock_path = path.with_name(path.name + ".lock") if self.parquet else path
+        self._lockf = open(lock_path, "a+b")  # noqa: SIM115 - held for the campaign
+        try:
+            fcntl.flock(self._lockf, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._lockf.close()
+            raise SettingsError(f"another campaign is writing {str(path)!r}.") from None
+        if self.parquet:
+            self.rows = read_table(path) if path.exists() else []
+            self._dirty, self._last = False, time.monotonic()
+        else:
+            self.rows = self._read_csv_repair()
+            self._f = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115
+            if not self.rows and path.stat().st_size == 0:
+                self._write_line(COLUMN_NAMES)
+
+    def _read_csv_repair(self) -> list[dict[str, Any]]:
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            keep = data.rfind(b"\n") + 1
+            self.truncated_bytes = len(data) - keep
+            os.truncate(self.path, keep)
+        return read_table(self.path) if self.path.stat().st_size else []
+
+    def _write_line(self, values: Sequence[str]) -> None:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(values)
+        self._f.write(buf.getvalue())
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    @property
+    def case_ids(self) -> set[str]:
+        return {r["case_id"] for r in self.rows}
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        full = {k: row.get(k) for k in COLUMN_NAMES}
+        self.rows.append(full)
+        if self.parquet:
+            self._dirty = True
+            if time.monotonic() - self._last >= self.flush_s:
+                self._write_parquet()
+        else:
+            self._write_line([_to_text(full[k]) for k in COLUMN_NAMES])
+
+    def _write_parquet(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        types = {_S: pa.string(), _I: pa.int64(), _F: pa.float64(), _B: pa.bool_()}
+        schema = pa.schema([(c, types[t]) for c, t in COLUMNS])
+        tab = pa.Table.from_pylist(self.rows, schema=schema)
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        pq.write_table(tab, tmp)
+        os.replace(tmp, self.path)
+        self._dirty, self._last = False, time.monotonic()
+
+    def close(self) -> None:
+        if self.parquet:
+            if self._dirty:
+                self._write_parquet()
+        else:
+            self._f.close()
+        self._lockf.close()
+
+
+def read_table(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The rows of a campaign table (CSV or Parquet), typed; a truncated last CSV line is ignored."""
+    p = Path(path)
+    if p.suffix == ".parquet":
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise SettingsError("Parquet tables need pyarrow (pip install pyarrow); use a .csv table.") from None
+        rows = pq.read_table(p).to_pylist()
+        if rows and set(rows[0]) != set(COLUMN_NAMES):
+            raise SettingsError(f"table {str(p)!r} has other columns than this version writes; use another --out.")
+        return rows
+    text = p.read_text(encoding="utf-8")
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    lines = list(csv.reader(io.StringIO(text)))
+    if not lines:
+        return []
+    if tuple(lines[0]) != COLUMN_NAMES:
+        raise SettingsError(f"table {str(p)!r} has other columns than this version writes; use another --out.")
+    kinds = [t for _, t in COLUMNS]
+    out = []
+    for n, line in enumerate(lines[1:], start=2):
+        if len(line) != len(COLUMN_NAMES):
+            raise SettingsError(f"table {str(p)!r} line {n} has {len(line)} fields, expected {len(COLUMN_NAMES)}.")
+        out.append({k: _from_text(s, t) for k, s, t in zip(COLUMN_NAMES, line, kinds)})
+    return out
+
+
+
+def _q(v: list[float], q: float) -> str:
+    return f"{np.quantile(v, q):.4g}" if v else "-"
+
+
+def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = None, n_cases: int | None = None,
+              run_note: str = "") -> str:
+    """Markdown: per scenario x controller, quantiles of the tracking error, violation rate, failures."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["controller"]), []).append(r)
+    order = [(s, c) for s in spec.scenarios for c in spec.controllers] if spec else sorted(groups)
+    lines = [f"# Campaign {spec.name if spec else ''}".rstrip(), ""]
+    if spec is not None:
+        lim = ", ".join(f"|{'y_d - y' if k == 'tracking_error' else 'u' if k == 'input' else k}| <= {getattr(spec.limits, k):g}"
+                        for k in LIMIT_NAMES if getattr(spec.limits, k) is not None) or "none"
+        dims = ", ".join(d.name for d in spec.uncertainty) or "none"
+        lines += [f"{len(rows)} of {n_cases} cases in the table; {spec.mode} "
+                  f"({spec.n_samples if spec.mode == 'sample' else 'grid'} samples, seed {spec.seed}) over {dims}; "
+                  f"limits {lim}.", ""]
+    if run_note:
+        lines += [run_note, ""]
+    lines += ["| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate (e / u / q1) | worst viol. "
+              "(e / u / q1) | saturated runs / ticks max | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
+              "|" + "---|" * 14]
+    for key in order:
+        g = groups.get(key, [])
+        if not g:
+            continue
+        ok = [r for r in g if not r.get("error")]
+        e = [r["max_abs_error"] for r in ok if r["max_abs_error"] is not None]
+        rms = [r["rms_error"] for r in ok if r["rms_error"] is not None]
+        viol = [r for r in ok if r.get("violations") is not None]
+        rate = "-"
+        if viol:
+            per = " / ".join(f"{sum(1 for r in viol if (r.get(f'viol_{k}_count') or 0) > 0) / len(viol):.0%}"
+                             if viol[0].get(f"viol_{k}_count") is not None else "-" for k in LIMIT_NAMES)
+            rate = f"{sum(1 for r in viol if r['violations'] > 0) / len(viol):.1%} ({per})"
+        worst = " / ".join(
+            (f"{max(ws):.3g}" if ws else "-") for ws in
+            ([r[f"viol_{k}_worst"] for r in ok if r.get(f"viol_{k}_worst") is not None] for k in LIMIT_NAMES))
+        sat = [r["saturation_count"] for r in ok if r.get("saturation_count") is not None]
+        eff = [r["input_effort"] for r in ok if r.get("input_effort") is not None]
+        cmin = [r["tube_c_min"] for r in ok if r.get("tube_c_min") is not None]
+        cmax = [r["tube_c_max"] for r in ok if r.get("tube_c_max") is not None]
+        crange = f"{min(cmin):.3g} .. {max(cmax):.3g}" if cmin else "-"
+        tick = [r["tick_median_ms"] for r in ok if r.get("tick_median_ms") is not None]
+        div = sum(1 for r in ok if not r.get("finished"))
+        qpf = sum(r.get("qp_failures") or 0 for r in ok)
+        lines.append(f"| {key[0]} | {key[1]} | {len(g)} | {_q(e, .5)} / {_q(e, .9)} / {_q(e, 1)} | {_q(rms, .5)} | "
+                     f"{rate} | {worst} | {f'{sum(1 for x in sat if x > 0) / len(sat):.0%} / {max(sat)}' if sat else '-'} | {_q(eff, .5)} | {crange} | {_q(tick, .5)} | {div} | {qpf} | "
+                     f"{len(g) - len(ok)} |")
+    lines += ["", "e = y_d - y at the grid times (true plant states); viol. rate: share of runs with at least one sample "
+              "beyond a limit (any, then per limit); worst viol.: largest excess over the limit; saturated: runs with a tick at |u| >= the input "
+              "limit (1 - rtol), and the most such ticks in one run; effort: sum u^2 h; QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`); "
+              "diverged: runs that did not finish (non-finite, blow-up or a fallen pendulum). Quantiles are over the "
+              "runs that did not raise."]
+    return "\n".join(lines) + "\n"
