@@ -36,6 +36,7 @@ NX = 4
 #: The limits a run is checked against (``Limits`` fields).
 LIMIT_NAMES = ("tracking_error", "input", "q1")
 
+
 def apply_overrides(sc: Scenario, overrides: tuple[tuple[str, Any], ...]) -> Scenario:
     """The scenario with the spec's ``overrides`` (``reference`` as a table of kind, times, values)."""
     fields = {f.name for f in dataclasses.fields(Scenario)}
@@ -50,7 +51,6 @@ def apply_overrides(sc: Scenario, overrides: tuple[tuple[str, Any], ...]) -> Sce
         return sc.with_(**changes) if changes else sc
     except TypeError as exc:
         raise SettingsError(f"`overrides`: {exc}") from None
-
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,16 +98,13 @@ def _plant(case: Case, st: experiment.Setup) -> tuple[Any, np.ndarray]:
     pm, delta = st.plant_model, st.delta
     if case.delta_b is not None or case.k11 is not None:
         changes: dict[str, float] = {}
+        if case.k11 is not None and "k11" not in pm.params:
+            base = dict(pm.params)   # the scenario's plant (its b included), now with a nonlinear spring
+            pm = _nonlinear_two_mass(tuple(sorted(base.items())))
         if case.delta_b is not None:
             changes["b"] = st.model.param("b") + case.delta_b
         if case.k11 is not None:
-            if "k11" in st.model.params:
-                changes["k11"] = case.k11
-            else:
-                base = dict(pm.params)
-                pm = _nonlinear_two_mass(tuple(sorted(base.items())))
-                changes.update({k: v for k, v in base.items() if k != "k1"})
-                changes["k11"] = case.k11
+            changes["k11"] = case.k11
         pm = pm.with_params(**changes)
     if case.disturbance_scale is not None:
         delta = case.disturbance_scale * np.asarray(st.delta, dtype=np.float64)

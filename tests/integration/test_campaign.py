@@ -435,3 +435,25 @@ def test_summary_reports_quantiles_violation_rates_and_failures() -> None:
     assert cells[7] == "50% / 1"
     assert cells[-3:] == ["1", "4", "1"]                     # diverged, QP failures, errors
     assert "5 of 10 cases" in text
+
+
+@pytest.mark.parametrize("scenario", ["two_mass", "two_mass_nonlinear"])
+def test_plant_perturbations_combine(scenario: str) -> None:
+    """delta_b and k11 given together both reach the true plant; the controller's model is untouched."""
+    from rti_tube import campaign_case
+
+    s = cp.CampaignSpec.from_dict(dict(name="p", scenarios=[scenario], controllers=["ff"], mode="grid",
+                                       uncertainty={"delta_b": [3.5], "k11": [0.07]}))
+    case = s.cases()[0]
+    st = campaign_case._nominal_setup(s.nominal(scenario))
+    pm, delta = campaign_case._plant(case, st)
+    assert pm.param("b") == pytest.approx(st.model.param("b") + 3.5) and pm.param("k11") == 0.07
+    assert pm.param("k10") == st.model.params.get("k1", st.model.params.get("k10"))
+    assert st.model.param("b") == 7.0 and np.all(delta == 0.0)
+    assert {k: v for k, v in pm.params.items() if k not in ("b", "k10", "k11")} == \
+        {k: v for k, v in st.model.params.items() if k not in ("b", "k1", "k10", "k11")}
+    iwp = cp.CampaignSpec.from_dict(dict(name="i", scenarios=["inertia_wheel"], controllers=["ff"], mode="grid",
+                                         uncertainty={"disturbance_scale": [1.5]}))
+    st = campaign_case._nominal_setup(iwp.nominal("inertia_wheel"))
+    pm, delta = campaign_case._plant(iwp.cases()[0], st)
+    assert pm is st.plant_model and np.allclose(delta, 1.5 * st.delta) and np.any(st.delta != 0)
