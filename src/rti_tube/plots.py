@@ -284,3 +284,37 @@ def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_campaign(tables: dict[str, list[dict[str, object]]], path: str | Path, *,
+                  columns: tuple[tuple[str, str], ...] = (("max_abs_error", "max |y_d - y|"),
+                                                          ("max_abs_input", "max |u| [N or N m]"))) -> Path:
+    """Distributions over a Monte Carlo campaign: one box plot per controller, per example and metric.
+
+    ``tables`` maps an example name to its rows (dicts with ``controller`` and the metric columns).
+    """
+    names = list(tables)
+    fig, axs = plt.subplots(len(columns), len(names), figsize=(6.5 * len(names), 3.8 * len(columns)),
+                            constrained_layout=True, squeeze=False)
+    for j, ex in enumerate(names):
+        rows = tables[ex]
+        ctrls = sorted({str(r["controller"]) for r in rows})
+        for i, (col, label) in enumerate(columns):
+            data = []
+            for ctl in ctrls:
+                vals = np.array([float(r[col]) for r in rows if r["controller"] == ctl and r.get(col) not in (None, "")],
+                                dtype=float)
+                data.append(vals[np.isfinite(vals)])
+            ax = axs[i, j]
+            ax.boxplot(data, showfliers=True, whis=(5, 95))
+            ax.set_xticks(range(1, len(ctrls) + 1), ctrls, rotation=20)
+            ax.set_yscale("log")
+            ax.set(ylabel=label, title=f"{ex}: {label} ({len(rows) // max(len(ctrls), 1)} samples per controller)")
+            ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("Monte Carlo campaign: whiskers 5-95 %, boxes quartiles")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
