@@ -186,13 +186,21 @@ class Limits:
     tracking_error: float | None = None    # |y_d - y| at the grid times [m or rad]
     input: float | None = None             # |u| the plant received, peak within each tick [N or N m]
     q1: float | None = None                # |q1| at the grid times (IWP: pendulum angle) [m or rad]
+    y_max: float | None = None             # y <= y_max at the grid times (the output, q2) [m or rad]
+    y_min: float | None = None             # y >= y_min at the grid times [m or rad]
     rtol: float = 1e-3
 
     def __post_init__(self) -> None:
-        for k in LIMIT_NAMES:
+        for k in ("tracking_error", "input", "q1"):
             v = getattr(self, k)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SettingsError(f"limit `{k}` must be a positive number, got {v!r}.")
+        for k in ("y_max", "y_min"):
+            v = getattr(self, k)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise SettingsError(f"limit `{k}` must be a finite number, got {v!r}.")
+        if self.y_max is not None and self.y_min is not None and not self.y_min < self.y_max:
+            raise SettingsError(f"limits need `y_min` < `y_max`, got {self.y_min} and {self.y_max}.")
         if not (0.0 <= self.rtol < 1.0):
             raise SettingsError(f"limit `rtol` must be in [0, 1), got {self.rtol!r}.")
 
@@ -319,7 +327,10 @@ class CampaignSpec:
     def cases(self) -> list[Case]:
         """Every case; index ``(sample * n_scenarios + scenario) * n_controllers + controller``."""
         out: list[Case] = []
-        lim = tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol"))
+        # limits added after the first campaigns enter a case (and its id) only when set, so the
+        # ids of existing tables stay valid
+        lim = tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol")
+                    if k not in ("y_max", "y_min") or getattr(self.limits, k) is not None)
         for i, s in enumerate(self.samples()):
             for sc in self.scenarios:
                 for c in self.controllers:

@@ -34,7 +34,7 @@ __all__ = ["Case", "run_case", "apply_overrides", "NX", "LIMIT_NAMES"]
 #: Both systems have the state (q1, q2, dq1, dq2).
 NX = 4
 #: The limits a run is checked against (``Limits`` fields).
-LIMIT_NAMES = ("tracking_error", "input", "q1")
+LIMIT_NAMES = ("tracking_error", "input", "q1", "y_max", "y_min")
 
 
 def apply_overrides(sc: Scenario, overrides: tuple[tuple[str, Any], ...]) -> Scenario:
@@ -196,6 +196,16 @@ def _violations(x: np.ndarray, bound: float | None, rtol: float) -> tuple[int | 
     return int(over.sum()), float(max(0.0, float(v.max()) - bound)) if v.size else 0.0
 
 
+def _one_sided(x: np.ndarray, bound: float | None, rtol: float, upper: bool) -> tuple[int | None, float | None]:
+    """Samples beyond a one-sided limit (``x <= bound`` if ``upper`` else ``x >= bound``) and the worst excess."""
+    if bound is None:
+        return None, None
+    v = x[np.isfinite(x)]
+    excess = (v - bound) if upper else (bound - v)
+    over = excess > rtol * max(abs(bound), 1e-12)
+    return int(over.sum()), float(max(0.0, float(excess.max()))) if v.size else 0.0
+
+
 def _one_blas_thread() -> contextlib.AbstractContextManager[Any]:
     """BLAS/LAPACK on one thread while a case runs (threadpoolctl, when installed).
 
@@ -265,11 +275,15 @@ def _row_metrics(res: experiment.RunResult, lim: dict[str, Any]) -> dict[str, An
                                                   "final_abs_error", "max_abs_error_after_mpc", "mpc_ticks",
                                                   "input_effort", "max_abs_input", "qp_failures")}
     total = 0
-    for name, sig in (("tracking_error", e), ("input", u), ("q1", res.x[:, 0])):
-        n, worst = _violations(sig, lim[name], rtol)
+    checks = [(name, _violations(sig, lim[name], rtol)) for name, sig in
+              (("tracking_error", e), ("input", u), ("q1", res.x[:, 0]))]
+    y = res.x[:, 1]   # the output of both systems (the true plant's, not the plan's)
+    checks += [("y_max", _one_sided(y, lim.get("y_max"), rtol, True)),
+               ("y_min", _one_sided(y, lim.get("y_min"), rtol, False))]
+    for name, (n, worst) in checks:
         out[f"viol_{name}_count"], out[f"viol_{name}_worst"] = n, worst
         total += n or 0
-    out["violations"] = total if any(lim[k] is not None for k in LIMIT_NAMES) else None
+    out["violations"] = total if any(lim.get(k) is not None for k in LIMIT_NAMES) else None
     if lim["input"] is not None:
         uf = np.abs(u[np.isfinite(u)])
         out["saturation_count"] = int(np.sum(uf >= lim["input"] * (1.0 - rtol)))

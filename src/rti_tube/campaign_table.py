@@ -169,6 +169,17 @@ def _q(v: list[float], q: float) -> str:
     return f"{np.quantile(v, q):.4g}" if v else "-"
 
 
+_SHORT = {"tracking_error": "e", "input": "u", "q1": "q1", "y_max": "y+", "y_min": "y-"}
+
+
+def _limit_text(k: str, v: float) -> str:
+    if k == "y_max":
+        return f"y <= {v:g}"
+    if k == "y_min":
+        return f"y >= {v:g}"
+    return f"|{'y_d - y' if k == 'tracking_error' else 'u' if k == 'input' else k}| <= {v:g}"
+
+
 def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = None, n_cases: int | None = None,
               run_note: str = "") -> str:
     """Markdown: per scenario x controller, quantiles of the tracking error, violation rate, failures."""
@@ -178,7 +189,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
     order = [(s, c) for s in spec.scenarios for c in spec.controllers] if spec else sorted(groups)
     lines = [f"# Campaign {spec.name if spec else ''}".rstrip(), ""]
     if spec is not None:
-        lim = ", ".join(f"|{'y_d - y' if k == 'tracking_error' else 'u' if k == 'input' else k}| <= {getattr(spec.limits, k):g}"
+        lim = ", ".join(_limit_text(k, getattr(spec.limits, k))
                         for k in LIMIT_NAMES if getattr(spec.limits, k) is not None) or "none"
         dims = ", ".join(d.name for d in spec.uncertainty) or "none"
         lines += [f"{len(rows)} of {n_cases} cases in the table; {spec.mode} "
@@ -186,8 +197,9 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
                   f"limits {lim}.", ""]
     if run_note:
         lines += [run_note, ""]
-    lines += ["| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate (e / u / q1) | worst viol. "
-              "(e / u / q1) | saturated runs / ticks max | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
+    names = " / ".join(_SHORT[k] for k in LIMIT_NAMES)
+    lines += [f"| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate ({names}) | worst viol. "
+              f"({names}) | saturated runs / ticks max | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
               "|" + "---|" * 14]
     for key in order:
         g = groups.get(key, [])

@@ -99,27 +99,31 @@ def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, flo
     return out
 
 
-def _controller(setup: Setup, kind: str) -> RTIController | None:
+def _controller(setup: Setup, kind: str, km: float | None = None, ka: float | None = None) -> RTIController | None:
     sc = setup.scenario
     N = sc.n_intervals + 1 if sc.horizon == "shrinking" else sc.N_receding
     hz = Horizon(N=N, h=sc.h, mode=sc.horizon)
     if kind == "ff":
         return None
+    # the scenario's limits (issue 6): plain in P2, tube-tightened in P3
+    limits: dict[str, Any] = dict(u_max=sc.u_max, y_limits=sc.y_limits,
+                                  limit_weight=sc.limit_weight if sc.y_limits is not None else None)
+    k_m, k_a = (sc.k_m if km is None else km), (sc.k_a if ka is None else ka)
     if kind == "p2":
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
-                                  scaling=setup.scaling)
+                                  scaling=setup.scaling, terminal=sc.terminal, **limits)
     else:
         # the IWP's V_d is periodic in q1: {H_d < c} is a bounded tube only for c < c_max (E13)
         c_max = iwp.max_tube_width(setup.design) if sc.system == "inertia_wheel" else None
-        coupled = {}
+        coupled: dict[str, Any] = dict(terminal=sc.terminal)
         if kind == "p3_coupled":
             # issue 6: the prediction is driven by the applied policy pi = k_m u + k_a u_aux, with the
             # P2 tracking term and a soft terminal (with k_m = k_a the MPC input has no authority)
-            coupled = dict(prediction="policy", k_m=sc.k_m, k_a=sc.k_a, tracking_Q=sc.p2_Q, terminal="soft")
+            coupled = dict(prediction="policy", tracking_Q=sc.p2_Q, terminal="soft")
         prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
                               fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
-                              **coupled)  # type: ignore[arg-type]
+                              k_m=k_m, k_a=k_a, **coupled, **limits)  # type: ignore[arg-type]
     return RTIController(prob, RTISettings())
 
 
@@ -144,9 +148,9 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     """
     one_of(controller, "controller", CONTROLLERS)
     st = setup or build(sc)
-    ctrl = _controller(st, controller)
     km = sc.k_m if k_m is None else float(k_m)
     ka = sc.k_a if k_a is None else float(k_a)
+    ctrl = _controller(st, controller, km, ka)
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None

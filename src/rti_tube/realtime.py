@@ -581,13 +581,13 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     if not 1 <= K <= sc.n_intervals:
         raise SettingsError(f"`ticks` must lie in [1, {sc.n_intervals}] (the scenario's grid), got {ticks}.")
     setup = setup or build(sc)
-    ctrl = _controller(setup, controller)
+    km = sc.k_m if k_m is None else float(k_m)
+    ka = sc.k_a if k_a is None else float(k_a)
+    ctrl = _controller(setup, controller, km, ka)
     if rti_settings is not None and ctrl is not None:
         from .control.rti import RTIController
 
         ctrl = RTIController(ctrl.tr, rti_settings)
-    km = sc.k_m if k_m is None else float(k_m)
-    ka = sc.k_a if k_a is None else float(k_a)
     if controller == "p2":
         km, ka = 1.0, 0.0
     obs = None

@@ -118,6 +118,16 @@ class Scenario:
         sees its open-loop dynamics, which are not stiff for either example; the two-mass
         scenarios use ``"DOP853"`` (ten times faster than Radau, same states to ~1e-9:
         ``tests/paper``), the inertia wheel keeps Radau.
+    u_max : float, optional
+        Input limit imposed inside the MPCs (issue 6; not in the paper): ``|u| <= u_max`` in P2,
+        ``|k_m u + k_a u_aux| <= u_max`` in P3 [N or N m]. The feed-forward is not limited.
+    y_limits : (float, float), optional
+        Output limits imposed inside the MPCs (issue 6): plain in P2, tightened by the tube in P3.
+    limit_weight : float, optional
+        ``None``: hard output limits; else elastic with this weight (``TubeMPCProblem.limit_weight``).
+    terminal : {"hard", "soft"}
+        Terminal condition of P2 and P3 (``"p3_coupled"`` is always soft). With input limits a
+        hard terminal equality on a short window can make the QP infeasible (issue 6).
     """
 
     name: str
@@ -153,6 +163,10 @@ class Scenario:
     fall_angle: float | None = None
     blowup_bound: float = 1e6
     plant_integrator: Literal["Radau", "BDF", "DOP853", "genalpha"] = "Radau"
+    u_max: float | None = None
+    y_limits: tuple[float, float] | None = None
+    limit_weight: float | None = None
+    terminal: Literal["hard", "soft"] = "hard"
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -169,6 +183,15 @@ class Scenario:
             raise SettingsError(f"the reference of {self.name!r} is defined on [{self.reference.times[0]}, "
                                 f"{self.reference.times[-1]}] s and does not cover the horizon [0, {self.tf}] s.")
         one_of(self.plant_integrator, "plant_integrator", ("Radau", "BDF", "DOP853", "genalpha"))
+        one_of(self.terminal, "terminal", ("hard", "soft"))
+        if self.u_max is not None:
+            positive(self.u_max, "u_max")
+        if self.y_limits is not None:
+            object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))
+            if len(self.y_limits) != 2 or not self.y_limits[0] < self.y_limits[1]:
+                raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {self.y_limits}.")
+        if self.limit_weight is not None:
+            positive(self.limit_weight, "limit_weight")
         if self.horizon == "receding" and self.N_receding < 2:
             raise SettingsError(f"`N_receding` must be >= 2, got {self.N_receding}.")
 

@@ -430,8 +430,8 @@ def test_summary_reports_quantiles_violation_rates_and_failures() -> None:
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[2] == "5"                                   # runs, the errored one included
     assert cells[3] == "0.25 / 0.37 / 0.4"                   # max |e| quantiles over the 4 that ran
-    assert cells[5] == "75.0% (75% / 0% / -)"                # 3 of 4 violate the tracking limit, q1 not checked
-    assert cells[6] == "0.3 / 0 / -"
+    assert cells[5] == "75.0% (75% / 0% / - / - / -)"                # 3 of 4 violate the tracking limit, q1 not checked
+    assert cells[6] == "0.3 / 0 / - / - / -"
     assert cells[7] == "50% / 1"
     assert cells[-3:] == ["1", "4", "1"]                     # diverged, QP failures, errors
     assert "5 of 10 cases" in text

@@ -93,3 +93,91 @@ def test_coupled_settings_validate(two_mass):
         two_mass_p3(two_mass.design, u_max=0.0)
     with pytest.raises(ValueError, match="tracking_Q"):
         two_mass_p3(two_mass.design, tracking_Q=-1.0)
+
+
+# ----------------------------------------------------------------- elastic (soft) tightened limits
+COUPLED = dict(prediction="policy", k_m=2.0, k_a=1.0, tracking_Q=100.0, terminal="soft", u_max=15.0)
+
+
+def _upper_excess(tr, x, kappa, hi, eta=1e-6):  # type: ignore[no-untyped-def]
+    y = tr.node_values(x, "q")[1:, 1]
+    c = tr.node_values(x, "c")[1:, 0]
+    c_pos = 0.5 * (c + np.sqrt(c**2 + eta**2))
+    return float(np.max(y + np.sqrt(2 * kappa * c_pos + eta**2) - hi))
+
+
+def test_elastic_limits_converge_to_the_hard_ones_as_the_weight_grows(two_mass):
+    """A quadratic penalty W s^2 h: the active limit is exceeded by ~ multiplier / (W h), i.e. ~1/W."""
+    lo, hi = 0.2, 2.2
+    kappa = two_mass.design.output_error_gain()[0]
+    tr_h, hard = solve(two_mass.design, y_limits=(lo, hi), **COUPLED)
+    assert _upper_excess(tr_h, hard.x, kappa, hi) == pytest.approx(0.0, abs=1e-6)  # active, and held
+    excess = []
+    for W in (1e3, 1e5):
+        tr, res = solve(two_mass.design, y_limits=(lo, hi), limit_weight=W, **COUPLED)
+        ex = _upper_excess(tr, res.x, kappa, hi)
+        s = tr.node_values(res.x, "s_y")[:, 0]
+        assert s.min() >= -1e-8 and s.max() == pytest.approx(ex, rel=1e-3)  # the slack is the excess
+        excess.append(ex)
+    assert excess[0] > 0.0 and 50.0 < excess[0] / excess[1] < 200.0
+    y_hard = tr_h.node_values(hard.x, "q")[:, 1]
+    assert np.max(np.abs(tr.node_values(res.x, "q")[:, 1] - y_hard)) < 1e-3
+
+
+def test_elastic_limits_keep_the_first_qp_feasible_when_the_tube_is_too_wide(two_mass):
+    """c_0 = 0.3 J gives a margin sqrt(2 c / 6) = 0.32 m > the half-width 0.1 m of (0.9, 1.1):
+    the hard tightened QP is infeasible, the elastic one is solved."""
+    from rti_tube.control.qp_iteration import QPIteration
+    from rti_tube.qp.backend import QPStatus
+
+    statuses = {}
+    for W in (None, 1e4):
+        tr = transcribe(two_mass_p3(two_mass.design, N=N, y_limits=(0.9, 1.1), limit_weight=W, **COUPLED))
+        tr.set_state(X0_TM)
+        tr.set_tube_width(0.3)
+        eng = QPIteration(tr)
+        eng.setup(tr.guess(X0_TM, U7, c0=0.3))
+        statuses[W] = eng.solve(None).status
+    assert statuses[None] is QPStatus.PRIMAL_INFEASIBLE
+    assert statuses[1e4] is QPStatus.SOLVED
+
+
+def test_tightening_margin_is_defined_at_a_slightly_negative_width(two_mass):
+    tr = transcribe(two_mass_p3(two_mass.design, N=N, y_limits=(0.2, 2.2), **COUPLED))
+    x = tr.guess(X0_TM, U7, c0=0.3)
+    x[tr.var.index("c")[:, 0]] = -1e-5   # what an inexact QP step can leave
+    g, J = tr.nlp.constraints(x, jac=True)
+    assert np.all(np.isfinite(g)) and np.all(np.isfinite(J))
+
+
+def test_p2_output_and_input_limits_hold_on_the_plan(two_mass):
+    from engine_problems import two_mass_p2
+
+    lo, hi = 0.95, 1.02
+    tr = transcribe(two_mass_p2(two_mass.model, N=N, terminal="soft", y_limits=(lo, hi), u_max=9.0))
+    tr.set_state(X0_TM)
+    res = solve_sqp(tr, tr.guess(X0_TM, U7))
+    y = tr.node_values(res.x, "q")[1:, 1]
+    u = tr.node_values(res.x, "u")[:, 0]
+    assert np.all(y <= hi + 1e-6) and np.all(y >= lo - 1e-6)
+    assert np.max(np.abs(u)) <= 9.0 + 1e-6
+    assert max(np.max(y) - hi, np.max(np.abs(u)) - 9.0) > -1e-4   # and a limit is active
+    # the same problem without limits leaves them
+    tr0 = transcribe(two_mass_p2(two_mass.model, N=N, terminal="soft"))
+    tr0.set_state(X0_TM)
+    r0 = solve_sqp(tr0, tr0.guess(X0_TM, U7))
+    y0, u0 = tr0.node_values(r0.x, "q")[1:, 1], tr0.node_values(r0.x, "u")[:, 0]
+    assert np.max(y0) > hi + 1e-3 or np.min(y0) < lo - 1e-3 or np.max(np.abs(u0)) > 9.0 + 1e-3
+
+
+def test_limit_settings_validate(two_mass):
+    from engine_problems import two_mass_p2
+
+    with pytest.raises(ValueError, match="limit_weight"):
+        two_mass_p3(two_mass.design, limit_weight=1e3)          # elastic without limits
+    with pytest.raises(ValueError, match="limit_weight"):
+        two_mass_p3(two_mass.design, y_limits=(0.0, 2.0), limit_weight=-1.0)
+    with pytest.raises(ValueError, match="y_limits"):
+        two_mass_p2(two_mass.model, y_limits=(2.0, 1.0))
+    with pytest.raises(ValueError, match="u_max"):
+        two_mass_p2(two_mass.model, u_max=-1.0)

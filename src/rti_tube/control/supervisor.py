@@ -138,7 +138,9 @@ class Supervisor:
         self._c_cap = np.inf
         if controller is not None and self.design is not None:
             prob = controller.tr.problem
-            if prob.prediction == "policy" and (prob.k_m, prob.k_a) != (settings.k_m, settings.k_a):  # type: ignore[union-attr]
+            # the policy prediction and the applied-input limit both model pi = k_m u + k_a u_aux
+            uses_gains = prob.prediction == "policy" or prob.u_max is not None  # type: ignore[union-attr]
+            if uses_gains and (prob.k_m, prob.k_a) != (settings.k_m, settings.k_a):  # type: ignore[union-attr]
                 raise SettingsError(f"the controller predicts with (k_m, k_a) = ({prob.k_m}, {prob.k_a}) "  # type: ignore[union-attr]
                                     f"but the supervisor applies ({settings.k_m}, {settings.k_a}).")
             kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))

@@ -48,7 +48,7 @@ PAPER_DQ0 = (0.1874, 0.1074)
 #: rates ~1 rad/s, accelerations ~100 rad/s^2 (the wheel, I2 = 2.5e-3 kg m^2), torques ~0.1 N m,
 #: the ancillary torque u_aux ~10 N m (u_di(x0) = 97.5 N m), tube width ~1 J.
 TYPICAL_SCALE = {"q": 0.1, "dq": 1.0, "ddq": 100.0, "a": 100.0, "c": 1.0, "alpha": 0.01, "dc": 10.0,
-                 "dalpha": 0.1, "u": 0.1, "u_aux": 10.0}
+                 "dalpha": 0.1, "u": 0.1, "u_aux": 10.0, "s_y": 1.0}
 #: The printed disturbance (Sect. 5.2); its level is a matter of reading (E14, E15).
 PAPER_DELTA = (18.0, 0.0)
 

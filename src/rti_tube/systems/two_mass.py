@@ -40,7 +40,7 @@ PAPER_DELTA_B = 2.0
 #: width ~2 J, and alpha at its literal optimum alpha_min ~ 1e-3..1e-2 (scaling it to 1 slows
 #: ADMM by an order of magnitude: the alpha >= alpha_min bound is then weakly active).
 TYPICAL_SCALE = {"q": 1.0, "dq": 1.0, "ddq": 3.0, "a": 3.0, "c": 2.0, "alpha": 0.01, "dc": 2.0, "dalpha": 0.01,
-                 "u": 6.0, "u_aux": 6.0}
+                 "u": 6.0, "u_aux": 6.0, "s_y": 0.1}
 #: ``(a1, a2, a3)`` of ``M_d = [[a1, -a2], [-a2, a3]]``: corrected (E1) and printed.
 M_D_ENTRIES = {"corrected": (1.0, 1.0, 2.0), "printed": (1.0, -1.0, 2.0)}
 

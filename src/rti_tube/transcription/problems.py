@@ -158,6 +158,21 @@ class Scaling:
         return float(self.variables.get(kind, self.default))
 
 
+def _check_limits(y_limits: tuple[float, float] | None, limit_weight: float | None) -> None:
+    """``y_limits = (low, high)`` finite with ``low < high``; ``limit_weight`` positive and only with limits."""
+    if y_limits is not None:
+        try:
+            lo, hi = (float(v) for v in y_limits)
+        except (TypeError, ValueError):
+            raise SettingsError(f"`y_limits` must be a pair (low, high), got {y_limits!r}.") from None
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {y_limits}.")
+    if limit_weight is not None:
+        if y_limits is None:
+            raise SettingsError("`limit_weight` makes the output limits elastic: give `y_limits` too.")
+        positive(limit_weight, "limit_weight")
+
+
 def _check_weight(w: ArrayLike, name: str, size: int) -> FloatArray:
     """A weight given as a scalar, a vector (diagonal) or a matrix; returns the PSD matrix."""
     arr = np.asarray(w, dtype=np.float64)
@@ -276,6 +291,13 @@ class BaselineMPCProblem:
         ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, seed-math 1.4). ``"carry"``: from the
         second RTI tick on, ``a_0 - ddq_0`` keeps the value of the shifted plan (the integrator's
         memory is carried over, so the shifted plan stays consistent and warm starts improve).
+    u_max : float, optional
+        Input limit ``|u| <= u_max`` at every node [N or N m] (issue 6; not in the paper).
+    y_limits : (float, float), optional
+        Output limits ``y_lo <= y(q) <= y_hi`` at nodes 1.. (node 0 is measured), *not*
+        tightened: P2 has no tube (issue 6; not in the paper).
+    limit_weight : float, optional
+        ``None``: hard output limits; ``W > 0``: elastic, as in :class:`TubeMPCProblem`.
     rho_inf : float
     scaling : Scaling
     """
@@ -290,11 +312,17 @@ class BaselineMPCProblem:
     min_hard_nodes: int = 5
     input_cost: Literal["rate", "level"] = "rate"
     pseudo_acceleration: Literal["reset", "carry"] = "reset"
+    u_max: float | None = None
+    y_limits: tuple[float, float] | None = None
+    limit_weight: float | None = None
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
 
     def __post_init__(self) -> None:
         _check_reference(self.reference, self.model, self.horizon.h)
+        if self.u_max is not None:
+            positive(self.u_max, "u_max")
+        _check_limits(self.y_limits, self.limit_weight)
         one_of(self.input_cost, "input_cost", ("rate", "level"))
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
@@ -352,7 +380,8 @@ class TubeMPCProblem:
         the plant will receive, ``pi = k_m u + k_a u_aux`` with ``u_aux + u = u_ida(q, dq; alpha, c)``,
         so ``alpha`` and ``c`` shape the predicted trajectory through the tube action ``u0``.
     k_m, k_a : float
-        Policy gains of eq. (52) used by ``prediction="policy"`` (the supervisor must apply the same).
+        Policy gains of eq. (52) used by ``prediction="policy"`` and by ``u_max`` (the supervisor
+        must apply the same).
     tracking_Q : float
         Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (seed-math 6.4 (a);
         0: the paper's P3) [1/m^2 s or 1/rad^2 s].
@@ -360,9 +389,17 @@ class TubeMPCProblem:
         Limit ``|k_m u + k_a u_aux| <= u_max`` on the applied input at every node [N or N m].
     y_limits : (float, float), optional
         Output limits, tightened by the tube on the plan: ``y_lo + m(c) <= y(q) <= y_hi - m(c)``
-        with ``m(c) = sqrt(2 kappa c + eta^2)`` and ``kappa`` from
+        with ``m(c) = sqrt(2 kappa c+ + eta^2)``, ``c+`` a smooth ``max(c, 0)``, and ``kappa`` from
         :meth:`IdaPbcDesign.output_error_gain` (inside ``{H_d <= c}``,
-        ``|y - y*| <= sqrt(2 kappa c)``; ``m`` over-approximates it by at most ``eta``).
+        ``|y - y*| <= sqrt(2 kappa c)``; ``m`` over-approximates it by at most
+        ``sqrt(kappa eta + eta^2)``).
+    limit_weight : float, optional
+        ``None``: the (tightened) output limits are hard. A weight ``W > 0`` makes them elastic:
+        a slack ``s_k >= 0`` per node and output relaxes both sides (``y + m(c) - s <= y_hi``,
+        ``y - m(c) + s >= y_lo``) at the cost ``W sum s_k^2 h`` [1/m^2 s or 1/rad^2 s]. The QP then
+        stays feasible when the tube at activation is wider than the distance to a limit; a
+        quadratic penalty lets an active limit be exceeded by about ``multiplier / (2 W h)``, so
+        choose ``W`` large against the other weights.
     tightening_eta : float
         ``eta`` of the tightening margin (keeps ``m`` differentiable at ``c = 0``).
     rho_inf : float
@@ -389,6 +426,7 @@ class TubeMPCProblem:
     tracking_Q: float = 0.0
     u_max: float | None = None
     y_limits: tuple[float, float] | None = None
+    limit_weight: float | None = None
     tightening_eta: float = 1e-6
     rho_inf: float = 0.9
     scaling: Scaling = field(default_factory=Scaling)
@@ -403,10 +441,7 @@ class TubeMPCProblem:
         nonnegative(self.tracking_Q, "tracking_Q")
         if self.u_max is not None:
             positive(self.u_max, "u_max")
-        if self.y_limits is not None:
-            lo, hi = (float(v) for v in self.y_limits)
-            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-                raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {self.y_limits}.")
+        _check_limits(self.y_limits, self.limit_weight)
         positive(self.tightening_eta, "tightening_eta")
         if not isinstance(self.design, IdaPbcDesign):
             raise SettingsError("`design` must be an IdaPbcDesign.")

@@ -51,7 +51,12 @@ def _alpha_c_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
 
 
 def _tightening_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
-    """Kernel ``(y(q) + m(c), y(q) - m(c))``, ``m(c) = sqrt(2 kappa c + eta^2)`` (issue 6)."""
+    """Kernel ``(y(q) + m(c), y(q) - m(c))``, ``m(c) = sqrt(2 kappa c+ + eta^2)`` (issue 6).
+
+    ``c+ = (c + sqrt(c^2 + eta^2)) / 2`` is a smooth ``max(c, 0)`` (``c <= c+ <= c + eta / 2`` for
+    ``c >= 0``), so ``m`` over-approximates the bound ``sqrt(2 kappa c)`` by at most
+    ``sqrt(kappa eta) + eta``.
+    """
     import sympy as sp
 
     S = model.symbols  # type: ignore[attr-defined]
@@ -59,7 +64,10 @@ def _tightening_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
     kap = sp.symbols(f"_kappa1:{ny + 1}", real=True)
     eta = sp.Symbol("_tight_eta", real=True)
     y = list(model.h_sym)  # type: ignore[attr-defined]
-    mrg = [sp.sqrt(2 * kap[j] * S.c + eta**2) for j in range(ny)]
+    # c+ = (c + sqrt(c^2 + eta^2)) / 2 >= max(c, 0): defined (and conservative) at the slightly
+    # negative c an inexact QP step can leave, where sqrt(2 kappa c) would be NaN
+    c_pos = (S.c + sp.sqrt(S.c**2 + eta**2)) / 2
+    mrg = [sp.sqrt(2 * kap[j] * c_pos + eta**2) for j in range(ny)]
     exprs = tuple([y[j] + mrg[j] for j in range(ny)] + [y[j] - mrg[j] for j in range(ny)])
     mod = compile_kernels(f"tightening_{model.name}", S.flat(), (*model.param_symbols, *kap, eta),  # type: ignore[attr-defined]
                           [KernelSpec("y_tight", exprs, jacobian=True, wrt=S.decision())])
@@ -106,6 +114,10 @@ class Transcription:
             kinds += [("c", 1), ("alpha", 1), ("dc", 1), ("dalpha", 1), ("u", m), ("u_aux", m)]
         else:
             kinds += [("u", m)]
+        limits = self.kind != "P1" and problem.y_limits is not None  # type: ignore[union-attr]
+        elastic = limits and problem.limit_weight is not None  # type: ignore[union-attr]
+        if elastic:
+            kinds += [("s_y", ny)]   # slack of the elastic output limits (issue 6)
         var = VariableLayout(kinds, self.N)
         nodes = np.arange(self.N)
         intervals = np.arange(self.N - 1)
@@ -118,6 +130,10 @@ class Transcription:
         elif self.kind == "P2":
             inputs = ("rate", m, intervals) if problem.input_cost == "rate" else ("effort", m, nodes)  # type: ignore[union-attr]
             res_kinds += [("track", ny, nodes), inputs, ("terminal_soft", ny, nodes)]
+            if problem.u_max is not None:  # type: ignore[union-attr]
+                row_kinds += [("u_applied", m, nodes)]
+            if limits:
+                row_kinds += [("y_lim", 2 * ny, nodes)]
         else:
             row_kinds += [("c_tube", 1, nodes), ("c_int", 1, intervals), ("c_init", 1, [0]), ("c_aux", m, nodes),
                           ("c_alpha", 1, intervals), ("c_alpha_last", 1, [self.N - 1]), ("alpha_c", 1, nodes),
@@ -129,12 +145,17 @@ class Transcription:
             res_kinds += [("alpha", 1, nodes), ("effort", m, nodes), ("terminal_soft", ny, nodes)]
             if problem.tracking_Q > 0.0:  # type: ignore[union-attr]
                 res_kinds += [("track", ny, nodes)]
+        if elastic:
+            row_kinds += [("s_bound", ny, nodes)]
+            res_kinds += [("limit_slack", ny, nodes)]
         nlp = SparseNLP(var, RowLayout(row_kinds), RowLayout(res_kinds))
         self.nlp = nlp
         self.var = var
         self._build_mechanics()
         if self.kind == "P3":
             self._build_tube()
+        if self.kind != "P1":
+            self._build_limits()
         self._build_cost()
         self._build_scaling()
         # per-tick data buffers
@@ -249,18 +270,49 @@ class Transcription:
                 nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
                 nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
             nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
-        if prob.y_limits is not None:
-            kappa = design.output_error_gain()
-            rty = rows.index("y_tight")
-            ny = self.model.ny
-            self.tight_block = self._block("y_tight", _tightening_kernel(self.model), np.concatenate(
-                [self.model.theta, kappa, [prob.tightening_eta]]), {"q": [("q", 1.0)], "c": [("c", 1.0)]},
-                rty, 1.0, "con")
-            lo, hi = prob.y_limits
-            nlp.lo[rty[:, :ny].ravel()], nlp.hi[rty[:, :ny].ravel()] = -INF, hi   # y + m(c) <= y_hi
-            nlp.lo[rty[:, ny:].ravel()], nlp.hi[rty[:, ny:].ravel()] = lo, INF    # y - m(c) >= y_lo
-            # node 0 is the measured state (and c_0 the controller's width): nothing left to choose
-            nlp.lo[rty[0]], nlp.hi[rty[0]] = -INF, INF
+
+    def _build_limits(self) -> None:
+        """Output limits (issue 6): tightened by the tube in P3, plain in P2; hard or elastic.
+
+        Rows come in pairs per output: ``upper_j = y_j (+ m_j(c)) - s_j <= y_hi`` and
+        ``lower_j = y_j (- m_j(c)) + s_j >= y_lo``, the slack ``s >= 0`` only when elastic.
+        """
+        nlp, var, model = self.nlp, self.var, self.model
+        prob = self.problem
+        rows, ny = nlp.rows, model.ny
+        if self.kind == "P2" and prob.u_max is not None:  # type: ignore[union-attr]
+            ru = rows.index("u_applied")
+            for j in range(model.m):
+                nlp.con_lin.add(ru[:, j], var.index("u")[:, j], 1.0)
+            nlp.lo[ru.ravel()], nlp.hi[ru.ravel()] = -prob.u_max, prob.u_max  # type: ignore[union-attr]
+        if prob.y_limits is None:  # type: ignore[union-attr]
+            return
+        if self.kind == "P3":
+            assert self.design is not None
+            kappa = self.design.output_error_gain()
+            rl = rows.index("y_tight")
+            self.tight_block = self._block("y_tight", _tightening_kernel(model), np.concatenate(
+                [model.theta, kappa, [prob.tightening_eta]]), {"q": [("q", 1.0)], "c": [("c", 1.0)]},  # type: ignore[union-attr]
+                rl, 1.0, "con")
+        else:
+            rl = rows.index("y_lim")
+            self._block("y_lim_hi", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, :ny], 1.0, "con")
+            self._block("y_lim_lo", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, ny:], 1.0, "con")
+        lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
+        nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
+        nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
+        # node 0 is the measured state (and c_0 the controller's width): nothing left to choose
+        nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
+        if prob.limit_weight is not None:  # type: ignore[union-attr]
+            s = var.index("s_y")
+            nlp.con_lin.add(rl[:, :ny].ravel(), s.ravel(), -1.0)
+            nlp.con_lin.add(rl[:, ny:].ravel(), s.ravel(), 1.0)
+            rs = rows.index("s_bound")
+            nlp.con_lin.add(rs.ravel(), s.ravel(), 1.0)
+            nlp.lo[rs.ravel()], nlp.hi[rs.ravel()] = 0.0, INF
+            rr = nlp.res_rows.index("limit_slack")
+            nlp.res_lin.add(rr.ravel(), s.ravel(), 1.0)
+            nlp.res_weight[rr.ravel()] = np.sqrt(self.h * float(prob.limit_weight))  # type: ignore[union-attr]
 
     def _build_cost(self) -> None:
         nlp, var, model, h = self.nlp, self.var, self.model, self.h
@@ -344,6 +396,16 @@ class Transcription:
             if soft:
                 nlp.res_weight[rs[iT]] = np.sqrt(prob.terminal_weight)  # type: ignore[union-attr]
                 nlp.res_offset[rs[iT]] = -yT
+        lim = "y_tight" if "y_tight" in nlp.rows else ("y_lim" if "y_lim" in nlp.rows else None)
+        if lim is not None:
+            # output limits at nodes 1..iT: node 0 is measured, the tail after iT is free
+            rl = nlp.rows.index(lim)
+            ny = self.model.ny
+            lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
+            nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
+            nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
+            nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
+            nlp.lo[rl[iT + 1:].ravel()], nlp.hi[rl[iT + 1:].ravel()] = -INF, INF
         if "track" in rr:
             rtr = rr.index("track")
             nlp.res_offset[rtr] = -self._yref
