@@ -15,9 +15,8 @@ import functools
 import hashlib
 import json
 import os
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +25,6 @@ import numpy as np
 from . import experiment
 from .errors import SettingsError
 from .scenarios import ReferenceSpec, Scenario, get_scenario
-from .sim.plant import Plant
 from .systems import two_mass as tm
 
 __all__ = ["Case", "run_case", "apply_overrides", "NX", "LIMIT_NAMES"]
@@ -111,71 +109,14 @@ def _plant(case: Case, st: experiment.Setup) -> tuple[Any, np.ndarray]:
     return pm, delta
 
 
-# Measurement noise without touching experiment.py: while a noisy case runs, experiment.Plant is
-# a subclass whose reset()/step() integrate the true plant but return a noisy measurement; the
-# true states are kept and replace the run's trajectory before its metrics are recomputed.
-_noise = threading.local()
-_noise_lock = threading.Lock()
-_noise_users = 0
+def _noisy_sensor(std: np.ndarray, seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """Additive Gaussian measurement noise of standard deviation ``std`` per state, seeded."""
+    rng = np.random.default_rng(seed)
 
+    def measure(x: np.ndarray) -> np.ndarray:
+        return x + std * rng.standard_normal(x.shape)
 
-class _MeasuredPlant(Plant):
-    """The true plant; what ``reset``/``step``/``step_inner`` return (and the inner law sees) is measured."""
-
-    def __init__(self, *args: Any, **kw: Any) -> None:
-        super().__init__(*args, **kw)
-        cfg = getattr(_noise, "cfg", None)
-        self._cfg = cfg
-        self._true: list[np.ndarray] = []
-        self._inner = False
-        if cfg is not None:
-            cfg["plants"].append(self)
-
-    def _measure(self, x: np.ndarray) -> np.ndarray:
-        if self._cfg is None:
-            return x
-        return x + self._cfg["std"] * self._cfg["rng"].standard_normal(x.shape)
-
-    def reset(self, x0: Any, t0: float = 0.0) -> np.ndarray:
-        x = super().reset(x0, t0)
-        self._true = [x.copy()]
-        return self._measure(x)
-
-    def step(self, u: Any, h: float) -> np.ndarray:
-        x = super().step(u, h)
-        if self._inner:
-            return x
-        self._true.append(x.copy())
-        return self._measure(x)
-
-    def step_inner(self, law: Callable[[float, np.ndarray], Any], h: float, n_sub: int) -> np.ndarray:
-        self._inner = True
-        try:
-            x = super().step_inner(lambda t, xx: law(t, self._measure(xx)), h, n_sub)
-        finally:
-            self._inner = False
-        self._true.append(x.copy())
-        return self._measure(x)
-
-
-@contextlib.contextmanager
-def _measurement_noise(std: np.ndarray, seed: int) -> Iterator[dict[str, Any]]:
-    global _noise_users
-    cfg: dict[str, Any] = {"std": std, "rng": np.random.default_rng(seed), "plants": []}
-    with _noise_lock:
-        if _noise_users == 0:
-            _noise.original = experiment.Plant
-            experiment.Plant = _MeasuredPlant  # type: ignore[misc]
-        _noise_users += 1
-    _noise.cfg = cfg
-    try:
-        yield cfg
-    finally:
-        _noise.cfg = None
-        with _noise_lock:
-            _noise_users -= 1
-            if _noise_users == 0:
-                experiment.Plant = _noise.original  # type: ignore[misc]
+    return measure
 
 
 def _worker_name() -> str:
@@ -246,17 +187,8 @@ def _run_case(case: Case) -> dict[str, Any]:
         cst = dataclasses.replace(st, scenario=sc, plant_model=pm, delta=delta)
         t1 = time.perf_counter()
         std = np.asarray(case.noise_std, dtype=np.float64)
-        if np.any(std > 0.0):
-            with _measurement_noise(std, case.noise_seed) as cfg:
-                res = experiment.run_scenario(sc, case.controller, setup=cst)  # type: ignore[arg-type]
-            if len(cfg["plants"]) != 1:
-                raise RuntimeError("measurement noise needs experiment.run_scenario to build its plant as "
-                                   "experiment.Plant(...) exactly once")
-            true = np.asarray(cfg["plants"][0]._true)
-            res.x[: true.shape[0]] = true
-            res.metrics = experiment.compute_metrics(res, cst, diverged_at=res.metrics["diverged_at_s"])
-        else:
-            res = experiment.run_scenario(sc, case.controller, setup=cst)  # type: ignore[arg-type]
+        sensor = _noisy_sensor(std, case.noise_seed) if np.any(std > 0.0) else None
+        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)  # type: ignore[arg-type]
         row["wall_s"] = time.perf_counter() - t1
         row.update(_row_metrics(res, dict(case.limits)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table: one bad case does not stop a campaign

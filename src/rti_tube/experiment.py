@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -129,7 +130,8 @@ def _controller(setup: Setup, kind: str, km: float | None = None, ka: float | No
 
 def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"] = "p3", *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
-                 k_a: float | None = None, progress: Any = None) -> RunResult:
+                 k_a: float | None = None, progress: Any = None,
+                 measure: Callable[[FloatArray], FloatArray] | None = None) -> RunResult:
     """Run Algorithm 1 (or the feed-forward alone) on the scenario's plant.
 
     Parameters
@@ -145,6 +147,10 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         Override the policy gains.
     progress : callable, optional
         Called as ``progress(k, K)`` after each tick.
+    measure : callable, optional
+        The sensor: ``measure(x_true) -> x_measured``, called once per sample the controller sees
+        (each tick, and each inner-loop evaluation with ``inner_substeps > 1``); e.g. additive
+        noise. The recorded trajectory and the metrics are the true plant's. Default: exact.
     """
     one_of(controller, "controller", CONTROLLERS)
     st = setup or build(sc)
@@ -160,8 +166,10 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
                                                               mpc_always=mpc_always), observer=obs,
                      capacity=sc.n_intervals + 1)
     plant = Plant(st.plant_model, delta=st.delta, integrator=sc.plant_integrator)
+    sense = measure if measure is not None else _exact
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
-    sup.reset(x)
+    x_meas = sense(x)   # one measurement per sample
+    sup.reset(x_meas)
     K = sc.n_intervals
     m = st.model.m
     xs = np.full((K + 1, x.shape[0]), np.nan)
@@ -172,7 +180,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     diverged_at: float | None = None
     for k in range(K):
         t = k * sc.h
-        u = sup.step(x, t)
+        u = sup.step(x_meas, t)
         if ctrl is not None and sup.active and ctrl.tr.kind == "P3":
             plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
         try:
@@ -180,7 +188,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
                 acc: list[FloatArray] = []
 
                 def law(tt: float, xx: FloatArray) -> FloatArray:
-                    v = sup.inner_law(tt, xx)
+                    v = sup.inner_law(tt, sense(xx))
                     acc.append(np.asarray(v, dtype=np.float64))
                     return v
 
@@ -199,6 +207,7 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         if _diverged(x, sc):
             diverged_at = (k + 1) * sc.h
             break
+        x_meas = sense(x)
         if progress is not None:
             progress(k + 1, K)
     if progress is not None and diverged_at is not None:
@@ -213,6 +222,10 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
                     ctrl.log.qp_iter.copy() if ctrl else np.zeros(0))
     res.metrics = compute_metrics(res, st, diverged_at=diverged_at)
     return res
+
+
+def _exact(x: FloatArray) -> FloatArray:
+    return x
 
 
 class _PlantInputObserver(DisturbanceObserver):

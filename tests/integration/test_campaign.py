@@ -17,7 +17,6 @@ import pytest
 from rti_tube import campaign as cp
 from rti_tube import experiment
 from rti_tube.errors import SettingsError
-from rti_tube.sim.plant import Plant
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -208,7 +207,6 @@ def test_uncertainty_reaches_the_plant_and_noise_only_the_controller() -> None:
         for ctrl in ("ff", "p2"):
             s = cp.CampaignSpec.from_dict({**base, "controllers": [ctrl], "uncertainty": {"noise_std": [noise]}})
             rows[noise, ctrl] = cp.run_case(s.cases()[0])
-    assert experiment.Plant is Plant  # the measurement stand-in is gone after the run
     for r in rows.values():
         assert r.get("error") is None and r["finished"]
     # feed-forward alone is open loop: the noise does not reach the plant, and the metrics use the true states
@@ -457,3 +455,20 @@ def test_plant_perturbations_combine(scenario: str) -> None:
     st = campaign_case._nominal_setup(iwp.nominal("inertia_wheel"))
     pm, delta = campaign_case._plant(iwp.cases()[0], st)
     assert pm is st.plant_model and np.allclose(delta, 1.5 * st.delta) and np.any(st.delta != 0)
+
+
+def test_run_scenario_measure_hook_feeds_the_controller_and_records_the_true_plant() -> None:
+    sc = cp.get_scenario("two_mass").with_(tf=6.0, n_intervals=24, tolerance=0.01)
+    seen: list[np.ndarray] = []
+
+    def sensor(x: np.ndarray) -> np.ndarray:
+        seen.append(x.copy())
+        return x + np.array([0.0, 0.05, 0.0, 0.0])   # a biased position sensor
+
+    exact = experiment.run_scenario(sc, "p2")
+    biased = experiment.run_scenario(sc, "p2", measure=sensor)
+    assert len(seen) == sc.n_intervals + 1          # one measurement per sample, x_0 .. x_K
+    np.testing.assert_allclose(seen[0], biased.x[0], atol=0.0)   # it saw the true states ...
+    np.testing.assert_allclose(seen[5], biased.x[5], atol=0.0)
+    assert not np.allclose(biased.x, exact.x)       # ... and the controller acted on the biased ones
+    assert biased.metrics["max_abs_error"] == pytest.approx(float(np.max(np.abs(biased.y_ref[:, 0] - biased.x[:, 1]))))
