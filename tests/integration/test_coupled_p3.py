@@ -181,3 +181,29 @@ def test_limit_settings_validate(two_mass):
         two_mass_p2(two_mass.model, y_limits=(2.0, 1.0))
     with pytest.raises(ValueError, match="u_max"):
         two_mass_p2(two_mass.model, u_max=-1.0)
+
+
+def test_scenario_limits_reach_every_mpc_with_the_scenario_gains():
+    from rti_tube.errors import SettingsError
+    from rti_tube.experiment import _controller, build
+    from rti_tube.scenarios import get_scenario
+
+    sc = get_scenario("inertia_wheel").with_(u_max=0.2, y_limits=(0.0, 0.102), limit_weight=1e4, terminal="soft")
+    st = build(sc)
+    for kind in ("p2", "p3", "p3_fixed_alpha", "p3_coupled"):
+        tr = _controller(st, kind).tr
+        assert "s_y" in tr.var and tr.problem.u_max == 0.2 and tr.problem.terminal == "soft"
+        assert ("y_tight" if kind != "p2" else "y_lim") in tr.nlp.rows
+        if kind != "p2":
+            assert (tr.problem.k_m, tr.problem.k_a) == (sc.k_m, sc.k_a) == (1.0, 0.0)
+    for bad in (dict(y_limits=(1.0, 0.0)), dict(u_max=-1.0), dict(limit_weight=0.0), dict(terminal="none")):
+        with pytest.raises(SettingsError):
+            sc.with_(**bad)
+
+
+def test_supervisor_refuses_other_gains_when_the_input_limit_uses_them(two_mass):
+    ff = two_mass_feedforward(two_mass.model)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=N, k_m=1.0, k_a=0.0, u_max=15.0))
+    with pytest.raises(ValueError, match="predicts"):
+        Supervisor(ff, ctrl, SupervisorSettings(tolerance=0.12, k_m=1.0, k_a=1.0))
+    Supervisor(ff, ctrl, SupervisorSettings(tolerance=0.12, k_m=1.0, k_a=0.0))
