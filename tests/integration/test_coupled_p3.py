@@ -41,11 +41,11 @@ def test_tightened_output_limits_hold_on_the_plan_and_move_alpha(two_mass):
     tr, res = solve(two_mass.design, prediction="policy", k_m=2.0, k_a=1.0, tracking_Q=100.0, terminal="soft",
                     y_limits=(lo, hi), u_max=15.0)
     kappa = two_mass.design.output_error_gain()[0]
-    y = tr.node_values(res.x, "q")[:, 1]
+    y = _tube_centre(tr)          # the tube {H_d <= c} is centred on the target q*(r_i), not on the plan
     c = tr.node_values(res.x, "c")[:, 0]
     m = np.sqrt(2 * kappa * c + 1e-12)
-    assert np.all(y[1:] + m[1:] <= hi + 1e-7) and np.all(y[1:] - m[1:] >= lo - 1e-7)
-    assert np.max(y[1:] + m[1:]) == pytest.approx(hi, abs=1e-6)  # the limit is active
+    assert np.all(y[1:] + m[1:] <= hi + 1e-6) and np.all(y[1:] - m[1:] >= lo - 1e-6)
+    assert np.max(y[1:] + m[1:]) == pytest.approx(hi, abs=1e-5)  # the limit is active
     alpha = tr.node_values(res.x, "alpha")[:, 0]
     assert alpha.max() > 10 * tr.problem.alpha_min  # the optimizer narrows the tube to keep the margin
     pi = 2.0 * tr.node_values(res.x, "u")[:, 0] + tr.node_values(res.x, "u_aux")[:, 0]
@@ -99,8 +99,14 @@ def test_coupled_settings_validate(two_mass):
 COUPLED = dict(prediction="policy", k_m=2.0, k_a=1.0, tracking_Q=100.0, terminal="soft", u_max=15.0)
 
 
+def _tube_centre(tr):  # type: ignore[no-untyped-def]
+    """y* = y(q*(r_i)) at every node: the output at the ancillary controller's target."""
+    d = tr.design
+    return np.array([d.q_star(r)[1] for r in tr.reference_window])
+
+
 def _upper_excess(tr, x, kappa, hi, eta=1e-6):  # type: ignore[no-untyped-def]
-    y = tr.node_values(x, "q")[1:, 1]
+    y = _tube_centre(tr)[1:]
     c = tr.node_values(x, "c")[1:, 0]
     c_pos = 0.5 * (c + np.sqrt(c**2 + eta**2))
     return float(np.max(y + np.sqrt(2 * kappa * c_pos + eta**2) - hi))

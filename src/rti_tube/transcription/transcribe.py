@@ -50,26 +50,29 @@ def _alpha_c_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
     return mod["alpha_c"]
 
 
-def _tightening_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
-    """Kernel ``(y(q) + m(c), y(q) - m(c))``, ``m(c) = sqrt(2 kappa c+ + eta^2)`` (issue 6).
+def _tightening_kernel(design: IdaPbcDesign):  # type: ignore[no-untyped-def]
+    """Kernel ``(y* + m(c), y* - m(c))``: the output range of the tube ``{H_d <= c}`` (issue 6, C1).
 
-    ``c+ = (c + sqrt(c^2 + eta^2)) / 2`` is a smooth ``max(c, 0)`` (``c <= c+ <= c + eta / 2`` for
-    ``c >= 0``), so ``m`` over-approximates the bound ``sqrt(2 kappa c)`` by at most
-    ``sqrt(kappa eta) + eta``.
+    ``y* = y(q*(r, dtil))`` is the output at the ancillary controller's target, the centre of the
+    tube, and ``m(c) = sqrt(2 kappa c+ + eta^2)`` bounds ``|y - y*|`` inside it. ``c+ = (c +
+    sqrt(c^2 + eta^2)) / 2`` is a smooth ``max(c, 0)`` (``c <= c+ <= c + eta / 2`` for ``c >= 0``),
+    so ``m`` over-approximates ``sqrt(2 kappa c)`` by at most ``sqrt(kappa eta + eta^2)``.
     """
     import sympy as sp
 
-    S = model.symbols  # type: ignore[attr-defined]
+    model = design.model
+    S = design.symbols
     ny = model.ny
     kap = sp.symbols(f"_kappa1:{ny + 1}", real=True)
     eta = sp.Symbol("_tight_eta", real=True)
-    y = list(model.h_sym)  # type: ignore[attr-defined]
-    # c+ = (c + sqrt(c^2 + eta^2)) / 2 >= max(c, 0): defined (and conservative) at the slightly
-    # negative c an inexact QP step can leave, where sqrt(2 kappa c) would be NaN
+    at_target = dict(zip(model.symbols.q, design.q_star_sym))  # type: ignore[attr-defined]
+    y_star = [sp.sympify(e).xreplace(at_target) for e in model.h_sym]  # type: ignore[attr-defined]
+    # c+ keeps m defined (and conservative) at the slightly negative c an inexact QP step can leave
     c_pos = (S.c + sp.sqrt(S.c**2 + eta**2)) / 2
     mrg = [sp.sqrt(2 * kap[j] * c_pos + eta**2) for j in range(ny)]
-    exprs = tuple([y[j] + mrg[j] for j in range(ny)] + [y[j] - mrg[j] for j in range(ny)])
-    mod = compile_kernels(f"tightening_{model.name}", S.flat(), (*model.param_symbols, *kap, eta),  # type: ignore[attr-defined]
+    exprs = tuple([y_star[j] + mrg[j] for j in range(ny)] + [y_star[j] - mrg[j] for j in range(ny)])
+    mod = compile_kernels(f"tube_output_range_{model.name}_{design.name}", S.flat(),
+                          (*design.param_symbols, *kap, eta),
                           [KernelSpec("y_tight", exprs, jacobian=True, wrt=S.decision())])
     return mod["y_tight"]
 
@@ -84,6 +87,7 @@ class Transcription:
 
     def __init__(self, problem: FeedforwardProblem | BaselineMPCProblem | TubeMPCProblem) -> None:
         self.problem = problem
+        self.tight_block: KernelBlock | None = None   # the tube's output range (P3 with y_limits)
         if isinstance(problem, TubeMPCProblem):
             self.kind = "P3"
             self.design: IdaPbcDesign | None = problem.design
@@ -291,8 +295,8 @@ class Transcription:
             assert self.design is not None
             kappa = self.design.output_error_gain()
             rl = rows.index("y_tight")
-            self.tight_block = self._block("y_tight", _tightening_kernel(model), np.concatenate(
-                [model.theta, kappa, [prob.tightening_eta]]), {"q": [("q", 1.0)], "c": [("c", 1.0)]},  # type: ignore[union-attr]
+            self.tight_block = self._block("y_tight", _tightening_kernel(self.design), np.concatenate(
+                [self.design.theta, kappa, [prob.tightening_eta]]), {"c": [("c", 1.0)]},  # type: ignore[union-attr]
                 rl, 1.0, "con")
         else:
             rl = rows.index("y_lim")
@@ -370,6 +374,8 @@ class Transcription:
             blk.zdata[:, self.model.layout.t] = self._times
         if self.kind == "P3":
             self.aux_block.set_slot("r", self._yref)
+            if self.tight_block is not None:
+                self.tight_block.set_slot("r", self._yref)
         # terminal node
         if self.mode == "shrinking":
             iT = min(self.N - 1, ref.K - 1 - k0)
@@ -432,6 +438,8 @@ class Transcription:
         lay = self.model.layout
         if self.kind == "P3":
             self.aux_block.zdata[:, lay.dtil] = d
+            if self.tight_block is not None:
+                self.tight_block.zdata[:, lay.dtil] = d
             self.tube_block.zdata[:, lay.dtil] = d
             if self.problem.predict_disturbance:  # type: ignore[union-attr]
                 self.mot_block.zdata[:, lay.dtil] = d
