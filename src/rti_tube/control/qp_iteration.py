@@ -27,11 +27,14 @@ class QPIteration:
     osqp : OSQPSettings, optional
     reg : float
         Proximal regularization of the scaled Hessian (see :class:`QPAssembler`).
+    equilibrate : int
+        Ruiz passes folded into the QP scaling once at setup (:meth:`QPAssembler.equilibrate`).
     """
 
     def __init__(self, transcription: Transcription, *, backend: QPBackend | None = None,
-                 osqp: OSQPSettings | None = None, reg: float = 1e-4) -> None:
+                 osqp: OSQPSettings | None = None, reg: float = 1e-4, equilibrate: int = 0) -> None:
         self.tr = transcription
+        self.equilibrate = int(equilibrate)
         self.asm = QPAssembler(transcription.nlp, reg=reg)
         self.backend: QPBackend = backend if backend is not None else OSQPBackend(osqp or OSQPSettings())
         nv, nc = transcription.nlp.n_var, transcription.nlp.n_con
@@ -39,34 +42,45 @@ class QPIteration:
         self.zero = np.zeros(nv)
         self.ready = False
         self.refreshes = 0
+        self._P_pending = False  # P changed while frozen: push it with the next matrix refresh
 
     def setup(self, xbar: FloatArray) -> None:
         """Calibrate the scaling at ``xbar`` and set the backend up (once per controller)."""
         if self.ready:
             self.linearize(xbar)
             return
-        self.asm.calibrate(xbar)
+        self.asm.calibrate(xbar, equilibrate=self.equilibrate)
         a = self.asm
         self.backend.setup(a.P, a.q, a.A, a.l, a.u)
         a.freeze_matrix()
         self.ready = True
         self.refreshes = 1
 
-    def linearize(self, xbar: FloatArray, *, y_bar: FloatArray | None = None, refresh_tol: float = 0.0) -> bool:
+    def linearize(self, xbar: FloatArray, *, y_bar: FloatArray | None = None, refresh_tol: float = 0.0,
+                  freeze_hessian: bool = False, force_refresh: bool = False) -> bool:
         """Rewrite the QP at ``xbar`` and push the new values to the backend.
 
         With ``y_bar`` given (inexact-Jacobian mode), the backend keeps its constraint matrix
-        (and factorization) unless ``P`` changed or the exact Jacobian drifted from it by more
-        than ``refresh_tol`` (relative); the gradient is corrected by ``(A - A_ref)^T y_bar``.
-        Otherwise the exact matrix is pushed (the backend refactorizes). Returns whether the
-        matrix was pushed.
+        (and factorization) unless ``P`` changed (and ``freeze_hessian`` is off), the exact
+        Jacobian drifted from it by more than ``refresh_tol`` (relative) or ``force_refresh``;
+        the gradient is corrected by ``(A - A_ref)^T y_bar``. With ``freeze_hessian`` the
+        backend also keeps its ``P`` between refreshes (a Hessian approximation: the gradient
+        stays exact, so the fixed point does not move; only the contraction rate does).
+        Otherwise the exact matrices are pushed (the backend refactorizes). Returns whether the
+        matrices were pushed.
         """
         a = self.asm
         a.linearize(xbar)
-        if y_bar is not None and not a.P_changed and a.drift() <= refresh_tol:
-            self.backend.update(q=a.adjoint_gradient(y_bar), l=a.l, u=a.u)
-            return False
-        self.backend.update(Px=a.P_data if a.P_changed else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
+        if y_bar is not None:
+            if freeze_hessian and a.P_changed:
+                self._P_pending = True
+            p_blocks = a.P_changed and not freeze_hessian
+            if not (force_refresh or p_blocks) and a.drift() <= refresh_tol:
+                self.backend.update(q=a.adjoint_gradient(y_bar), l=a.l, u=a.u)
+                return False
+        push_P = a.P_changed or self._P_pending
+        self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
+        self._P_pending = False
         a.freeze_matrix()
         self.refreshes += 1
         return True
@@ -148,7 +162,8 @@ class QPIteration:
         np.copyto(res.x, xs)
         np.copyto(res.y, ys)
         K.scale_into(res.x, a.D, self.dx)
-        return QPResult(QPStatus.SOLVED, res.iterations, res.x, res.y, res.objective, res.solve_time, res.update_time), True
+        return QPResult(QPStatus.SOLVED, res.iterations, res.x, res.y, res.objective, res.solve_time, res.update_time,
+                         res.rho_updates), True
 
     def kkt_residuals(self, y: FloatArray) -> tuple[float, float, float]:
         """Scaled KKT residuals at the current linearization with dual ``y``: stationarity, feasibility,

@@ -18,6 +18,7 @@ iteration per tick is measured by the tests).
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -77,6 +78,37 @@ class RTISettings:
     feedback_max_iter : int, optional
         Iteration cap of the QP solve in ``feedback`` (a capped iterate is applied with status
         ``INACCURATE``); ``None``: the backend's ``max_iter``.
+    hessian : {"exact", "frozen"}
+        With ``jacobian="frozen"`` only. ``"exact"``: a change of the Gauss-Newton Hessian ``P``
+        refreshes the backend's matrices (a refactorization). ``"frozen"``: the backend keeps its
+        ``P`` until the next matrix refresh (the gradient stays exact, so the RTI fixed point is
+        unchanged; only the contraction rate is). With ``refresh_tol`` large, ``refresh_every = 0``
+        and ``osqp.adaptive_rho = False`` the backend then never refactorizes in the loop.
+    refresh_every : int
+        In ``"frozen"`` mode, also refresh the matrices every so many ticks (``0``: only on drift).
+        A refresh costs one KKT refactorization (0.6-0.9 ms for the inertia-wheel P3 at 121
+        nodes); with ``time_budget`` set, the feedback of that tick gets fewer iterations.
+    time_budget : float, optional
+        Compute budget [s, wall clock] of one tick (``prepare`` + ``feedback``); ``None``: no
+        budget. The feedback's QP solve is capped at the iterations that fit in the time left,
+        ``floor((time_budget - t_prepare - t_feedback_so_far) / t_iter)``, at least
+        ``budget_min_iter`` and at most ``feedback_max_iter``. ``t_iter`` is a running average of
+        the measured wall time per iteration of this controller's solves (it includes the fixed
+        cost of a solve call spread over its iterations, so a short solve over-estimates it: the
+        cap errs on the safe side and settles at ``(budget - overhead) / t_iter``). A capped
+        iterate is applied with status ``INACCURATE`` and the next tick warm-starts from it
+        (real-time iteration with an inexact QP solve).
+    budget_min_iter : int
+        Fewest feedback iterations under ``time_budget`` (even when the budget is spent).
+    presolve_max_iter : int, optional
+        Iteration cap of the ``presolve`` solve in ``prepare`` (``None``: the backend's ``max_iter``).
+    equilibrate : int
+        Ruiz equilibration passes computed once at setup and folded into the QP's own variable,
+        row and cost scaling (:meth:`QPAssembler.equilibrate`). Pair it with
+        ``OSQPSettings(scaling=0)``: OSQP then does not re-run its equilibration at every matrix
+        update, which is most of the cost of that update (about 0.75 of 1 ms for the
+        inertia-wheel P3 at 121 nodes; the KKT refactorization itself is about 0.2 ms). The
+        scaling then stays the one of the first linearization (OSQP's follows the matrix).
     reinit_on_failure : bool
         After a failed QP, rebuild the plan by marching the model from the measured state with
         the shifted plan's inputs (a dynamically consistent linearization point, duals reset),
@@ -94,6 +126,12 @@ class RTISettings:
     refresh_tol: float = 0.05
     presolve: bool = False
     feedback_max_iter: int | None = None
+    hessian: Literal["exact", "frozen"] = "exact"
+    refresh_every: int = 0
+    time_budget: float | None = None
+    budget_min_iter: int = 1
+    presolve_max_iter: int | None = None
+    equilibrate: int = 0
     reinit_on_failure: bool = True
     capacity: int = 4096
 
@@ -106,6 +144,20 @@ class RTISettings:
             raise SettingsError(f"`refresh_tol` must be >= 0, got {self.refresh_tol}.")
         if self.feedback_max_iter is not None and self.feedback_max_iter < 1:
             raise SettingsError(f"`feedback_max_iter` must be >= 1, got {self.feedback_max_iter}.")
+        if self.hessian not in ("exact", "frozen"):
+            raise SettingsError(f"`hessian` must be 'exact' or 'frozen', got {self.hessian!r}.")
+        if self.hessian == "frozen" and self.jacobian != "frozen":
+            raise SettingsError("`hessian='frozen'` needs `jacobian='frozen'` (an exact Jacobian refactorizes anyway).")
+        if self.refresh_every < 0:
+            raise SettingsError(f"`refresh_every` must be >= 0 ticks, got {self.refresh_every}.")
+        if self.time_budget is not None and not (math.isfinite(self.time_budget) and self.time_budget > 0.0):
+            raise SettingsError(f"`time_budget` must be a positive time [s] or None, got {self.time_budget}.")
+        if self.budget_min_iter < 1:
+            raise SettingsError(f"`budget_min_iter` must be >= 1, got {self.budget_min_iter}.")
+        if self.presolve_max_iter is not None and self.presolve_max_iter < 1:
+            raise SettingsError(f"`presolve_max_iter` must be >= 1, got {self.presolve_max_iter}.")
+        if self.equilibrate < 0:
+            raise SettingsError(f"`equilibrate` must be >= 0, got {self.equilibrate}.")
         if self.reg < 0:
             raise SettingsError(f"`reg` must be >= 0, got {self.reg}.")
         if self.capacity < 1:
@@ -116,7 +168,7 @@ class RTILog:
     """Per-tick records in preallocated arrays (``n`` valid entries)."""
 
     FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost", "refreshed",
-              "presolve_iter")
+              "presolve_iter", "rho_updates")
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
@@ -125,14 +177,14 @@ class RTILog:
     def _alloc(self, cap: int) -> None:
         old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
         for f in self.FIELDS:
-            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter") else np.float64
+            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter", "rho_updates") else np.float64
             arr = np.zeros(cap, dtype=dtype)
             if old[f] is not None:
                 arr[: self.n] = old[f][: self.n]
             setattr(self, "_" + f, arr)
 
     def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
-               osqp_update: float, cost: float, refreshed: int, presolve_iter: int) -> None:
+               osqp_update: float, cost: float, refreshed: int, presolve_iter: int, rho_updates: int = 0) -> None:
         if self.n == self._t.shape[0]:
             self._alloc(2 * self.n)
         i = self.n
@@ -140,6 +192,7 @@ class RTILog:
         self._qp_iter[i], self._status[i] = qp_iter, status
         self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
         self._refreshed[i], self._presolve_iter[i] = refreshed, presolve_iter
+        self._rho_updates[i] = rho_updates
         self.n += 1
 
     def clear(self) -> None:
@@ -172,7 +225,8 @@ class RTIController:
         if tr.kind == "P1":
             raise SettingsError("the RTI controller runs P2 or P3; P1 is solved offline (solve_feedforward).")
         self.tr = tr
-        self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg)
+        self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg,
+                                  equilibrate=self.settings.equilibrate)
         nv, nc = tr.nlp.n_var, tr.nlp.n_con
         self._x = np.zeros(nv)        # current plan (solution)
         self._xbar = np.zeros(nv)     # linearization point (shifted plan)
@@ -193,6 +247,10 @@ class RTIController:
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
+        self._since_refresh = 0
+        self._init_bound_rows()
+        self._t_iter = 1e-4  # running wall time per QP iteration [s] (time_budget); first guess
         self._carry = getattr(tr.problem, "pseudo_acceleration", "reset") == "carry"
         self._u = np.zeros(tr.model.m)
         self._u_view = self._u.view()
@@ -204,6 +262,41 @@ class RTIController:
         self._prepared_k = -1  # window the QP is prepared for
         self._t_prepare = 0.0
         self._c0 = 0.0
+
+    def _init_bound_rows(self) -> None:
+        """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): for :meth:`_project_bounds`."""
+        nlp = self.tr.nlp
+        r, c, v = nlp.con_lin.arrays()
+        in_block = np.zeros(nlp.n_con, dtype=bool)
+        for b in nlp.con_blocks:
+            in_block[b.rows[b.rows >= 0]] = True
+        cnt = np.bincount(r, minlength=nlp.n_con)
+        ok = (cnt[r] == 1) & ~in_block[r] & (v != 0.0)
+        self._bnd_rows = np.ascontiguousarray(r[ok], dtype=np.int64)
+        self._bnd_cols = np.ascontiguousarray(c[ok], dtype=np.int64)
+        self._bnd_coef = np.ascontiguousarray(v[ok], dtype=np.float64)
+        nb = self._bnd_rows.shape[0]
+        self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x = (np.zeros(nb) for _ in range(5))
+
+    def _project_bounds(self) -> None:
+        """Clip the plan to its single-variable bound rows (after an inexact QP step).
+
+        A capped ADMM iterate satisfies the QP's constraints only approximately; a plan with, say,
+        ``alpha < 0`` or a first-node state off the measurement would be handed to the caller
+        (Algorithm 1 reads ``alpha`` and ``c`` of the first node). The projection onto these
+        rows is what OSQP's own ``z`` iterate does for them; no allocation.
+        """
+        nlp = self.tr.nlp
+        lo, hi, a, b, xb = self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x
+        K.take_into(nlp.lo, self._bnd_rows, lo)
+        K.take_into(nlp.hi, self._bnd_rows, hi)
+        np.divide(lo, self._bnd_coef, out=a)
+        np.divide(hi, self._bnd_coef, out=b)
+        np.minimum(a, b, out=lo)
+        np.maximum(a, b, out=hi)
+        K.take_into(self._x, self._bnd_cols, xb)
+        np.clip(xb, lo, hi, out=xb)
+        self._x[self._bnd_cols] = xb
 
     # ------------------------------------------------------------- start
     @property
@@ -280,12 +373,18 @@ class RTIController:
             tr.set_estimate(dtil)
         st = self.settings
         frozen = st.jacobian == "frozen"
+        self._since_refresh += 1
+        force = frozen and st.refresh_every > 0 and self._since_refresh >= st.refresh_every
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
-                                                    refresh_tol=st.refresh_tol))
+                                                    refresh_tol=st.refresh_tol,
+                                                    freeze_hessian=st.hessian == "frozen", force_refresh=force))
+        if self._refreshed:
+            self._since_refresh = 0
         if self._carry:
             tr.carry_pseudo_acceleration(self.engine.asm.g)
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
         if st.presolve:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
             K.take_into(self._xbar, self._x0_idx, self._x_pred)
@@ -293,9 +392,17 @@ class RTIController:
             if tr.kind == "P3":
                 tr.set_tube_width(float(self._xbar[self._c0_idx]))
             self.engine.refresh_bounds()
+            if st.presolve_max_iter is not None:
+                self.engine.backend.set_max_iter(st.presolve_max_iter)
+            t_s = time.perf_counter()
             res = self.engine.solve(self._ybar)
+            self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
+            if st.presolve_max_iter is not None:
+                self.engine.backend.set_max_iter(st.osqp.max_iter)
             self._presolve_iter = res.iterations
-            self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE
+            self._rho_updates = res.rho_updates
+            self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
+                st.presolve_max_iter is not None and res.status is QPStatus.MAX_ITER)
         self._prepared_k = k
         self._t_prepare = time.perf_counter() - t_start
 
@@ -323,17 +430,28 @@ class RTIController:
         solve_t = upd_t = 0.0
         status = RTIStatus.OK
         st = self.settings
-        capped = st.feedback_max_iter is not None
-        if capped:
-            eng.backend.set_max_iter(st.feedback_max_iter)  # type: ignore[arg-type]
+        budget = st.time_budget
+        capped = st.feedback_max_iter is not None or budget is not None
+        if st.feedback_max_iter is not None and budget is None:
+            eng.backend.set_max_iter(st.feedback_max_iter)
         for j in range(st.sqp_iterations):
             if j > 0:
                 np.copyto(self._xbar, self._x)
                 np.copyto(self._ybar, self._y)
                 eng.linearize(self._xbar)
+            if budget is not None:
+                left = budget - self._t_prepare - (time.perf_counter() - t_start)
+                cap = max(st.budget_min_iter, int(left / self._t_iter)) if left > 0.0 else st.budget_min_iter
+                if st.feedback_max_iter is not None:
+                    cap = min(cap, st.feedback_max_iter)
+                eng.backend.set_max_iter(cap)
             # after a presolve the backend continues from that solution (its own warm start)
+            t_s = time.perf_counter()
             res = eng.solve(None if (j == 0 and self._presolved) else self._ybar)
+            if budget is not None:
+                self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
             qp_iter += res.iterations
+            self._rho_updates += res.rho_updates
             solve_t += res.solve_time
             upd_t += res.update_time
             good = res.status is QPStatus.SOLVED or (st.accept_inaccurate and (
@@ -343,6 +461,7 @@ class RTIController:
                 np.copyto(self._y, res.y)
                 if res.status is not QPStatus.SOLVED:
                     status = RTIStatus.INACCURATE
+                    self._project_bounds()
             else:
                 np.copyto(self._x, self._xbar)
                 np.copyto(self._y, self._ybar)
@@ -358,11 +477,22 @@ class RTIController:
         K.take_into(self._x, self._u_idx, self._u)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, _STATUS_CODES[status], solve_t, upd_t,
-                        eng.asm.cost(), self._refreshed, self._presolve_iter)
+                        eng.asm.cost(), self._refreshed, self._presolve_iter, self._rho_updates)
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
         return self._u_view
+
+    def _learn_iter_time(self, wall: float, iterations: int) -> None:
+        """Running average of the wall time per QP iteration (the ``time_budget`` cap)."""
+        if iterations > 0 and math.isfinite(wall) and wall > 0.0:
+            self._t_iter += 0.3 * (wall / iterations - self._t_iter)
+
+    @property
+    def iteration_time(self) -> float:
+        """The running estimate of the wall time of one QP iteration [s] used by ``time_budget``."""
+        return self._t_iter
 
     def _reinitialize(self, x: FloatArray) -> None:
         """Replace the plan by the model marched from ``x`` with the plan's inputs (after a failure)."""

@@ -168,12 +168,64 @@ class QPAssembler:
         self._pscale = self.obj_scale * self._pscale_unit
         self._qscale = self.obj_scale * self.D
 
-    def calibrate(self, xbar: FloatArray) -> None:
+    def equilibrate(self, iterations: int, *, min_scaling: float = 1e-4, max_scaling: float = 1e4) -> None:
+        """Modified Ruiz equilibration of the current QP, folded into ``D``, ``E`` and the objective factor.
+
+        The same iteration as OSQP's own ``scaling`` (the infinity norms of the KKT columns
+        ``[P; A]`` and of the rows of ``A`` driven to 1, then the cost normalised), computed once
+        here at the calibration point instead of inside OSQP at every matrix update: for the
+        inertia-wheel P3 at 121 nodes OSQP's 10 Ruiz passes are about 0.75 ms of its 1 ms matrix
+        update (the refactorization itself 0.2 ms). Run it with the backend's own scaling off
+        (``OSQPSettings(scaling=0)``). Allocates (setup only).
+        """
+        if iterations <= 0:
+            return
+        Pu = self.P.tocsc().copy()
+        A = self.A.tocsc().copy()
+        q = self.q.copy()
+        n = q.shape[0]
+        dv = np.ones(n)
+        er = np.ones(A.shape[0])
+        cs = 1.0
+
+        def lim(v: FloatArray) -> FloatArray:
+            v = np.where(v < min_scaling, 1.0, v)
+            return np.minimum(v, max_scaling)
+
+        for _ in range(int(iterations)):
+            Pf = Pu + sps.triu(Pu, 1).T
+            colP = np.asarray(abs(Pf).max(axis=0).toarray()).ravel()
+            colA = np.asarray(abs(A).max(axis=0).toarray()).ravel()
+            rowA = np.asarray(abs(A).max(axis=1).toarray()).ravel()
+            d = 1.0 / np.sqrt(lim(np.maximum(colP, colA)))
+            e = 1.0 / np.sqrt(lim(rowA))
+            Dd, Ee = sps.diags(d), sps.diags(e)
+            Pu = sps.triu(Dd @ Pu @ Dd).tocsc()
+            A = (Ee @ A @ Dd).tocsc()
+            q = d * q
+            dv *= d
+            er *= e
+            Pf = Pu + sps.triu(Pu, 1).T
+            colP = np.asarray(abs(Pf).max(axis=0).toarray()).ravel()
+            c = float(np.mean(colP)) if colP.size else 1.0
+            c = max(c, float(np.max(np.abs(q))) if q.size else 0.0)
+            c = 1.0 / float(lim(np.array([c]))[0])
+            Pu = Pu * c
+            q = q * c
+            cs *= c
+        self.D = self.D * dv
+        self.E = self.E * er
+        self.obj_scale *= cs
+        self._pscale_unit = self.D[self._J_cols[self._pa]] * self.D[self._J_cols[self._pb]]
+        self._apply_scales()
+
+    def calibrate(self, xbar: FloatArray, *, equilibrate: int = 0) -> None:
         """Fix the row and objective scales from a linearization at ``xbar`` (called once at setup).
 
         Per constraint kind, ``E`` divides by the largest ``|J_ij D_j|`` of the kind's rows (unless
         the NLP fixes the kind's factor); the objective factor makes the largest Hessian entry 1
-        (unless fixed by the problem's ``Scaling.objective``).
+        (unless fixed by the problem's ``Scaling.objective``). ``equilibrate > 0`` then runs that
+        many Ruiz passes on top (:meth:`equilibrate`).
         """
         self.E[:] = 1.0
         self.obj_scale = 1.0
@@ -199,6 +251,9 @@ class QPAssembler:
         self._apply_scales()
         self._scaled = True
         self.linearize(xbar)
+        if equilibrate > 0:
+            self.equilibrate(equilibrate)
+            self.linearize(xbar)
 
     # ------------------------------------------------------------- the tick
     @staticmethod

@@ -42,6 +42,9 @@ class QPResult:
     objective: float
     solve_time: float  # [s], the solver's own timer
     update_time: float  # [s], factorization/update time reported by the solver (0 if unknown)
+    #: Internal step-size (rho) updates inside this solve; each one refactorizes the KKT matrix in
+    #: OSQP's direct mode (0 if the backend has no such notion).
+    rho_updates: int = 0
 
 
 class QPBackend(Protocol):

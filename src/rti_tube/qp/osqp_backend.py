@@ -82,10 +82,16 @@ class OSQPBackend:
     def __init__(self, settings: OSQPSettings | None = None) -> None:
         self.settings = settings or OSQPSettings()
         self.setups = 0
+        #: ``update`` calls that changed ``P`` or ``A`` values (each refactorizes the KKT matrix).
+        self.matrix_updates = 0
+        #: Internal rho updates summed over all solves (each refactorizes too, with ``adaptive_rho``).
+        self.rho_updates = 0
         self._solver: osqp.OSQP | None = None
         self._x = np.zeros(0)
         self._y = np.zeros(0)
         self._max_iter = self.settings.max_iter
+        #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
+        self.last_info = None
 
     def setup(self, P: sps.csc_matrix, q: FloatArray, A: sps.csc_matrix, l: FloatArray, u: FloatArray) -> None:
         opts = asdict(self.settings)
@@ -121,6 +127,8 @@ class OSQPBackend:
             kw["Px"] = Px
         if Ax is not None:
             kw["Ax"] = Ax
+        if Px is not None or Ax is not None:
+            self.matrix_updates += 1
         if kw:
             s.update(**kw)
 
@@ -142,6 +150,7 @@ class OSQPBackend:
         except Exception:  # never let a solver failure escape into a control loop
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
         info = res.info
+        self.last_info = info
         status = _STATUS.get(int(info.status_val), QPStatus.ERROR)
         x = res.x
         y = res.y
@@ -151,5 +160,7 @@ class OSQPBackend:
             status = QPStatus.ERROR
         if y is not None and y.shape == self._y.shape and np.all(np.isfinite(y)):
             np.copyto(self._y, y)
+        nrho = int(getattr(info, "rho_updates", 0))
+        self.rho_updates += nrho
         return QPResult(status, int(info.iter), self._x, self._y, float(info.obj_val), float(info.solve_time),
-                        float(getattr(info, "update_time", 0.0)))
+                        float(getattr(info, "update_time", 0.0)), nrho)
