@@ -109,6 +109,15 @@ class RTISettings:
         update, which is most of the cost of that update (about 0.75 of 1 ms for the
         inertia-wheel P3 at 121 nodes; the KKT refactorization itself is about 0.2 ms). The
         scaling then stays the one of the first linearization (OSQP's follows the matrix).
+    stable_row_types : bool
+        Keep the rows whose bound *type* changes from tick to tick (the terminal rows of a
+        shrinking horizon: the terminal equality moves one node per tick) in one OSQP constraint
+        class, so that a bounds update never refactorizes (``OSQPBackend.set_stable_rows``; OSQP
+        refactorizes whenever a row changes between free, inequality and equality). The
+        terminal equality then holds to ``eq_band`` (scaled). Backends without the notion ignore it.
+    eq_band : float
+        Half width of the band that replaces such an equality (scaled units; OSQP calls a row
+        an equality below a width of 1e-4, so it must be >= 5e-5).
     reinit_on_failure : bool
         After a failed QP, rebuild the plan by marching the model from the measured state with
         the shifted plan's inputs (a dynamically consistent linearization point, duals reset),
@@ -132,6 +141,8 @@ class RTISettings:
     budget_min_iter: int = 1
     presolve_max_iter: int | None = None
     equilibrate: int = 0
+    stable_row_types: bool = False
+    eq_band: float = 1e-4
     reinit_on_failure: bool = True
     capacity: int = 4096
 
@@ -156,6 +167,8 @@ class RTISettings:
             raise SettingsError(f"`budget_min_iter` must be >= 1, got {self.budget_min_iter}.")
         if self.presolve_max_iter is not None and self.presolve_max_iter < 1:
             raise SettingsError(f"`presolve_max_iter` must be >= 1, got {self.presolve_max_iter}.")
+        if not (math.isfinite(self.eq_band) and self.eq_band >= 5e-5):
+            raise SettingsError(f"`eq_band` must be >= 5e-5 (scaled), got {self.eq_band}.")
         if self.equilibrate < 0:
             raise SettingsError(f"`equilibrate` must be >= 0, got {self.equilibrate}.")
         if self.reg < 0:
@@ -227,6 +240,9 @@ class RTIController:
         self.tr = tr
         self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg,
                                   equilibrate=self.settings.equilibrate)
+        if self.settings.stable_row_types and tr.mode == "shrinking" and hasattr(self.engine.backend,
+                                                                                   "set_stable_rows"):
+            self.engine.backend.set_stable_rows(tr.nlp.rows.index("terminal").ravel(), self.settings.eq_band)
         nv, nc = tr.nlp.n_var, tr.nlp.n_con
         self._x = np.zeros(nv)        # current plan (solution)
         self._xbar = np.zeros(nv)     # linearization point (shifted plan)

@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sps
+from numba import njit
 
 from .._typing import FloatArray
 from .._validate import positive
@@ -15,6 +16,33 @@ from ..errors import SettingsError, SolveError
 from .backend import QPResult, QPStatus
 
 __all__ = ["OSQPSettings", "OSQPBackend"]
+
+#: Bounds at least this large are infinite for rti_tube (``transcription.nlp.INF`` is 1e30).
+_INF = 1e29
+#: Finite stand-in for an infinite bound of a type-stable row: below OSQP's own infinity
+#: threshold (``OSQP_INFTY * MIN_SCALING = 1e26``), so OSQP sees an inequality, not a free row.
+_BIG = 1e20
+
+
+@njit(cache=True, nogil=True)
+def _stabilize_bounds(l, u, rows, band, lo, hi):  # pragma: no cover - numba
+    """``lo, hi = l, u`` with the ``rows`` kept in OSQP's inequality class (see ``set_stable_rows``)."""
+    lo[:] = l
+    hi[:] = u
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        a = l[i]
+        b = u[i]
+        if a <= -_INF:
+            a = -_BIG
+        if b >= _INF:
+            b = _BIG
+        if b - a < 2.0 * band:
+            m = 0.5 * (a + b)
+            a = m - band
+            b = m + band
+        lo[i] = a
+        hi[i] = b
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -90,10 +118,39 @@ class OSQPBackend:
         self._x = np.zeros(0)
         self._y = np.zeros(0)
         self._max_iter = self.settings.max_iter
+        self._stable = np.zeros(0, dtype=np.int64)
+        self._band = 0.0
+        self._lo = np.zeros(0)
+        self._hi = np.zeros(0)
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
 
+    def set_stable_rows(self, rows: np.ndarray, band: float) -> None:
+        """Keep ``rows`` in one OSQP constraint class for good (call before :meth:`setup`).
+
+        OSQP gives each row a step size by class (free ``rho_min``, inequality ``rho``, equality
+        ``1e3 rho``) and *refactorizes the KKT matrix* whenever a bounds update moves a row to
+        another class. A shrinking horizon moves the terminal equality one row per tick (free ->
+        equality, equality -> free): one refactorization per tick even with a constant matrix.
+        For the given rows the backend passes an infinite bound as ``+-1e20`` and widens an
+        equality ``l = u = v`` to ``[v - band, v + band]`` (scaled units), so they stay
+        inequalities: the equality then holds to ``band``, which should be below the solver
+        tolerance (``eps_abs``).
+        """
+        self._stable = np.ascontiguousarray(rows, dtype=np.int64)
+        self._band = float(band)
+
+    def _bounds(self, l: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self._stable.shape[0] == 0:
+            return l, u
+        if self._lo.shape != l.shape:
+            self._lo = np.zeros(l.shape[0])
+            self._hi = np.zeros(l.shape[0])
+        _stabilize_bounds(l, u, self._stable, self._band, self._lo, self._hi)
+        return self._lo, self._hi
+
     def setup(self, P: sps.csc_matrix, q: FloatArray, A: sps.csc_matrix, l: FloatArray, u: FloatArray) -> None:
+        l, u = self._bounds(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64))
         opts = asdict(self.settings)
         if opts["time_limit"] == 0.0:
             opts["time_limit"] = 1e10
@@ -119,6 +176,10 @@ class OSQPBackend:
         kw = {}
         if q is not None:
             kw["q"] = q
+        if self._stable.shape[0] and (l is not None or u is not None):
+            if l is None or u is None:
+                raise SettingsError("with stable rows, update `l` and `u` together.")
+            l, u = self._bounds(l, u)
         if l is not None:
             kw["l"] = l
         if u is not None:
