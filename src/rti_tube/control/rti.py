@@ -102,6 +102,14 @@ class RTISettings:
         Fewest feedback iterations under ``time_budget`` (even when the budget is spent).
     presolve_max_iter : int, optional
         Iteration cap of the ``presolve`` solve in ``prepare`` (``None``: the backend's ``max_iter``).
+    presolve_correction : bool
+        Predict the state of the ``presolve`` as the shifted plan's first node *plus the last
+        prediction error* (measured minus predicted state of the previous tick). An unmodelled
+        disturbance makes the plan's prediction miss the measurement by a nearly constant
+        amount per tick (the inertia-wheel pendulum's printed torque: ``dq1`` off by 0.0215
+        rad/s every tick); the presolve's solution for the uncorrected prediction is then a poor
+        start for the measured QP, and a feedback with few iterations diverged. ``False``: the
+        plain plan prediction.
     equilibrate : int
         Ruiz equilibration passes computed once at setup and folded into the QP's own variable,
         row and cost scaling (:meth:`QPAssembler.equilibrate`). Pair it with
@@ -140,6 +148,7 @@ class RTISettings:
     time_budget: float | None = None
     budget_min_iter: int = 1
     presolve_max_iter: int | None = None
+    presolve_correction: bool = False
     equilibrate: int = 0
     stable_row_types: bool = False
     eq_band: float = 1e-4
@@ -259,6 +268,8 @@ class RTIController:
         self._u_idx = tr.var.at("u", 0)
         self._x0_idx = np.concatenate([tr.var.at("q", 0), tr.var.at("dq", 0)])
         self._x_pred = np.zeros(self._x0_idx.shape[0])
+        self._pred_err = np.zeros(self._x0_idx.shape[0])  # last measured - predicted state (presolve_correction)
+        self._pred_valid = False
         self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.kind == "P3" else -1
         self._refreshed = 0
         self._presolved = False
@@ -358,6 +369,7 @@ class RTIController:
         self._y[:] = 0.0
         self._ybar[:] = 0.0
         self.engine.setup(self._xbar)
+        self._pred_valid = False
         self._k = k
         self._prepared_k = k
         self.status = RTIStatus.OK
@@ -404,6 +416,8 @@ class RTIController:
         if st.presolve:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
             K.take_into(self._xbar, self._x0_idx, self._x_pred)
+            if st.presolve_correction and self._pred_valid and jump == 1:
+                self._x_pred += self._pred_err
             tr.set_state(self._x_pred)
             if tr.kind == "P3":
                 tr.set_tube_width(float(self._xbar[self._c0_idx]))
@@ -434,6 +448,11 @@ class RTIController:
         xv = np.asarray(x, dtype=np.float64)
         if xv.shape != (2 * self.tr.model.n,) or not np.all(np.isfinite(xv)):
             raise SettingsError(f"`x` must be a finite state of length {2 * self.tr.model.n}, got {x!r}.")
+        if self.settings.presolve:
+            # prediction error of the plan: measured state minus the shifted plan's first node
+            K.take_into(self._xbar, self._x0_idx, self._pred_err)
+            np.subtract(xv, self._pred_err, out=self._pred_err)
+            self._pred_valid = k == self._k + 1
         tr = self.tr
         tr.set_state(xv)
         if tr.kind == "P3":
