@@ -12,7 +12,10 @@ For each named configuration, two kinds of runs of ``run_realtime`` on ``inertia
 
 Timings are wall clock on a shared machine: compare configurations of the same run only.
 
-    python bench/speed_lab.py [--real R] [--virtual V] NAME [NAME ...]
+    python bench/speed_lab.py [--real R] [--virtual V] [--prime] NAME [NAME ...]
+
+``NAME`` is a key of ``CONFIGS`` or an ``RTISettings(...)`` expression (``fixed(rho, ...)`` is an
+``OSQPSettings`` with a fixed step size).
 """
 
 from __future__ import annotations
@@ -55,6 +58,9 @@ class VirtualClock:
         self.t += max(d, 0.0)
 
 
+PRIME = False
+
+
 def run_once(rti: RTISettings | None, *, virtual: bool):  # type: ignore[no-untyped-def]
     st = setup()
     fr = FixedRateSettings(period=SC.h)
@@ -63,7 +69,7 @@ def run_once(rti: RTISettings | None, *, virtual: bool):  # type: ignore[no-unty
         vc = VirtualClock()
         kw = dict(clock=vc.clock, sleep=vc.sleep)
     res, sup = run_realtime(SC, "p3", settings=fr, mpc_always=True, k_m=1.0, k_a=0.0, setup=st,
-                            rti_settings=rti, **kw)
+                            rti_settings=rti, prime=PRIME and not virtual, **kw)
     return res, sup
 
 
@@ -155,7 +161,9 @@ if __name__ == "__main__":
     ap.add_argument("names", nargs="+")
     ap.add_argument("--real", type=int, default=0)
     ap.add_argument("--virtual", type=int, default=1)
+    ap.add_argument("--prime", action="store_true", help="activate the controller before the paced loop")
     args = ap.parse_args()
+    PRIME = args.prime
     t0 = time.time()
     e_ref = report_virtual("ref", CONFIGS["ref"], None, 1)
     for n in args.names:

@@ -549,11 +549,25 @@ class _ScenarioPlant:
         return x
 
 
+def _prime(sup: Supervisor, ctrl: Any, x: FloatArray) -> None:
+    """Activate ``ctrl`` at ``(x, 0)`` as the supervisor's first MPC tick would, before the paced loop."""
+    yd = sup.y_ref(0.0)
+    design = sup.design
+    dtil = sup._dtil if design is not None else None
+    c0 = None
+    if design is not None:
+        c0 = min(max(design.H_d(x, r=yd, dtil=dtil), sup.settings.c_min), sup._c_cap)
+    ctrl.reset(x, 0.0, U=sup.ff.window(ctrl.tick_index(0.0), ctrl.tr.N), c0=c0, dtil=dtil)
+    ctrl.feedback(x, 0.0, c0=c0)
+    sup._shadow_warm = True  # the supervisor's first MPC tick then steps the primed controller
+
+
 def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSettings | None = None,
                  ticks: int | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, warmup_ticks: int = 20, setup: Any = None, rti_settings: Any = None,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
-                 progress: Callable[[int, int], None] | None = None) -> tuple[RealtimeResult, Supervisor]:
+                 progress: Callable[[int, int], None] | None = None,
+                 prime: bool = False) -> tuple[RealtimeResult, Supervisor]:
     """Run a scenario's Algorithm 1 loop in the fixed-rate runner (wired as :func:`run_scenario`).
 
     Before the paced run, ``warmup_ticks`` unpaced ticks of the same loop with the MPC on compile
@@ -566,6 +580,13 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     ``rate_scale = deadline / h``). ``rti_settings`` (an ``RTISettings``) replaces the
     scenario controller's default settings. The input "held" before tick 0 (the hold fallback
     of a miss there) is ``u_ff(0)``. Returns the result and the supervisor (its log).
+
+    ``prime=True`` also activates the controller at ``(x0, t0)`` before the paced loop starts
+    (``RTIController.reset`` with the feed-forward window, and one feedback solve, as the
+    supervisor's activation tick does), so that tick 0 is an ordinary RTI tick. Without it the
+    activation tick costs tens of milliseconds (the marched guess and a cold QP) and, since
+    overruns are not skipped, its backlog makes every later tick late unless the controller has
+    that much slack; a real controller is initialized before the loop closes.
     """
     from .control.supervisor import Supervisor, SupervisorSettings
     from .experiment import CONTROLLERS, _controller, _diverged, _PlantInputObserver, build
@@ -621,6 +642,8 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     sup.reset(x)
     if obs is not None:
         obs.applied = None
+    if prime and ctrl is not None:
+        _prime(sup, ctrl, x)
     runner = FixedRateRunner(sup, wrapped, st, ancillary=supervisor_ancillary(sup) if st.miss_policy == "ancillary"
                              else None, clock=clock, sleep=sleep)
     res = runner.run(x, K, t0=0.0, u0=setup.feedforward.input_at(0.0), on_applied=wrapped.on_applied, stop=reason,

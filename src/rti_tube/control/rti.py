@@ -155,6 +155,37 @@ class RTISettings:
     reinit_on_failure: bool = True
     capacity: int = 4096
 
+    @classmethod
+    def realtime(cls, period: float, *, reserve: float = 1.5e-4, min_iter: int = 10, rho: float = 5.0,
+                 **overrides: object) -> RTISettings:
+        """The fastest settings measured for a fixed-rate loop of ``period`` [s] (issue 5).
+
+        * no OSQP equilibration at every matrix update: ``equilibrate = 10`` Ruiz passes once at
+          setup, ``OSQPSettings(scaling=0)`` (the matrix update and refactorization drop from
+          about 1 ms to 0.2 ms on the inertia-wheel P3 at 121 nodes);
+        * a fixed ADMM step ``rho`` (``adaptive_rho=False``): no refactorization inside a solve,
+          and a capped solve converges as fast as the adaptive one (the adaptive rho only moves
+          after 25 iterations; from rho = 0.1 the capped loop tracked 2.5x worse). ``rho = 5``
+          was the best of 1, 3, 5 (measured on the inertia wheel);
+        * a time-budgeted QP solve: ``time_budget = period - reserve`` for ``prepare +
+          feedback`` (``reserve`` [s]: the caller's own work per tick, e.g. Algorithm 1's
+          0.1-0.15 ms), but at least ``min_iter`` iterations: on the inertia wheel 8 or more
+          tracked within 0.6 % of the converged RTI's maximum error, 6 diverged.
+
+        The exact Jacobian is kept: the frozen (inexact) Jacobian drifts 10-80x on the P3 tube
+        rows and diverged with capped solves. Extra keyword arguments override fields.
+        """
+        from ..qp.osqp_backend import OSQPSettings as _O
+
+        if not (math.isfinite(period) and period > 0.0):
+            raise SettingsError(f"`period` must be a positive time [s], got {period}.")
+        if not (math.isfinite(reserve) and 0.0 <= reserve < period):
+            raise SettingsError(f"`reserve` must lie in [0, period) [s], got {reserve}.")
+        kw: dict[str, object] = dict(equilibrate=10, osqp=_O(scaling=0, adaptive_rho=False, rho=rho),
+                                     time_budget=period - reserve, budget_min_iter=min_iter)
+        kw.update(overrides)
+        return cls(**kw)  # type: ignore[arg-type]
+
     def __post_init__(self) -> None:
         if self.sqp_iterations < 1:
             raise SettingsError(f"`sqp_iterations` must be >= 1, got {self.sqp_iterations}.")
