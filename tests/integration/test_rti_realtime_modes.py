@@ -1,0 +1,217 @@
+"""Issue 5 ("make it fast"): the opt-in real-time modes of the RTI controller, checked by behaviour.
+
+No wall-clock time is asserted. What is checked: the backend refactorization counters (zero matrix
+updates and rho updates with a frozen matrix, a frozen Hessian and a fixed rho), that iteration caps
+and the time budget's floor are respected, that a capped iterate is projected onto the
+single-variable bound rows, that the one-time equilibration leaves the RTI fixed point unchanged,
+that the type-stable rows never change OSQP constraint class, that the presolve prediction uses the
+last prediction error, and that the real-time preset tracks the inertia-wheel pendulum as the
+converged RTI does (bound measured, see the test).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import rti_tube as rt
+from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
+from rti_tube.control.sqp import solve_sqp
+from rti_tube.errors import SettingsError
+from rti_tube.qp.osqp_backend import OSQPBackend, OSQPSettings
+from rti_tube.transcription.transcribe import transcribe
+
+from engine_problems import H_TM, X0_TM, two_mass_p3
+
+FIXED = OSQPSettings(adaptive_rho=False, rho=3.0)
+
+
+def _loop(ctrl: RTIController, plant_model, ticks: int, x0=X0_TM):  # type: ignore[no-untyped-def]
+    plant = rt.Plant(plant_model)
+    x = plant.reset(x0)
+    ctrl.reset(x, 0.0, U=np.full((ctrl.tr.N, 1), 7.0))
+    us = []
+    for k in range(ticks):
+        u = ctrl.step(x, k * H_TM)
+        assert np.all(np.isfinite(u))
+        us.append(float(u[0]))
+        x = plant.step(u, H_TM)
+    return np.array(us)
+
+
+def test_frozen_matrix_frozen_hessian_fixed_rho_never_refactorizes(two_mass):
+    st = RTISettings(jacobian="frozen", hessian="frozen", refresh_tol=1e30, osqp=FIXED)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
+    _loop(ctrl, two_mass.plant_model, 40)
+    b = ctrl.engine.backend
+    assert isinstance(b, OSQPBackend) and b.setups == 1
+    assert b.matrix_updates == 0          # no P or A push after setup
+    assert b.rho_updates == 0             # no step-size update inside any solve
+    assert np.all(ctrl.log.refreshed == 0) and np.all(ctrl.log.rho_updates == 0)
+    # the stale matrix costs some QPs here (as on the inertia wheel): counted, with a safe input
+    assert ctrl.failures == int(np.count_nonzero(ctrl.log.status == 2))
+
+
+def test_exact_jacobian_pushes_the_matrix_every_tick(two_mass):
+    """The counter works: the default mode updates the matrix (a refactorization) once per prepare."""
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(osqp=FIXED))
+    _loop(ctrl, two_mass.plant_model, 12)
+    assert ctrl.engine.backend.matrix_updates == 11   # tick 0 runs feedback only (after reset)
+
+
+def test_frozen_hessian_refresh_schedule(two_mass):
+    st = RTISettings(jacobian="frozen", hessian="frozen", refresh_tol=1e30, refresh_every=4, osqp=FIXED)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
+    _loop(ctrl, two_mass.plant_model, 21)
+    refreshed = ctrl.log.refreshed
+    assert refreshed.sum() == 5 and ctrl.engine.backend.matrix_updates == 5
+    assert np.all(np.nonzero(refreshed)[0] % 4 == 0)
+
+
+def test_settings_validation():
+    with pytest.raises(SettingsError, match="hessian"):
+        RTISettings(hessian="frozen")            # needs jacobian="frozen"
+    with pytest.raises(SettingsError, match="time_budget"):
+        RTISettings(time_budget=0.0)
+    with pytest.raises(SettingsError, match="budget_min_iter"):
+        RTISettings(budget_min_iter=0)
+    with pytest.raises(SettingsError, match="eq_band"):
+        RTISettings(eq_band=1e-5)
+    with pytest.raises(SettingsError, match="refresh_every"):
+        RTISettings(refresh_every=-1)
+    with pytest.raises(SettingsError, match="period"):
+        RTISettings.realtime(0.0)
+    st = RTISettings.realtime(1.25e-3)
+    assert st.time_budget == pytest.approx(1.25e-3 - 1.5e-4)
+    assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.equilibrate == 10
+
+
+def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two_mass):
+    st = RTISettings(feedback_max_iter=3, osqp=FIXED)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
+    plant = rt.Plant(two_mass.plant_model)
+    x = plant.reset(X0_TM)
+    ctrl.reset(x, 0.0, U=np.full((20, 1), 7.0))
+    alpha_min = float(ctrl.tr.nlp.lo[ctrl.tr.nlp.rows.index("alpha_bound").ravel()].min())
+    for k in range(15):
+        u = ctrl.step(x, k * H_TM)
+        assert ctrl.log.qp_iter[-1] <= 3
+        assert ctrl.status in (RTIStatus.OK, RTIStatus.INACCURATE)
+        # a capped plan satisfies its single-variable rows: first node = measurement, alpha >= alpha_min
+        np.testing.assert_array_equal(ctrl.first("q"), x[:2])
+        np.testing.assert_array_equal(ctrl.first("dq"), x[2:])
+        assert ctrl.tr.node_values(ctrl.plan, "alpha").min() >= alpha_min
+        x = plant.step(u, H_TM)
+    assert ctrl.engine.backend._max_iter == st.osqp.max_iter   # restored after each feedback
+
+
+def test_time_budget_floor_and_ceiling(two_mass):
+    """A spent budget runs exactly the floor of iterations; a generous one is bounded by feedback_max_iter."""
+    spent = RTIController(two_mass_p3(two_mass.design, N=20),
+                          RTISettings(time_budget=1e-9, budget_min_iter=4, osqp=FIXED))
+    _loop(spent, two_mass.plant_model, 10)
+    assert np.all(spent.log.qp_iter <= 4) and spent.log.qp_iter.max() == 4
+    assert spent.iteration_time > 0.0
+    roomy = RTIController(two_mass_p3(two_mass.design, N=20),
+                          RTISettings(time_budget=10.0, feedback_max_iter=7, osqp=FIXED))
+    _loop(roomy, two_mass.plant_model, 10)
+    assert np.all(roomy.log.qp_iter <= 7)
+
+
+def test_equilibration_keeps_the_fixed_point(two_mass):
+    """RTI at a frozen state with the one-time Ruiz scaling (OSQP scaling off) converges to the SQP solution."""
+    prob = two_mass_p3(two_mass.design, N=10)
+    tr_ref = transcribe(prob)
+    tr_ref.set_state(X0_TM)
+    from rti_tube.control.sqp import SQPSettings  # noqa: F401 - the SQP reference as in test_engine_correctness
+    from test_engine_correctness import start
+    x_ref = solve_sqp(tr_ref, start(tr_ref, X0_TM, np.full((10, 1), 7.0))).x
+    st = RTISettings(equilibrate=10, osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=3.0))
+    ctrl = RTIController(prob, st)
+    ctrl.reset(X0_TM, 0.0, U=np.full((10, 1), 7.0))
+    a = ctrl.engine.asm
+    assert not np.allclose(a.D, tr_ref.nlp.var_scale)   # the equilibration changed the scaling
+    for _ in range(40):
+        ctrl.prepare(0.0)
+        ctrl.feedback(X0_TM, 0.0)
+    u_rti = ctrl.tr.node_values(ctrl.plan, "u")
+    u_sqp = tr_ref.node_values(x_ref, "u")
+    np.testing.assert_allclose(u_rti, u_sqp, atol=1e-4 * np.max(np.abs(u_sqp)))
+
+
+def test_stable_rows_keep_their_osqp_class():
+    b = OSQPBackend(OSQPSettings())
+    b.set_stable_rows(np.array([0, 1, 2]), 1e-4)
+    l = np.array([-1e30, 0.1, -1e30, 0.0])
+    u = np.array([1e30, 0.1, 0.5, 0.0])
+    lo, hi = b._bounds(l, u)
+    # free -> finite inequality, equality -> band of width 2e-4 (>= OSQP's 1e-4), one-sided stays;
+    # an unlisted row is passed through
+    np.testing.assert_allclose(lo, [-1e20, 0.1 - 1e-4, -1e20, 0.0])
+    np.testing.assert_allclose(hi, [1e20, 0.1 + 1e-4, 0.5, 0.0])
+    assert np.all(hi[:3] - lo[:3] >= 1e-4) and np.all(np.abs(lo[:3]) < 1e26) and np.all(np.abs(hi[:3]) < 1e26)
+
+
+def test_presolve_correction_predicts_the_measurement_better(two_mass):
+    """The plant's damping differs from the model's: the last prediction error predicts the next one."""
+    errs = {}
+    for corr in (False, True):
+        ctrl = RTIController(two_mass_p3(two_mass.design, N=20),
+                             RTISettings(presolve=True, presolve_correction=corr, osqp=FIXED))
+        plant = rt.Plant(two_mass.plant_model)
+        x = plant.reset(X0_TM)
+        ctrl.reset(x, 0.0, U=np.full((20, 1), 7.0))
+        e = []
+        for k in range(20):
+            if k > 0:
+                ctrl.prepare(k * H_TM)
+                e.append(float(np.max(np.abs(x - ctrl._x_pred))))
+            u = ctrl.feedback(x, k * H_TM)
+            x = plant.step(u, H_TM)
+        errs[corr] = np.array(e[2:])
+    assert np.mean(errs[True]) < 0.5 * np.mean(errs[False])
+
+
+@pytest.mark.slow
+def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
+    """IWP P3 (121 nodes, h = 1.25 ms, k_m = 1, k_a = 0), MPC at every tick, on a virtual clock (no misses).
+
+    Measured (bench/speed_lab.py): converged RTI (eps 1e-6) max |e| = 0.032765 rad; the preset
+    (10+ iterations per tick, fixed rho 5, one-time equilibration) 0.032733 (ratio 0.999), its q2
+    trajectory within 1.2e-3 rad (3.5 % of max |e|) of the converged one. Bounds: 2 % on the maximum
+    error, 10 % of it on the trajectory. A time budget of 1 ns makes the run use exactly the floor of
+    10 iterations per tick, independent of the machine's speed.
+    """
+    from rti_tube.experiment import build
+    from rti_tube.realtime import FixedRateSettings, run_realtime
+    from rti_tube.scenarios import get_scenario
+
+    sc = get_scenario("inertia_wheel_printed")
+    setup = build(sc)
+
+    class Clock:
+        t = 0.0
+
+        def clock(self) -> float:
+            self.t += 1e-6
+            return self.t
+
+        def sleep(self, d: float) -> None:
+            self.t += max(d, 0.0)
+
+    def run(st: RTISettings):  # type: ignore[no-untyped-def]
+        c = Clock()
+        res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h), mpc_always=True, k_m=1.0,
+                                k_a=0.0, setup=setup, rti_settings=st, clock=c.clock, sleep=c.sleep)
+        assert res.stop_reason is None and res.summary.misses == 0
+        return res.x[:, 1], sup
+
+    ref_q2, _ = run(RTISettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)))
+    q2, sup = run(RTISettings.realtime(sc.h, time_budget=1e-9))
+    yd = setup.reference.values[: q2.shape[0], 0]
+    e_ref, e = np.max(np.abs(yd - ref_q2)), np.max(np.abs(yd - q2))
+    assert abs(e / e_ref - 1.0) <= 0.02
+    assert np.max(np.abs(q2 - ref_q2)) <= 0.1 * e_ref
+    lg = sup.ctrl.log
+    assert np.all(lg.qp_iter[-sc.n_intervals:] == 10)
+    assert sup.ctrl.engine.backend.rho_updates == 0
