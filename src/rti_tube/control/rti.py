@@ -103,8 +103,8 @@ class RTISettings:
     presolve_max_iter : int, optional
         Iteration cap of the ``presolve`` solve in ``prepare`` (``None``: the backend's ``max_iter``).
     presolve_correction : bool
-        Predict the state of the ``presolve`` as the shifted plan's first node *plus the last
-        prediction error* (measured minus predicted state of the previous tick). An unmodelled
+        Predict the state (and, for P3, the tube width) of the ``presolve`` as the shifted plan's
+        first node *plus the last prediction error* (measured minus predicted, previous tick). An unmodelled
         disturbance makes the plan's prediction miss the measurement by a nearly constant
         amount per tick (the inertia-wheel pendulum's printed torque: ``dq1`` off by 0.0215
         rad/s every tick); the presolve's solution for the uncorrected prediction is then a poor
@@ -451,7 +451,10 @@ class RTIController:
                 self._x_pred += self._pred_err
             tr.set_state(self._x_pred)
             if tr.kind == "P3":
-                tr.set_tube_width(float(self._xbar[self._c0_idx]))
+                c_pred = float(self._xbar[self._c0_idx])
+                if st.presolve_correction and self._pred_valid and jump == 1:
+                    c_pred += self._c_err
+                tr.set_tube_width(c_pred)
             self.engine.refresh_bounds()
             if st.presolve_max_iter is not None:
                 self.engine.backend.set_max_iter(st.presolve_max_iter)
@@ -490,6 +493,8 @@ class RTIController:
             if c0 is not None:
                 self._c0 = float(c0)
             tr.set_tube_width(self._c0)
+            if self.settings.presolve:
+                self._c_err = self._c0 - float(self._xbar[self._c0_idx])
         eng = self.engine
         eng.refresh_bounds()
         qp_iter = 0

@@ -69,6 +69,9 @@ class OSQPSettings:
     warm_starting: bool = True
     time_limit: float = 0.0  # [s], 0 = none
     verbose: bool = False
+    #: OSQP 1.x also stops only when the duality gap is below the tolerances (its default). Off:
+    #: the classic primal/dual residual test alone (a warm-started solve can stop sooner).
+    check_dualgap: bool = True
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel", "eps_prim_inf", "eps_dual_inf", "rho", "sigma"):
