@@ -42,6 +42,18 @@ def replays_frozen():
     return {ex: make_replay(ex, N=120, mode="receding", settings=st, n_ticks=60) for ex in ("two_mass", "inertia_wheel")}
 
 
+@pytest.fixture(scope="session")
+def replays_realtime():
+    """The issue-5 preset ``RTISettings.realtime(h)`` (one-time equilibration, fixed rho, >= 10 iterations), shrinking."""
+    from rti_tube.scenarios import get_scenario
+
+    out = {}
+    for ex in ("two_mass", "inertia_wheel"):
+        h = get_scenario("two_mass" if ex == "two_mass" else "inertia_wheel_printed").h
+        out[ex] = make_replay(ex, mode="shrinking", settings=RTISettings.realtime(h), n_ticks=60)
+    return out
+
+
 def _median(b) -> float:  # type: ignore[no-untyped-def]
     return float(np.median(b.stats.data)) if b.stats.data else float("nan")
 

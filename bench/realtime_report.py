@@ -14,7 +14,8 @@ activation: ``RTIController.reset`` and a cold QP):
 Configurations: the sampling period ``h = 0.15 / 120 = 1.25 ms`` at ``rate_scale`` 1 (hold fallback,
 ancillary fallback, Algorithm 1's switching instead of the MPC at every tick); the same 50x slower than
 real time, where nothing misses, so the ticks are those of the nominal closed loop (at real rate the
-misses change the loop and with it the QPs); a 1.3 ms deadline on the same grid
+misses change the loop and with it the QPs); the issue-5 preset ``RTISettings.realtime(h)`` (with and
+without ``run_realtime(prime=True)``: the activation tick done before the loop); a 1.3 ms deadline on the same grid
 (``rate_scale = 1.3 / 1.25 = 1.04``); the literal ``h = 1.3 ms`` grid (``tf = 0.156 s``, 120
 intervals); and the inexact-Jacobian RTI (frozen constraint matrix), at real rate and 50x slower. Wall-clock numbers on a shared
 2-core machine: run several times.
@@ -43,21 +44,26 @@ def _ms(a: np.ndarray) -> str:
 
 
 def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings | None = None, repeats: int = 3,
-        policy: str = "hold", mpc_always: bool = True) -> None:
+        policy: str = "hold", mpc_always: bool = True, prime: bool = False) -> None:
     sc = get_scenario("inertia_wheel_printed")
     sc = sc.with_(**sc_over) if sc_over else sc
     setup = build(sc)
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("compute", "prepare", "feedback", "solve", "update",
                                                             "other", "iter", "missed", "start_late")}
     rti_txt = "default" if rti is None else (f"jacobian={rti.jacobian!r}, refresh_tol={rti.refresh_tol}, "
-                                             f"feedback_max_iter={rti.feedback_max_iter}")
+                                             f"feedback_max_iter={rti.feedback_max_iter}, "
+                                             f"time_budget={rti.time_budget}, budget_min_iter={rti.budget_min_iter}, "
+                                             f"equilibrate={rti.equilibrate}, osqp scaling={rti.osqp.scaling}, "
+                                             f"adaptive_rho={rti.osqp.adaptive_rho}, rho={rti.osqp.rho}")
+    rti_txt += ", primed" if prime else ""
     print(f"\n=== {label}: h = {1e3 * sc.h:.4g} ms, deadline {1e3 * sc.h * rate_scale:.4g} ms, "
           f"{sc.n_intervals} intervals, policy {policy}, RTI {rti_txt}, "
           f"{'MPC every tick' if mpc_always else 'Algorithm 1'}")
     for r in range(repeats):
         st = FixedRateSettings(period=sc.h, rate_scale=rate_scale, miss_policy=policy)  # type: ignore[arg-type]
         res, sup = run_realtime(sc, "p3", settings=st, mpc_always=mpc_always, k_m=1.0, k_a=0.0, setup=setup,
-                                rti_settings=rti)
+                                rti_settings=rti, prime=prime)
+        e = setup.reference.values[: res.x.shape[0], 0] - res.x[:, 1]
         print(f"--- run {r + 1}/{repeats}: load average {os.getloadavg()[0]:.2f}")
         print(res.summary)
         lg, n = res.log, res.log.n
@@ -74,6 +80,7 @@ def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings 
         pooled["iter"].append(lg.qp_iter[k].astype(float))
         pooled["missed"].append(lg.missed[k].astype(float))
         pooled["start_late"].append(lg.start_lateness[k])
+        print(f"    tracking max |y_d - q2| = {float(np.nanmax(np.abs(e))):.6f} rad")
         print(f"    tick 0 (activation): compute {1e3 * lg.compute[0]:.3f} ms, feedback "
               f"{1e3 * lg.t_feedback[0]:.3f} ms, {lg.qp_iter[0]} iterations, missed {bool(lg.missed[0])}")
     P = {k: np.concatenate(v) for k, v in pooled.items()}
@@ -104,6 +111,14 @@ CONFIGS = {
                   rti=RTISettings(feedback_max_iter=10)),
     "frozen_cap10": dict(label="IWP, h = 1.25 ms, real rate, inexact-Jacobian RTI with feedback iteration cap 10",
                          sc_over={}, rti=RTISettings(jacobian="frozen", refresh_tol=1.0, feedback_max_iter=10)),
+    "realtime": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h) (one-time equilibration, fixed rho, "
+                          "time-budgeted QP, >= 10 iterations)", sc_over={}, rti=RTISettings.realtime(0.15 / 120)),
+    "realtime_primed": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h), controller primed before the "
+                                 "loop", sc_over={}, rti=RTISettings.realtime(0.15 / 120), prime=True),
+    "realtime_nominal": dict(label="IWP, h = 1.25 ms, RTISettings.realtime(h), 50x slower than real time", sc_over={},
+                             rti=RTISettings.realtime(0.15 / 120), rate_scale=50.0),
+    "primed": dict(label="IWP, h = 1.25 ms, real rate, default RTI, controller primed before the loop", sc_over={},
+                   prime=True),
     "frozen_nominal": dict(label="IWP, h = 1.25 ms, inexact-Jacobian RTI, 50x slower than real time", sc_over={},
                            rti=RTISettings(jacobian="frozen", refresh_tol=1.0), rate_scale=50.0),
 }

@@ -57,3 +57,12 @@ def test_frozen_jacobian(benchmark, replays_frozen, example):
     benchmark.group = f"tick-{example}"
     benchmark.name = "test_step_frozen_jacobian"
     _bench_phases(benchmark, replays_frozen[example], "step")
+
+
+@pytest.mark.parametrize("phase", ["prepare", "feedback", "step"])
+@pytest.mark.parametrize("example", EXAMPLES)
+def test_realtime_preset(benchmark, replays_realtime, example, phase):
+    """Issue 5: ``RTISettings.realtime(h)`` on the shrinking 121-node P3 (compare with test_step_shrinking)."""
+    benchmark.group = f"tick-{example}"
+    benchmark.name = f"test_{phase}_realtime_preset"
+    _bench_phases(benchmark, replays_realtime[example], phase)

@@ -69,9 +69,15 @@ class OSQPSettings:
     warm_starting: bool = True
     time_limit: float = 0.0  # [s], 0 = none
     verbose: bool = False
-    #: OSQP 1.x also stops only when the duality gap is below the tolerances (its default). Off:
-    #: the classic primal/dual residual test alone (a warm-started solve can stop sooner).
-    check_dualgap: bool = True
+    #: One step size per constraint class (free / inequality / equality, OSQP's default) or one for
+    #: all rows. Per class, OSQP refactorizes whenever a bounds update moves a row to another class.
+    rho_is_vec: bool = True
+    #: OSQP 1.x by default also stops only when the duality gap is below the tolerances. Off (our
+    #: default since issue 5): the classic primal/dual residual test alone. A warm-started RTI solve
+    #: then stops much sooner: inertia-wheel P3, 121 nodes, 119 ticks: iterations p50 30 -> 25,
+    #: p99 496 -> 64, max 645 -> 70, closed-loop max error within 0.4 % (``bench/speed_lab.py``).
+    #: :meth:`accurate` keeps the gap test.
+    check_dualgap: bool = False
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel", "eps_prim_inf", "eps_dual_inf", "rho", "sigma"):
@@ -89,7 +95,7 @@ class OSQPSettings:
     def accurate(cls) -> OSQPSettings:
         """Tight tolerances and polishing, for SQP to convergence and reference solves."""
         return cls(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, adaptive_rho_interval=0,
-                   check_termination=10)
+                   check_termination=10, check_dualgap=True)
 
 
 _STATUS = {  # OSQP's status_val (osqp.SolverStatus) -> ours
