@@ -215,3 +215,66 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     lg = sup.ctrl.log
     assert np.all(lg.qp_iter[-sc.n_intervals:] == 10)
     assert sup.ctrl.engine.backend.rho_updates == 0
+
+
+def _small_qp(rng):  # type: ignore[no-untyped-def]
+    """A strictly convex QP with 3 'terminal' rows (one entry each, distinct columns) and some general rows."""
+    import scipy.sparse as sps
+
+    n = 8
+    M = rng.standard_normal((n, n))
+    P = sps.triu(sps.csc_matrix(M @ M.T + n * np.eye(n))).tocsc()
+    q = rng.standard_normal(n)
+    G = rng.standard_normal((4, n))
+    T = np.zeros((3, n))
+    T[0, 5], T[1, 6], T[2, 7] = 1.0, 1.0, 1.0
+    A = sps.csc_matrix(np.vstack([G, T, np.eye(n)]))
+    l = np.concatenate([-np.ones(4), -1e30 * np.ones(3), -2 * np.ones(n)])
+    u = np.concatenate([np.ones(4), 1e30 * np.ones(3), 2 * np.ones(n)])
+    return P, q, A, l, u
+
+
+@pytest.mark.parametrize("scaling", [0, 10])
+def test_merged_exclusive_rows_solve_the_same_qp(rng, scaling):
+    P, q, A, l, u = _small_qp(rng)
+    st = OSQPSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, scaling=scaling)
+    full, merged = OSQPBackend(st), OSQPBackend(st)
+    merged.set_exclusive_rows(np.array([4, 5, 6]))
+    for active in (6, 5, 4, -1):     # the "terminal" equality moves up one row per step, then goes
+        lk, uk = l.copy(), u.copy()
+        if active >= 0:
+            lk[active] = uk[active] = 0.3
+        for b in (full, merged):
+            if b.setups == 0:
+                b.setup(P, q, A, lk, uk)
+            else:
+                b.update(Ax=A.data * 1.0, l=lk, u=uk)
+        rf, rm = full.solve(), merged.solve()
+        assert rf.status.ok and rm.status.ok
+        np.testing.assert_allclose(rm.x, rf.x, atol=1e-6)
+        # the dual comes back in full size: zero on the inactive exclusive rows, stationarity holds
+        assert rm.y.shape == rf.y.shape
+        inactive = [r for r in (4, 5, 6) if r != active]
+        assert np.all(rm.y[inactive] == 0.0)
+        Pf = (P + sps_triu_T(P)).toarray()
+        np.testing.assert_allclose(Pf @ rm.x + q + A.T @ rm.y, 0.0, atol=1e-5)
+    # a merged backend warm-starts from a full-size dual without error
+    merged.warm_start(np.zeros(8), rf.y)
+    assert merged.solve().status.ok
+
+
+def sps_triu_T(P):  # type: ignore[no-untyped-def]
+    import scipy.sparse as sps
+
+    return sps.triu(P, 1).T
+
+
+def test_merged_rows_validation(rng):
+    P, q, A, l, u = _small_qp(rng)
+    b = OSQPBackend(OSQPSettings())
+    b.set_exclusive_rows(np.array([0, 1]))   # general rows share columns: cannot be merged
+    with pytest.raises(SettingsError, match="share a column"):
+        b.setup(P, q, A, l, u)
+    with pytest.raises(SettingsError, match="combined"):
+        RTISettings(merge_terminal_rows=True, stable_row_types=True)
+    assert RTISettings.realtime(1.25e-3).merge_terminal_rows

@@ -123,6 +123,18 @@ class RTISettings:
         class, so that a bounds update never refactorizes (``OSQPBackend.set_stable_rows``; OSQP
         refactorizes whenever a row changes between free, inequality and equality). The
         terminal equality then holds to ``eq_band`` (scaled). Backends without the notion ignore it.
+    merge_terminal_rows : bool
+        Hand the backend the terminal rows as one row (``OSQPBackend.set_exclusive_rows``): the
+        shrinking horizon's moving terminal equality then stays one equality row whose
+        coefficients move, pushed with the tick's matrix update, so the bounds update no longer
+        refactorizes (exact Jacobian: one KKT refactorization per tick instead of two) and the
+        inactive (free) terminal rows leave the KKT system. The QP is the same (primal solutions
+        equal to 1e-6). Measured with ``equilibrate`` and ``OSQPSettings(scaling=0)`` (the
+        preset): identical closed loop, prepare 0.63 -> 0.44 ms p50 (inertia wheel). With OSQP's
+        own scaling on, the changed row set changes OSQP's equilibration and the inertia-wheel
+        loop tracked worse (3 % at eps 1e-6, 2x with 10 iterations per tick; not investigated
+        further): use it with the preset's scaling. Backends without the method ignore it. Not
+        combinable with ``stable_row_types``.
     eq_band : float
         Half width of the band that replaces such an equality (scaled units; OSQP calls a row
         an equality below a width of 1e-4, so it must be >= 5e-5).
@@ -152,6 +164,7 @@ class RTISettings:
     equilibrate: int = 0
     stable_row_types: bool = False
     eq_band: float = 1e-4
+    merge_terminal_rows: bool = False
     reinit_on_failure: bool = True
     capacity: int = 4096
 
@@ -167,6 +180,9 @@ class RTISettings:
           and a capped solve converges as fast as the adaptive one (the adaptive rho only moves
           after 25 iterations; from rho = 0.1 the capped loop tracked 2.5x worse). ``rho = 5``
           was the best of 1, 3, 5 (measured on the inertia wheel);
+        * the terminal rows merged into one backend row (``merge_terminal_rows``): the shrinking
+          horizon's moving terminal equality no longer refactorizes in the bounds update
+          (prepare 0.63 -> 0.44 ms p50 on the inertia wheel, identical iterates);
         * a time-budgeted QP solve: ``time_budget = period - reserve`` for ``prepare +
           feedback`` (``reserve`` [s]: the caller's own work per tick, e.g. Algorithm 1's
           0.1-0.15 ms), but at least ``min_iter`` iterations: on the inertia wheel 8 or more
@@ -182,7 +198,8 @@ class RTISettings:
         if not (math.isfinite(reserve) and 0.0 <= reserve < period):
             raise SettingsError(f"`reserve` must lie in [0, period) [s], got {reserve}.")
         kw: dict[str, object] = dict(equilibrate=10, osqp=_O(scaling=0, adaptive_rho=False, rho=rho),
-                                     time_budget=period - reserve, budget_min_iter=min_iter)
+                                     time_budget=period - reserve, budget_min_iter=min_iter,
+                                     merge_terminal_rows=True)
         kw.update(overrides)
         return cls(**kw)  # type: ignore[arg-type]
 
@@ -209,6 +226,8 @@ class RTISettings:
             raise SettingsError(f"`presolve_max_iter` must be >= 1, got {self.presolve_max_iter}.")
         if not (math.isfinite(self.eq_band) and self.eq_band >= 5e-5):
             raise SettingsError(f"`eq_band` must be >= 5e-5 (scaled), got {self.eq_band}.")
+        if self.merge_terminal_rows and self.stable_row_types:
+            raise SettingsError("`merge_terminal_rows` and `stable_row_types` cannot be combined.")
         if self.equilibrate < 0:
             raise SettingsError(f"`equilibrate` must be >= 0, got {self.equilibrate}.")
         if self.reg < 0:
@@ -280,6 +299,8 @@ class RTIController:
         self.tr = tr
         self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg,
                                   equilibrate=self.settings.equilibrate)
+        if self.settings.merge_terminal_rows and tr.N > 1 and hasattr(self.engine.backend, "set_exclusive_rows"):
+            self.engine.backend.set_exclusive_rows(tr.nlp.rows.index("terminal").ravel())
         if self.settings.stable_row_types and tr.mode == "shrinking" and hasattr(self.engine.backend,
                                                                                    "set_stable_rows"):
             self.engine.backend.set_stable_rows(tr.nlp.rows.index("terminal").ravel(), self.settings.eq_band)

@@ -98,6 +98,96 @@ class OSQPSettings:
                    check_termination=10, check_dualgap=True)
 
 
+@njit(cache=True, nogil=True)
+def _merge_values(full, perm, ex_pos, ex_row, active, out):  # pragma: no cover - numba
+    """Values of the merged matrix: the full ones permuted, the inactive exclusive rows' entries zeroed."""
+    for i in range(perm.shape[0]):
+        out[i] = full[perm[i]]
+    for k in range(ex_pos.shape[0]):
+        if ex_row[k] != active:
+            out[ex_pos[k]] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _merge_bounds(l, u, keep, ex, lo, hi):  # pragma: no cover - numba
+    """Bounds of the merged rows (the kept ones, then the merged row); returns the active exclusive row or -1."""
+    for i in range(keep.shape[0]):
+        lo[i] = l[keep[i]]
+        hi[i] = u[keep[i]]
+    act = -1
+    for k in range(ex.shape[0]):
+        j = ex[k]
+        if l[j] > -_INF or u[j] < _INF:
+            act = j
+            break
+    r = keep.shape[0]
+    if act >= 0:
+        lo[r] = l[act]
+        hi[r] = u[act]
+    else:
+        lo[r] = -1e30
+        hi[r] = 1e30
+    return act
+
+
+@njit(cache=True, nogil=True)
+def _expand_dual(yr, keep, ex, act, y):  # pragma: no cover - numba
+    for k in range(ex.shape[0]):
+        y[ex[k]] = 0.0
+    for i in range(keep.shape[0]):
+        y[keep[i]] = yr[i]
+    if act >= 0:
+        y[act] = yr[keep.shape[0]]
+
+
+@njit(cache=True, nogil=True)
+def _reduce_dual(y, keep, act, yr):  # pragma: no cover - numba
+    for i in range(keep.shape[0]):
+        yr[i] = y[keep[i]]
+    yr[keep.shape[0]] = y[act] if act >= 0 else 0.0
+
+
+class _ExclusiveRows:
+    """Row map of :meth:`OSQPBackend.set_exclusive_rows`: the exclusive rows become one row (appended last)."""
+
+    def __init__(self, A: sps.csc_matrix, rows: np.ndarray) -> None:
+        m, n = A.shape
+        ex = np.unique(np.asarray(rows, dtype=np.int64))
+        if ex.size < 2 or ex[0] < 0 or ex[-1] >= m:
+            raise SettingsError("exclusive rows: give at least two valid row indices.")
+        keep = np.setdiff1d(np.arange(m, dtype=np.int64), ex)
+        rmap = np.empty(m, dtype=np.int64)
+        rmap[keep] = np.arange(keep.shape[0])
+        rmap[ex] = keep.shape[0]
+        A = sps.csc_matrix(A)
+        A.sort_indices()
+        coo = A.tocoo()
+        nnz = coo.data.shape[0]
+        red = sps.csc_matrix((np.arange(1, nnz + 1, dtype=np.float64), (rmap[coo.row], coo.col)),
+                             shape=(keep.shape[0] + 1, n))
+        red.sort_indices()
+        if red.nnz != nnz:
+            raise SettingsError("exclusive rows share a column: they cannot be merged into one row.")
+        self.perm = np.ascontiguousarray(red.data.astype(np.int64) - 1)
+        orig_row = coo.row[self.perm]
+        is_ex = np.isin(orig_row, ex)
+        self.ex_pos = np.ascontiguousarray(np.nonzero(is_ex)[0], dtype=np.int64)
+        self.ex_row = np.ascontiguousarray(orig_row[is_ex], dtype=np.int64)
+        self.keep, self.ex = keep, ex
+        self.indices, self.indptr = red.indices.copy(), red.indptr.copy()
+        self.m, self.m_red, self.n = m, keep.shape[0] + 1, n
+        self.A_full = A.data.copy()
+        self.A_red = np.zeros(nnz)
+        self.lo = np.zeros(self.m_red)
+        self.hi = np.zeros(self.m_red)
+        self.y_red = np.zeros(self.m_red)
+        self.active = -1
+
+    def matrix(self) -> sps.csc_matrix:
+        _merge_values(self.A_full, self.perm, self.ex_pos, self.ex_row, self.active, self.A_red)
+        return sps.csc_matrix((self.A_red.copy(), self.indices, self.indptr), shape=(self.m_red, self.n))
+
+
 _STATUS = {  # OSQP's status_val (osqp.SolverStatus) -> ours
     1: QPStatus.SOLVED,
     2: QPStatus.SOLVED_INACCURATE,
@@ -131,6 +221,8 @@ class OSQPBackend:
         self._band = 0.0
         self._lo = np.zeros(0)
         self._hi = np.zeros(0)
+        self._ex_rows: np.ndarray | None = None
+        self._ex: _ExclusiveRows | None = None
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
 
@@ -149,6 +241,20 @@ class OSQPBackend:
         self._stable = np.ascontiguousarray(rows, dtype=np.int64)
         self._band = float(band)
 
+    def set_exclusive_rows(self, rows: np.ndarray) -> None:
+        """Hand OSQP the ``rows`` as *one* row (call before :meth:`setup`): at most one of them is bounded at a time.
+
+        The shrinking horizon's terminal equality moves one row per tick; OSQP refactorizes the
+        KKT matrix whenever a row changes class (free / inequality / equality), so that move
+        costs a refactorization in the bounds update on top of the one of the matrix update
+        (0.2 ms each on the inertia-wheel P3 at 121 nodes). Merged, the moving equality is one
+        row that always stays an equality: the move becomes a change of the row's coefficients
+        (the active row's entries, the others zero), pushed with the tick's matrix update (one
+        refactorization), and the free rows leave the KKT system. The rows must not share a
+        column. Duals and bounds are mapped back and forth here; callers see the full problem.
+        """
+        self._ex_rows = np.ascontiguousarray(rows, dtype=np.int64)
+
     def _bounds(self, l: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
         if self._stable.shape[0] == 0:
             return l, u
@@ -160,6 +266,15 @@ class OSQPBackend:
 
     def setup(self, P: sps.csc_matrix, q: FloatArray, A: sps.csc_matrix, l: FloatArray, u: FloatArray) -> None:
         l, u = self._bounds(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64))
+        m_full = A.shape[0]
+        if self._ex_rows is not None:
+            if self._stable.shape[0]:
+                raise SettingsError("stable rows and exclusive rows cannot be combined.")
+            ex = _ExclusiveRows(A, self._ex_rows)
+            ex.active = int(_merge_bounds(l, u, ex.keep, ex.ex, ex.lo, ex.hi))
+            A = ex.matrix()
+            l, u = ex.lo.copy(), ex.hi.copy()
+            self._ex = ex
         opts = asdict(self.settings)
         if opts["time_limit"] == 0.0:
             opts["time_limit"] = 1e10
@@ -172,7 +287,7 @@ class OSQPBackend:
         self._solver = solver
         self.setups += 1
         self._x = np.zeros(A.shape[1])
-        self._y = np.zeros(A.shape[0])
+        self._y = np.zeros(m_full)
 
     def _need(self) -> osqp.OSQP:
         if self._solver is None:
@@ -189,6 +304,22 @@ class OSQPBackend:
             if l is None or u is None:
                 raise SettingsError("with stable rows, update `l` and `u` together.")
             l, u = self._bounds(l, u)
+        ex = self._ex
+        if ex is not None:
+            push_A = Ax is not None
+            if Ax is not None:
+                np.copyto(ex.A_full, Ax)
+            if l is not None or u is not None:
+                if l is None or u is None:
+                    raise SettingsError("with exclusive rows, update `l` and `u` together.")
+                act = int(_merge_bounds(l, u, ex.keep, ex.ex, ex.lo, ex.hi))
+                if act != ex.active:
+                    ex.active = act
+                    push_A = True  # the merged row's coefficients move with the active row
+                l, u = ex.lo, ex.hi
+            if push_A:
+                _merge_values(ex.A_full, ex.perm, ex.ex_pos, ex.ex_row, ex.active, ex.A_red)
+                Ax = ex.A_red
         if l is not None:
             kw["l"] = l
         if u is not None:
@@ -203,6 +334,10 @@ class OSQPBackend:
             s.update(**kw)
 
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        ex = self._ex
+        if ex is not None:
+            _reduce_dual(y, ex.keep, ex.active, ex.y_red)
+            y = ex.y_red
         self._need().warm_start(x=x, y=y)
 
     def set_max_iter(self, max_iter: int) -> None:
@@ -228,7 +363,10 @@ class OSQPBackend:
             np.copyto(self._x, x)
         elif status.ok:
             status = QPStatus.ERROR
-        if y is not None and y.shape == self._y.shape and np.all(np.isfinite(y)):
+        ex = self._ex
+        if ex is not None and y is not None and y.shape == (ex.m_red,) and np.all(np.isfinite(y)):
+            _expand_dual(y, ex.keep, ex.ex, ex.active, self._y)
+        elif y is not None and y.shape == self._y.shape and np.all(np.isfinite(y)):
             np.copyto(self._y, y)
         nrho = int(getattr(info, "rho_updates", 0))
         self.rho_updates += nrho
