@@ -102,7 +102,7 @@ def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two
         np.testing.assert_array_equal(ctrl.first("dq"), x[2:])
         assert ctrl.tr.node_values(ctrl.plan, "alpha").min() >= alpha_min
         x = plant.step(u, H_TM)
-    assert ctrl.engine.backend._max_iter == st.osqp.max_iter   # restored after each feedback
+    assert ctrl.engine.backend._max_iter == 3   # kept between ticks (no OSQP settings update per tick)
 
 
 def test_time_budget_floor_and_ceiling(two_mass):

@@ -477,13 +477,15 @@ class RTIController:
                     c_pred += self._c_err
                 tr.set_tube_width(c_pred)
             self.engine.refresh_bounds()
+            # every capped solve sets its own cap (a no-op when unchanged: OSQP's update_settings
+            # costs ~15 us), so nothing is restored after a solve
             if st.presolve_max_iter is not None:
                 self.engine.backend.set_max_iter(st.presolve_max_iter)
+            elif st.feedback_max_iter is not None or st.time_budget is not None:
+                self.engine.backend.set_max_iter(st.osqp.max_iter)
             t_s = time.perf_counter()
             res = self.engine.solve(self._ybar)
             self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
-            if st.presolve_max_iter is not None:
-                self.engine.backend.set_max_iter(st.osqp.max_iter)
             self._presolve_iter = res.iterations
             self._rho_updates = res.rho_updates
             self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
@@ -526,6 +528,8 @@ class RTIController:
         capped = st.feedback_max_iter is not None or budget is not None
         if st.feedback_max_iter is not None and budget is None:
             eng.backend.set_max_iter(st.feedback_max_iter)
+        elif not capped and st.presolve_max_iter is not None:
+            eng.backend.set_max_iter(st.osqp.max_iter)  # after a capped presolve
         for j in range(st.sqp_iterations):
             if j > 0:
                 np.copyto(self._xbar, self._x)
@@ -562,8 +566,6 @@ class RTIController:
                 if st.reinit_on_failure:
                     self._reinitialize(xv)
                 break
-        if capped:
-            eng.backend.set_max_iter(st.osqp.max_iter)
         self._k = k
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)
