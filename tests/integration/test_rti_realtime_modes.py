@@ -82,7 +82,7 @@ def test_settings_validation():
     with pytest.raises(SettingsError, match="period"):
         RTISettings.realtime(0.0)
     st = RTISettings.realtime(1.25e-3)
-    assert st.time_budget == pytest.approx(1.25e-3 - 1.5e-4)
+    assert st.time_budget == pytest.approx(1.25e-3 - 3e-4)
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.equilibrate == 10
 
 
@@ -176,11 +176,11 @@ def test_presolve_correction_predicts_the_measurement_better(two_mass):
 def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     """IWP P3 (121 nodes, h = 1.25 ms, k_m = 1, k_a = 0), MPC at every tick, on a virtual clock (no misses).
 
-    Measured (bench/speed_lab.py): converged RTI (eps 1e-6) max |e| = 0.032765 rad; the preset
-    (10+ iterations per tick, fixed rho 5, one-time equilibration) 0.032733 (ratio 0.999), its q2
-    trajectory within 1.2e-3 rad (3.5 % of max |e|) of the converged one. Bounds: 2 % on the maximum
-    error, 10 % of it on the trajectory. A time budget of 1 ns makes the run use exactly the floor of
-    10 iterations per tick, independent of the machine's speed.
+    Measured (bench/speed_lab.py): converged RTI (eps 1e-6) max |e| = 0.032766 rad; the preset at its
+    floor of 5 iterations per tick (fixed rho 10, alpha 1, one-time equilibration, merged terminal
+    rows) 0.033068 (+0.9 %), its q2 trajectory within 1.6e-3 rad (4.8 % of max |e|) of the converged
+    one. Bounds: 2 % on the maximum error, 10 % of it on the trajectory. A time budget of 1 ns makes
+    the run use exactly the floor of iterations, independent of the machine's speed.
     """
     from rti_tube.experiment import build
     from rti_tube.realtime import FixedRateSettings, run_realtime
@@ -213,7 +213,7 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     assert abs(e / e_ref - 1.0) <= 0.02
     assert np.max(np.abs(q2 - ref_q2)) <= 0.1 * e_ref
     lg = sup.ctrl.log
-    assert np.all(lg.qp_iter[-sc.n_intervals:] == 10)
+    assert np.all(lg.qp_iter[-sc.n_intervals:] == 5)
     assert sup.ctrl.engine.backend.rho_updates == 0
 
 

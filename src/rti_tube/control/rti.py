@@ -169,24 +169,27 @@ class RTISettings:
     capacity: int = 4096
 
     @classmethod
-    def realtime(cls, period: float, *, reserve: float = 1.5e-4, min_iter: int = 10, rho: float = 5.0,
-                 **overrides: object) -> RTISettings:
+    def realtime(cls, period: float, *, reserve: float = 3e-4, min_iter: int = 5, rho: float = 10.0,
+                 alpha: float = 1.0, **overrides: object) -> RTISettings:
         """The fastest settings measured for a fixed-rate loop of ``period`` [s] (issue 5).
 
+        Measured on the inertia-wheel P3 (121 nodes, h = 1.25 ms, ``bench/speed_lab.py``):
+
         * no OSQP equilibration at every matrix update: ``equilibrate = 10`` Ruiz passes once at
-          setup, ``OSQPSettings(scaling=0)`` (the matrix update and refactorization drop from
-          about 1 ms to 0.2 ms on the inertia-wheel P3 at 121 nodes);
-        * a fixed ADMM step ``rho`` (``adaptive_rho=False``): no refactorization inside a solve,
-          and a capped solve converges as fast as the adaptive one (the adaptive rho only moves
-          after 25 iterations; from rho = 0.1 the capped loop tracked 2.5x worse). ``rho = 5``
-          was the best of 1, 3, 5 (measured on the inertia wheel);
+          setup, ``OSQPSettings(scaling=0)`` (OSQP's matrix update drops from about 1 ms to 0.2 ms:
+          its 10 Ruiz passes were three quarters of it);
         * the terminal rows merged into one backend row (``merge_terminal_rows``): the shrinking
           horizon's moving terminal equality no longer refactorizes in the bounds update
-          (prepare 0.63 -> 0.44 ms p50 on the inertia wheel, identical iterates);
+          (prepare 0.63 -> 0.44 ms p50, identical iterates);
+        * a fixed ADMM step ``rho`` (``adaptive_rho=False``; the adaptive rule only acts after 25
+          iterations, so a capped solve kept the initial rho 0.1 and tracked 2.5x worse) and no
+          over-relaxation (``alpha = 1``): with OSQP's 1.6, 6 iterations per tick diverged and 8
+          were needed; with 1.0 and rho 10 the closed loop degrades gracefully: maximum error
+          +1.8 % of the converged RTI's with 3 iterations, +1.2 % with 4, +0.9 % with 5, +0.6 %
+          with 6, and 2 iterations were 57 % worse;
         * a time-budgeted QP solve: ``time_budget = period - reserve`` for ``prepare +
           feedback`` (``reserve`` [s]: the caller's own work per tick, e.g. Algorithm 1's
-          0.1-0.15 ms), but at least ``min_iter`` iterations: on the inertia wheel 8 or more
-          tracked within 0.6 % of the converged RTI's maximum error, 6 diverged.
+          0.14 ms, plus a margin for jitter), but at least ``min_iter`` iterations.
 
         The exact Jacobian is kept: the frozen (inexact) Jacobian drifts 10-80x on the P3 tube
         rows and diverged with capped solves. Extra keyword arguments override fields.
@@ -197,7 +200,7 @@ class RTISettings:
             raise SettingsError(f"`period` must be a positive time [s], got {period}.")
         if not (math.isfinite(reserve) and 0.0 <= reserve < period):
             raise SettingsError(f"`reserve` must lie in [0, period) [s], got {reserve}.")
-        kw: dict[str, object] = dict(equilibrate=10, osqp=_O(scaling=0, adaptive_rho=False, rho=rho),
+        kw: dict[str, object] = dict(equilibrate=10, osqp=_O(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha),
                                      time_budget=period - reserve, budget_min_iter=min_iter,
                                      merge_terminal_rows=True)
         kw.update(overrides)
