@@ -44,7 +44,7 @@ def replays_frozen():
 
 @pytest.fixture(scope="session")
 def replays_realtime():
-    """The issue-5 preset ``RTISettings.realtime(h)`` (one-time equilibration, fixed rho, >= 10 iterations), shrinking."""
+    """The issue-5 preset ``RTISettings.realtime(h)``, shrinking horizon (121 nodes)."""
     from rti_tube.scenarios import get_scenario
 
     out = {}

@@ -112,7 +112,7 @@ CONFIGS = {
     "frozen_cap10": dict(label="IWP, h = 1.25 ms, real rate, inexact-Jacobian RTI with feedback iteration cap 10",
                          sc_over={}, rti=RTISettings(jacobian="frozen", refresh_tol=1.0, feedback_max_iter=10)),
     "realtime": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h) (one-time equilibration, fixed rho, "
-                          "time-budgeted QP, >= 10 iterations)", sc_over={}, rti=RTISettings.realtime(0.15 / 120)),
+                          "alpha 1, time-budgeted QP, >= 5 iterations)", sc_over={}, rti=RTISettings.realtime(0.15 / 120)),
     "realtime_primed": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h), controller primed before the "
                                  "loop", sc_over={}, rti=RTISettings.realtime(0.15 / 120), prime=True),
     "realtime_nominal": dict(label="IWP, h = 1.25 ms, RTISettings.realtime(h), 50x slower than real time", sc_over={},

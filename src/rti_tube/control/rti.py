@@ -193,6 +193,11 @@ class RTISettings:
 
         The exact Jacobian is kept: the frozen (inexact) Jacobian drifts 10-80x on the P3 tube
         rows and diverged with capped solves. Extra keyword arguments override fields.
+
+        Tuned for a fast loop (the budget binds). For a slow one the budget lets the fixed-rho
+        ADMM run towards convergence, which it does slowly: the two-mass P3 at h = 0.25 s took
+        213 ms per tick (median) against 3.1 ms with the default settings; use the defaults, or
+        cap with ``feedback_max_iter``, there.
         """
         from ..qp.osqp_backend import OSQPSettings as _O
 
