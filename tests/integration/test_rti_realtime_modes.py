@@ -278,3 +278,26 @@ def test_merged_rows_validation(rng):
     with pytest.raises(SettingsError, match="combined"):
         RTISettings(merge_terminal_rows=True, stable_row_types=True)
     assert RTISettings.realtime(1.25e-3).merge_terminal_rows
+
+
+def test_realtime_preset_does_not_allocate_per_tick(two_mass):
+    """The preset's hot path (budget, projection, merged rows, fixed rho) keeps memory flat over 90 ticks."""
+    import tracemalloc
+
+    prob = two_mass_p3(two_mass.design, N=20)   # receding window
+    ctrl = RTIController(prob, RTISettings.realtime(H_TM, time_budget=1e-9))
+    ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    xs = [X0_TM + 1e-3 * np.sin(k) for k in range(220)]
+    for k in range(30):
+        ctrl.step(xs[k], k * H_TM)
+    tracemalloc.start()
+    for k in range(30, 60):
+        ctrl.step(xs[k], k * H_TM)
+    snap1 = tracemalloc.take_snapshot()
+    for k in range(60, 150):
+        ctrl.step(xs[k], k * H_TM)
+    snap2 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    growth = sum(s.size_diff for s in snap2.compare_to(snap1, "filename"))
+    assert growth < 2048, f"memory grew by {growth} bytes over 90 ticks"
+    assert np.all(ctrl.log.qp_iter[30:] <= 5)
