@@ -18,6 +18,7 @@ iteration per tick is measured by the tests).
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -77,6 +78,66 @@ class RTISettings:
     feedback_max_iter : int, optional
         Iteration cap of the QP solve in ``feedback`` (a capped iterate is applied with status
         ``INACCURATE``); ``None``: the backend's ``max_iter``.
+    hessian : {"exact", "frozen"}
+        With ``jacobian="frozen"`` only. ``"exact"``: a change of the Gauss-Newton Hessian ``P``
+        refreshes the backend's matrices (a refactorization). ``"frozen"``: the backend keeps its
+        ``P`` until the next matrix refresh (the gradient stays exact, so the RTI fixed point is
+        unchanged; only the contraction rate is). With ``refresh_tol`` large, ``refresh_every = 0``
+        and ``osqp.adaptive_rho = False`` the backend then never refactorizes in the loop.
+    refresh_every : int
+        In ``"frozen"`` mode, also refresh the matrices every so many ticks (``0``: only on drift).
+        A refresh costs one KKT refactorization (0.6-0.9 ms for the inertia-wheel P3 at 121
+        nodes); with ``time_budget`` set, the feedback of that tick gets fewer iterations.
+    time_budget : float, optional
+        Compute budget [s, wall clock] of one tick (``prepare`` + ``feedback``); ``None``: no
+        budget. The feedback's QP solve is capped at the iterations that fit in the time left,
+        ``floor((time_budget - t_prepare - t_feedback_so_far) / t_iter)``, at least
+        ``budget_min_iter`` and at most ``feedback_max_iter``. ``t_iter`` is a running average of
+        the measured wall time per iteration of this controller's solves (it includes the fixed
+        cost of a solve call spread over its iterations, so a short solve over-estimates it: the
+        cap errs on the safe side and settles at ``(budget - overhead) / t_iter``). A capped
+        iterate is applied with status ``INACCURATE`` and the next tick warm-starts from it
+        (real-time iteration with an inexact QP solve).
+    budget_min_iter : int
+        Fewest feedback iterations under ``time_budget`` (even when the budget is spent).
+    presolve_max_iter : int, optional
+        Iteration cap of the ``presolve`` solve in ``prepare`` (``None``: the backend's ``max_iter``).
+    presolve_correction : bool
+        Predict the state (and, for P3, the tube width) of the ``presolve`` as the shifted plan's
+        first node *plus the last prediction error* (measured minus predicted, previous tick). An unmodelled
+        disturbance makes the plan's prediction miss the measurement by a nearly constant
+        amount per tick (the inertia-wheel pendulum's printed torque: ``dq1`` off by 0.0215
+        rad/s every tick); the presolve's solution for the uncorrected prediction is then a poor
+        start for the measured QP, and a feedback with few iterations diverged. ``False``: the
+        plain plan prediction.
+    equilibrate : int
+        Ruiz equilibration passes computed once at setup and folded into the QP's own variable,
+        row and cost scaling (:meth:`QPAssembler.equilibrate`). Pair it with
+        ``OSQPSettings(scaling=0)``: OSQP then does not re-run its equilibration at every matrix
+        update, which is most of the cost of that update (about 0.75 of 1 ms for the
+        inertia-wheel P3 at 121 nodes; the KKT refactorization itself is about 0.2 ms). The
+        scaling then stays the one of the first linearization (OSQP's follows the matrix).
+    stable_row_types : bool
+        Keep the rows whose bound *type* changes from tick to tick (the terminal rows of a
+        shrinking horizon: the terminal equality moves one node per tick) in one OSQP constraint
+        class, so that a bounds update never refactorizes (``OSQPBackend.set_stable_rows``; OSQP
+        refactorizes whenever a row changes between free, inequality and equality). The
+        terminal equality then holds to ``eq_band`` (scaled). Backends without the notion ignore it.
+    merge_terminal_rows : bool
+        Hand the backend the terminal rows as one row (``OSQPBackend.set_exclusive_rows``): the
+        shrinking horizon's moving terminal equality then stays one equality row whose
+        coefficients move, pushed with the tick's matrix update, so the bounds update no longer
+        refactorizes (exact Jacobian: one KKT refactorization per tick instead of two) and the
+        inactive (free) terminal rows leave the KKT system. The QP is the same (primal solutions
+        equal to 1e-6). Measured with ``equilibrate`` and ``OSQPSettings(scaling=0)`` (the
+        preset): identical closed loop, prepare 0.63 -> 0.44 ms p50 (inertia wheel). With OSQP's
+        own scaling on, the changed row set changes OSQP's equilibration and the inertia-wheel
+        loop tracked worse (3 % at eps 1e-6, 2x with 10 iterations per tick; not investigated
+        further): use it with the preset's scaling. Backends without the method ignore it. Not
+        combinable with ``stable_row_types``.
+    eq_band : float
+        Half width of the band that replaces such an equality (scaled units; OSQP calls a row
+        an equality below a width of 1e-4, so it must be >= 5e-5).
     reinit_on_failure : bool
         After a failed QP, rebuild the plan by marching the model from the measured state with
         the shifted plan's inputs (a dynamically consistent linearization point, duals reset),
@@ -94,8 +155,61 @@ class RTISettings:
     refresh_tol: float = 0.05
     presolve: bool = False
     feedback_max_iter: int | None = None
+    hessian: Literal["exact", "frozen"] = "exact"
+    refresh_every: int = 0
+    time_budget: float | None = None
+    budget_min_iter: int = 1
+    presolve_max_iter: int | None = None
+    presolve_correction: bool = False
+    equilibrate: int = 0
+    stable_row_types: bool = False
+    eq_band: float = 1e-4
+    merge_terminal_rows: bool = False
     reinit_on_failure: bool = True
     capacity: int = 4096
+
+    @classmethod
+    def realtime(cls, period: float, *, reserve: float = 3e-4, min_iter: int = 5, rho: float = 10.0,
+                 alpha: float = 1.0, **overrides: object) -> RTISettings:
+        """The fastest settings measured for a fixed-rate loop of ``period`` [s] (issue 5).
+
+        Measured on the inertia-wheel P3 (121 nodes, h = 1.25 ms, ``bench/speed_lab.py``):
+
+        * no OSQP equilibration at every matrix update: ``equilibrate = 10`` Ruiz passes once at
+          setup, ``OSQPSettings(scaling=0)`` (OSQP's matrix update drops from about 1 ms to 0.2 ms:
+          its 10 Ruiz passes were three quarters of it);
+        * the terminal rows merged into one backend row (``merge_terminal_rows``): the shrinking
+          horizon's moving terminal equality no longer refactorizes in the bounds update
+          (prepare 0.63 -> 0.44 ms p50, identical iterates);
+        * a fixed ADMM step ``rho`` (``adaptive_rho=False``; the adaptive rule only acts after 25
+          iterations, so a capped solve kept the initial rho 0.1 and tracked 2.5x worse) and no
+          over-relaxation (``alpha = 1``): with OSQP's 1.6, 6 iterations per tick diverged and 8
+          were needed; with 1.0 and rho 10 the closed loop degrades gracefully: maximum error
+          +1.8 % of the converged RTI's with 3 iterations, +1.2 % with 4, +0.9 % with 5, +0.6 %
+          with 6, and 2 iterations were 57 % worse;
+        * a time-budgeted QP solve: ``time_budget = period - reserve`` for ``prepare +
+          feedback`` (``reserve`` [s]: the caller's own work per tick, e.g. Algorithm 1's
+          0.14 ms, plus a margin for jitter), but at least ``min_iter`` iterations.
+
+        The exact Jacobian is kept: the frozen (inexact) Jacobian drifts 10-80x on the P3 tube
+        rows and diverged with capped solves. Extra keyword arguments override fields.
+
+        Tuned for a fast loop (the budget binds). For a slow one the budget lets the fixed-rho
+        ADMM run towards convergence, which it does slowly: the two-mass P3 at h = 0.25 s took
+        213 ms per tick (median) against 3.1 ms with the default settings; use the defaults, or
+        cap with ``feedback_max_iter``, there.
+        """
+        from ..qp.osqp_backend import OSQPSettings as _O
+
+        if not (math.isfinite(period) and period > 0.0):
+            raise SettingsError(f"`period` must be a positive time [s], got {period}.")
+        if not (math.isfinite(reserve) and 0.0 <= reserve < period):
+            raise SettingsError(f"`reserve` must lie in [0, period) [s], got {reserve}.")
+        kw: dict[str, object] = dict(equilibrate=10, osqp=_O(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha),
+                                     time_budget=period - reserve, budget_min_iter=min_iter,
+                                     merge_terminal_rows=True)
+        kw.update(overrides)
+        return cls(**kw)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.sqp_iterations < 1:
@@ -106,6 +220,24 @@ class RTISettings:
             raise SettingsError(f"`refresh_tol` must be >= 0, got {self.refresh_tol}.")
         if self.feedback_max_iter is not None and self.feedback_max_iter < 1:
             raise SettingsError(f"`feedback_max_iter` must be >= 1, got {self.feedback_max_iter}.")
+        if self.hessian not in ("exact", "frozen"):
+            raise SettingsError(f"`hessian` must be 'exact' or 'frozen', got {self.hessian!r}.")
+        if self.hessian == "frozen" and self.jacobian != "frozen":
+            raise SettingsError("`hessian='frozen'` needs `jacobian='frozen'` (an exact Jacobian refactorizes anyway).")
+        if self.refresh_every < 0:
+            raise SettingsError(f"`refresh_every` must be >= 0 ticks, got {self.refresh_every}.")
+        if self.time_budget is not None and not (math.isfinite(self.time_budget) and self.time_budget > 0.0):
+            raise SettingsError(f"`time_budget` must be a positive time [s] or None, got {self.time_budget}.")
+        if self.budget_min_iter < 1:
+            raise SettingsError(f"`budget_min_iter` must be >= 1, got {self.budget_min_iter}.")
+        if self.presolve_max_iter is not None and self.presolve_max_iter < 1:
+            raise SettingsError(f"`presolve_max_iter` must be >= 1, got {self.presolve_max_iter}.")
+        if not (math.isfinite(self.eq_band) and self.eq_band >= 5e-5):
+            raise SettingsError(f"`eq_band` must be >= 5e-5 (scaled), got {self.eq_band}.")
+        if self.merge_terminal_rows and self.stable_row_types:
+            raise SettingsError("`merge_terminal_rows` and `stable_row_types` cannot be combined.")
+        if self.equilibrate < 0:
+            raise SettingsError(f"`equilibrate` must be >= 0, got {self.equilibrate}.")
         if self.reg < 0:
             raise SettingsError(f"`reg` must be >= 0, got {self.reg}.")
         if self.capacity < 1:
@@ -116,7 +248,7 @@ class RTILog:
     """Per-tick records in preallocated arrays (``n`` valid entries)."""
 
     FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost", "refreshed",
-              "presolve_iter")
+              "presolve_iter", "rho_updates")
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
@@ -125,14 +257,14 @@ class RTILog:
     def _alloc(self, cap: int) -> None:
         old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
         for f in self.FIELDS:
-            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter") else np.float64
+            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter", "rho_updates") else np.float64
             arr = np.zeros(cap, dtype=dtype)
             if old[f] is not None:
                 arr[: self.n] = old[f][: self.n]
             setattr(self, "_" + f, arr)
 
     def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
-               osqp_update: float, cost: float, refreshed: int, presolve_iter: int) -> None:
+               osqp_update: float, cost: float, refreshed: int, presolve_iter: int, rho_updates: int = 0) -> None:
         if self.n == self._t.shape[0]:
             self._alloc(2 * self.n)
         i = self.n
@@ -140,6 +272,7 @@ class RTILog:
         self._qp_iter[i], self._status[i] = qp_iter, status
         self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
         self._refreshed[i], self._presolve_iter[i] = refreshed, presolve_iter
+        self._rho_updates[i] = rho_updates
         self.n += 1
 
     def clear(self) -> None:
@@ -172,7 +305,13 @@ class RTIController:
         if tr.kind == "P1":
             raise SettingsError("the RTI controller runs P2 or P3; P1 is solved offline (solve_feedforward).")
         self.tr = tr
-        self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg)
+        self.engine = QPIteration(tr, backend=backend, osqp=self.settings.osqp, reg=self.settings.reg,
+                                  equilibrate=self.settings.equilibrate)
+        if self.settings.merge_terminal_rows and tr.N > 1 and hasattr(self.engine.backend, "set_exclusive_rows"):
+            self.engine.backend.set_exclusive_rows(tr.nlp.rows.index("terminal").ravel())
+        if self.settings.stable_row_types and tr.mode == "shrinking" and hasattr(self.engine.backend,
+                                                                                   "set_stable_rows"):
+            self.engine.backend.set_stable_rows(tr.nlp.rows.index("terminal").ravel(), self.settings.eq_band)
         nv, nc = tr.nlp.n_var, tr.nlp.n_con
         self._x = np.zeros(nv)        # current plan (solution)
         self._xbar = np.zeros(nv)     # linearization point (shifted plan)
@@ -189,10 +328,16 @@ class RTIController:
         self._u_idx = tr.var.at("u", 0)
         self._x0_idx = np.concatenate([tr.var.at("q", 0), tr.var.at("dq", 0)])
         self._x_pred = np.zeros(self._x0_idx.shape[0])
+        self._pred_err = np.zeros(self._x0_idx.shape[0])  # last measured - predicted state (presolve_correction)
+        self._pred_valid = False
         self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.kind == "P3" else -1
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
+        self._since_refresh = 0
+        self._init_bound_rows()
+        self._t_iter = 1e-4  # running wall time per QP iteration [s] (time_budget); first guess
         self._carry = getattr(tr.problem, "pseudo_acceleration", "reset") == "carry"
         self._u = np.zeros(tr.model.m)
         self._u_view = self._u.view()
@@ -204,6 +349,41 @@ class RTIController:
         self._prepared_k = -1  # window the QP is prepared for
         self._t_prepare = 0.0
         self._c0 = 0.0
+
+    def _init_bound_rows(self) -> None:
+        """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): for :meth:`_project_bounds`."""
+        nlp = self.tr.nlp
+        r, c, v = nlp.con_lin.arrays()
+        in_block = np.zeros(nlp.n_con, dtype=bool)
+        for b in nlp.con_blocks:
+            in_block[b.rows[b.rows >= 0]] = True
+        cnt = np.bincount(r, minlength=nlp.n_con)
+        ok = (cnt[r] == 1) & ~in_block[r] & (v != 0.0)
+        self._bnd_rows = np.ascontiguousarray(r[ok], dtype=np.int64)
+        self._bnd_cols = np.ascontiguousarray(c[ok], dtype=np.int64)
+        self._bnd_coef = np.ascontiguousarray(v[ok], dtype=np.float64)
+        nb = self._bnd_rows.shape[0]
+        self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x = (np.zeros(nb) for _ in range(5))
+
+    def _project_bounds(self) -> None:
+        """Clip the plan to its single-variable bound rows (after an inexact QP step).
+
+        A capped ADMM iterate satisfies the QP's constraints only approximately; a plan with, say,
+        ``alpha < 0`` or a first-node state off the measurement would be handed to the caller
+        (Algorithm 1 reads ``alpha`` and ``c`` of the first node). The projection onto these
+        rows is what OSQP's own ``z`` iterate does for them; no allocation.
+        """
+        nlp = self.tr.nlp
+        lo, hi, a, b, xb = self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x
+        K.take_into(nlp.lo, self._bnd_rows, lo)
+        K.take_into(nlp.hi, self._bnd_rows, hi)
+        np.divide(lo, self._bnd_coef, out=a)
+        np.divide(hi, self._bnd_coef, out=b)
+        np.minimum(a, b, out=lo)
+        np.maximum(a, b, out=hi)
+        K.take_into(self._x, self._bnd_cols, xb)
+        np.clip(xb, lo, hi, out=xb)
+        self._x[self._bnd_cols] = xb
 
     # ------------------------------------------------------------- start
     @property
@@ -249,6 +429,7 @@ class RTIController:
         self._y[:] = 0.0
         self._ybar[:] = 0.0
         self.engine.setup(self._xbar)
+        self._pred_valid = False
         self._k = k
         self._prepared_k = k
         self.status = RTIStatus.OK
@@ -280,22 +461,43 @@ class RTIController:
             tr.set_estimate(dtil)
         st = self.settings
         frozen = st.jacobian == "frozen"
+        self._since_refresh += 1
+        force = frozen and st.refresh_every > 0 and self._since_refresh >= st.refresh_every
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
-                                                    refresh_tol=st.refresh_tol))
+                                                    refresh_tol=st.refresh_tol,
+                                                    freeze_hessian=st.hessian == "frozen", force_refresh=force))
+        if self._refreshed:
+            self._since_refresh = 0
         if self._carry:
             tr.carry_pseudo_acceleration(self.engine.asm.g)
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
         if st.presolve:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
             K.take_into(self._xbar, self._x0_idx, self._x_pred)
+            if st.presolve_correction and self._pred_valid and jump == 1:
+                self._x_pred += self._pred_err
             tr.set_state(self._x_pred)
             if tr.kind == "P3":
-                tr.set_tube_width(float(self._xbar[self._c0_idx]))
+                c_pred = float(self._xbar[self._c0_idx])
+                if st.presolve_correction and self._pred_valid and jump == 1:
+                    c_pred += self._c_err
+                tr.set_tube_width(c_pred)
             self.engine.refresh_bounds()
+            # every capped solve sets its own cap (a no-op when unchanged: OSQP's update_settings
+            # costs ~15 us), so nothing is restored after a solve
+            if st.presolve_max_iter is not None:
+                self.engine.backend.set_max_iter(st.presolve_max_iter)
+            elif st.feedback_max_iter is not None or st.time_budget is not None:
+                self.engine.backend.set_max_iter(st.osqp.max_iter)
+            t_s = time.perf_counter()
             res = self.engine.solve(self._ybar)
+            self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
             self._presolve_iter = res.iterations
-            self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE
+            self._rho_updates = res.rho_updates
+            self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
+                st.presolve_max_iter is not None and res.status is QPStatus.MAX_ITER)
         self._prepared_k = k
         self._t_prepare = time.perf_counter() - t_start
 
@@ -311,29 +513,49 @@ class RTIController:
         xv = np.asarray(x, dtype=np.float64)
         if xv.shape != (2 * self.tr.model.n,) or not np.all(np.isfinite(xv)):
             raise SettingsError(f"`x` must be a finite state of length {2 * self.tr.model.n}, got {x!r}.")
+        if self.settings.presolve:
+            # prediction error of the plan: measured state minus the shifted plan's first node
+            K.take_into(self._xbar, self._x0_idx, self._pred_err)
+            np.subtract(xv, self._pred_err, out=self._pred_err)
+            self._pred_valid = k == self._k + 1
         tr = self.tr
         tr.set_state(xv)
         if tr.kind == "P3":
             if c0 is not None:
                 self._c0 = float(c0)
             tr.set_tube_width(self._c0)
+            if self.settings.presolve:
+                self._c_err = self._c0 - float(self._xbar[self._c0_idx])
         eng = self.engine
         eng.refresh_bounds()
         qp_iter = 0
         solve_t = upd_t = 0.0
         status = RTIStatus.OK
         st = self.settings
-        capped = st.feedback_max_iter is not None
-        if capped:
-            eng.backend.set_max_iter(st.feedback_max_iter)  # type: ignore[arg-type]
+        budget = st.time_budget
+        capped = st.feedback_max_iter is not None or budget is not None
+        if st.feedback_max_iter is not None and budget is None:
+            eng.backend.set_max_iter(st.feedback_max_iter)
+        elif not capped and st.presolve_max_iter is not None:
+            eng.backend.set_max_iter(st.osqp.max_iter)  # after a capped presolve
         for j in range(st.sqp_iterations):
             if j > 0:
                 np.copyto(self._xbar, self._x)
                 np.copyto(self._ybar, self._y)
                 eng.linearize(self._xbar)
+            if budget is not None:
+                left = budget - self._t_prepare - (time.perf_counter() - t_start)
+                cap = max(st.budget_min_iter, int(left / self._t_iter)) if left > 0.0 else st.budget_min_iter
+                if st.feedback_max_iter is not None:
+                    cap = min(cap, st.feedback_max_iter)
+                eng.backend.set_max_iter(cap)
             # after a presolve the backend continues from that solution (its own warm start)
+            t_s = time.perf_counter()
             res = eng.solve(None if (j == 0 and self._presolved) else self._ybar)
+            if budget is not None:
+                self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
             qp_iter += res.iterations
+            self._rho_updates += res.rho_updates
             solve_t += res.solve_time
             upd_t += res.update_time
             good = res.status is QPStatus.SOLVED or (st.accept_inaccurate and (
@@ -343,6 +565,7 @@ class RTIController:
                 np.copyto(self._y, res.y)
                 if res.status is not QPStatus.SOLVED:
                     status = RTIStatus.INACCURATE
+                    self._project_bounds()
             else:
                 np.copyto(self._x, self._xbar)
                 np.copyto(self._y, self._ybar)
@@ -351,18 +574,27 @@ class RTIController:
                 if st.reinit_on_failure:
                     self._reinitialize(xv)
                 break
-        if capped:
-            eng.backend.set_max_iter(st.osqp.max_iter)
         self._k = k
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, _STATUS_CODES[status], solve_t, upd_t,
-                        eng.asm.cost(), self._refreshed, self._presolve_iter)
+                        eng.asm.cost(), self._refreshed, self._presolve_iter, self._rho_updates)
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
+        self._rho_updates = 0
         return self._u_view
+
+    def _learn_iter_time(self, wall: float, iterations: int) -> None:
+        """Running average of the wall time per QP iteration (the ``time_budget`` cap)."""
+        if iterations > 0 and math.isfinite(wall) and wall > 0.0:
+            self._t_iter += 0.3 * (wall / iterations - self._t_iter)
+
+    @property
+    def iteration_time(self) -> float:
+        """The running estimate of the wall time of one QP iteration [s] used by ``time_budget``."""
+        return self._t_iter
 
     def _reinitialize(self, x: FloatArray) -> None:
         """Replace the plan by the model marched from ``x`` with the plan's inputs (after a failure)."""
