@@ -549,19 +549,6 @@ class _ScenarioPlant:
         return x
 
 
-def _prime(sup: Supervisor, ctrl: Any, x: FloatArray) -> None:
-    """Activate ``ctrl`` at ``(x, 0)`` as the supervisor's first MPC tick would, before the paced loop."""
-    yd = sup.y_ref(0.0)
-    design = sup.design
-    dtil = sup._dtil if design is not None else None
-    c0 = None
-    if design is not None:
-        c0 = min(max(design.H_d(x, r=yd, dtil=dtil), sup.settings.c_min), sup._c_cap)
-    ctrl.reset(x, 0.0, U=sup.ff.window(ctrl.tick_index(0.0), ctrl.tr.N), c0=c0, dtil=dtil)
-    ctrl.feedback(x, 0.0, c0=c0)
-    sup._shadow_warm = True  # the supervisor's first MPC tick then steps the primed controller
-
-
 def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSettings | None = None,
                  ticks: int | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, warmup_ticks: int = 20, setup: Any = None, rti_settings: Any = None,
@@ -643,7 +630,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     if obs is not None:
         obs.applied = None
     if prime and ctrl is not None:
-        _prime(sup, ctrl, x)
+        sup.prime(x, 0.0)
     runner = FixedRateRunner(sup, wrapped, st, ancillary=supervisor_ancillary(sup) if st.miss_policy == "ancillary"
                              else None, clock=clock, sleep=sleep)
     res = runner.run(x, K, t0=0.0, u0=setup.feedforward.input_at(0.0), on_applied=wrapped.on_applied, stop=reason,

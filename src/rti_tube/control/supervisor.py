@@ -263,6 +263,22 @@ class Supervisor:
             ctrl.step(x, t, c0=c0, dtil=self._dtil if self.design is not None else None)
         self._shadow_warm = True
 
+    def prime(self, x: ArrayLike, t: float = 0.0) -> None:
+        """Activate the controller at ``(x, t)`` as this supervisor's first MPC tick would (reset,
+        one feedback), ahead of a paced loop; the first MPC tick then steps the warm controller."""
+        if self.ctrl is None:
+            raise SettingsError("prime() needs a controller (feed-forward only has nothing to prime).")
+        xv = np.asarray(x, dtype=np.float64)
+        ctrl = self.ctrl
+        yd = self.y_ref(t)
+        dtil = self._dtil if self.design is not None else None
+        c0 = None
+        if self.design is not None:
+            c0 = min(max(self.design.H_d(xv, r=yd, dtil=dtil), self.settings.c_min), self._c_cap)
+        ctrl.reset(xv, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0, dtil=dtil)
+        ctrl.feedback(xv, t, c0=c0)
+        self._shadow_warm = True
+
     def inner_law(self, t: float, x: FloatArray) -> FloatArray:
         """The policy as a function of the state within the current tick (for an inner loop).
 
