@@ -301,3 +301,25 @@ def test_realtime_preset_does_not_allocate_per_tick(two_mass):
     growth = sum(s.size_diff for s in snap2.compare_to(snap1, "filename"))
     assert growth < 2048, f"memory grew by {growth} bytes over 90 ticks"
     assert np.all(ctrl.log.qp_iter[30:] <= 5)
+
+
+def test_supervisor_prime_activates_once_and_the_first_tick_steps_the_warm_controller(two_mass):
+    from engine_problems import two_mass_feedforward
+    from rti_tube.control.supervisor import Supervisor, SupervisorSettings
+
+    ff = two_mass_feedforward(two_mass.model)
+    settings = SupervisorSettings(tolerance=0.12, k_m=1.0, k_a=1.0, mpc_always=True)
+    cold = Supervisor(ff, RTIController(two_mass_p3(two_mass.design, N=8)), settings)
+    cold.reset(X0_TM)
+    u_cold = cold.step(X0_TM, 0.0)
+    warm_ctrl = RTIController(two_mass_p3(two_mass.design, N=8))
+    warm = Supervisor(ff, warm_ctrl, settings)
+    warm.reset(X0_TM)
+    warm.prime(X0_TM, 0.0)
+    assert warm_ctrl.log.n == 1 and warm_ctrl.engine.backend.setups == 1
+    u_warm = warm.step(X0_TM, 0.0)
+    assert warm_ctrl.log.n == 2 and warm_ctrl.engine.backend.setups == 1   # stepped, not reset again
+    assert warm.log.used_mpc[0]
+    np.testing.assert_allclose(u_warm, u_cold, atol=1e-2 * max(1.0, float(np.abs(u_cold).max())))
+    with pytest.raises(SettingsError):
+        Supervisor(ff, None, SupervisorSettings(tolerance=0.12)).prime(X0_TM)
