@@ -54,3 +54,34 @@ def two_mass_p2(model, N: int = 8, **kw) -> BaselineMPCProblem:  # type: ignore[
 def two_mass_feedforward(model) -> Feedforward:  # type: ignore[no-untyped-def]
     return solve_feedforward(FeedforwardProblem(model=model, reference=two_mass_reference(), Q=2e4, R=1.0,
                                                 x0=X0_TM, scaling=tm_scaling()))
+
+
+def heap_growth_over_ticks(ctrl, h: float, *, n_ticks: int = 150) -> int:  # type: ignore[no-untyped-def]
+    """Bytes the heap grows over ticks 60..150 of ``ctrl.step`` on precomputed measurements near X0_TM.
+
+    Ticks 0..30 warm up (numba dispatch caches, OSQP workspace), 30..60 settle, then the heap is
+    compared between tick 60 and ``n_ticks``; no plant is in the loop.
+    """
+    import tracemalloc
+
+    xs = [X0_TM + 1e-3 * np.sin(k) for k in range(n_ticks)]
+    for k in range(30):
+        ctrl.step(xs[k], k * h)
+    tracemalloc.start()
+    for k in range(30, 60):
+        ctrl.step(xs[k], k * h)
+    snap1 = tracemalloc.take_snapshot()
+    for k in range(60, n_ticks):
+        ctrl.step(xs[k], k * h)
+    snap2 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    return int(sum(s.size_diff for s in snap2.compare_to(snap1, "filename")))
+
+
+def rti_at_a_frozen_state(ctrl, x0: np.ndarray, ticks: int = 40) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Node inputs of ``ctrl`` after ``ticks`` RTI iterations at a frozen state and time 0 (its fixed point)."""
+    ctrl.reset(x0, 0.0, U=np.full((ctrl.tr.N, 1), 7.0))
+    for _ in range(ticks):
+        ctrl.prepare(0.0)
+        ctrl.feedback(x0, 0.0)
+    return ctrl.tr.node_values(ctrl.plan, "u")

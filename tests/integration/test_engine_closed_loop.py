@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import tracemalloc
 
 import numpy as np
 import osqp
 import pytest
 
 import rti_tube as rt
-from engine_problems import (H_IWP, H_TM, X0_IWP, X0_TM, iwp_reference, iwp_scaling, two_mass_feedforward,
+from engine_problems import (H_IWP, H_TM, X0_IWP, X0_TM, heap_growth_over_ticks, iwp_reference, iwp_scaling,
+                             two_mass_feedforward,
                              two_mass_p2, two_mass_p3, two_mass_reference)
 from rti_tube.control.feedforward import solve_feedforward
 from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
@@ -58,18 +58,7 @@ def test_no_memory_growth_per_tick(two_mass):
     """After warm-up, 90 more ticks leave no trace in the heap (live solver buffers are replaced, not added)."""
     ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(capacity=256))
     ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
-    xs = [X0_TM + 1e-3 * np.sin(k) for k in range(220)]  # precomputed measurements: no plant in the loop
-    for k in range(30):  # warm-up (numba dispatch caches, OSQP workspace)
-        ctrl.step(xs[k], k * H_TM)
-    tracemalloc.start()
-    for k in range(30, 60):
-        ctrl.step(xs[k], k * H_TM)
-    snap1 = tracemalloc.take_snapshot()
-    for k in range(60, 150):
-        ctrl.step(xs[k], k * H_TM)
-    snap2 = tracemalloc.take_snapshot()
-    tracemalloc.stop()
-    growth = sum(s.size_diff for s in snap2.compare_to(snap1, "filename"))
+    growth = heap_growth_over_ticks(ctrl, H_TM)
     assert growth < 2048, f"memory grew by {growth} bytes over 90 ticks"
 
 

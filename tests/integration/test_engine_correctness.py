@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.optimize as so
 
-from engine_problems import X0_TM, two_mass_p2, two_mass_p3, two_mass_feedforward
+from engine_problems import X0_TM, rti_at_a_frozen_state, two_mass_feedforward, two_mass_p2, two_mass_p3
 from rti_tube.control.qp_iteration import QPIteration
 from rti_tube.control.rti import RTIController
 from rti_tube.control.sqp import SQPSettings, solve_sqp
@@ -90,12 +90,7 @@ def test_rti_at_frozen_state_converges_to_sqp(two_mass):
     prob = two_mass_p3(two_mass.design, N=10)
     tr_ref = transcribe(prob)
     x_ref = solve_sqp(tr_ref, start(tr_ref, X0_TM, np.full((10, 1), 7.0))).x
-    ctrl = RTIController(prob)
-    ctrl.reset(X0_TM, 0.0, U=np.full((10, 1), 7.0))
-    for _ in range(40):
-        ctrl.prepare(0.0)
-        ctrl.feedback(X0_TM, 0.0)
-    u_rti = ctrl.tr.node_values(ctrl.plan, "u")
+    u_rti = rti_at_a_frozen_state(RTIController(prob), X0_TM)
     u_sqp = tr_ref.node_values(x_ref, "u")
     np.testing.assert_allclose(u_rti, u_sqp, atol=1e-4 * np.max(np.abs(u_sqp)))
 

@@ -21,7 +21,7 @@ from rti_tube.errors import SettingsError
 from rti_tube.qp.osqp_backend import OSQPBackend, OSQPSettings
 from rti_tube.transcription.transcribe import transcribe
 
-from engine_problems import H_TM, X0_TM, two_mass_p3
+from engine_problems import H_TM, X0_TM, heap_growth_over_ticks, rti_at_a_frozen_state, two_mass_p3
 
 FIXED = OSQPSettings(adaptive_rho=False, rho=3.0)
 
@@ -123,18 +123,13 @@ def test_equilibration_keeps_the_fixed_point(two_mass):
     prob = two_mass_p3(two_mass.design, N=10)
     tr_ref = transcribe(prob)
     tr_ref.set_state(X0_TM)
-    from rti_tube.control.sqp import SQPSettings  # noqa: F401 - the SQP reference as in test_engine_correctness
     from test_engine_correctness import start
     x_ref = solve_sqp(tr_ref, start(tr_ref, X0_TM, np.full((10, 1), 7.0))).x
     st = RTISettings(equilibrate=10, osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=3.0))
     ctrl = RTIController(prob, st)
-    ctrl.reset(X0_TM, 0.0, U=np.full((10, 1), 7.0))
+    u_rti = rti_at_a_frozen_state(ctrl, X0_TM)
     a = ctrl.engine.asm
     assert not np.allclose(a.D, tr_ref.nlp.var_scale)   # the equilibration changed the scaling
-    for _ in range(40):
-        ctrl.prepare(0.0)
-        ctrl.feedback(X0_TM, 0.0)
-    u_rti = ctrl.tr.node_values(ctrl.plan, "u")
     u_sqp = tr_ref.node_values(x_ref, "u")
     np.testing.assert_allclose(u_rti, u_sqp, atol=1e-4 * np.max(np.abs(u_sqp)))
 
@@ -282,23 +277,10 @@ def test_merged_rows_validation(rng):
 
 def test_realtime_preset_does_not_allocate_per_tick(two_mass):
     """The preset's hot path (budget, projection, merged rows, fixed rho) keeps memory flat over 90 ticks."""
-    import tracemalloc
-
     prob = two_mass_p3(two_mass.design, N=20)   # receding window
     ctrl = RTIController(prob, RTISettings.realtime(H_TM, time_budget=1e-9))
     ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
-    xs = [X0_TM + 1e-3 * np.sin(k) for k in range(220)]
-    for k in range(30):
-        ctrl.step(xs[k], k * H_TM)
-    tracemalloc.start()
-    for k in range(30, 60):
-        ctrl.step(xs[k], k * H_TM)
-    snap1 = tracemalloc.take_snapshot()
-    for k in range(60, 150):
-        ctrl.step(xs[k], k * H_TM)
-    snap2 = tracemalloc.take_snapshot()
-    tracemalloc.stop()
-    growth = sum(s.size_diff for s in snap2.compare_to(snap1, "filename"))
+    growth = heap_growth_over_ticks(ctrl, H_TM)
     assert growth < 2048, f"memory grew by {growth} bytes over 90 ticks"
     assert np.all(ctrl.log.qp_iter[30:] <= 5)
 
