@@ -472,3 +472,14 @@ def test_run_scenario_measure_hook_feeds_the_controller_and_records_the_true_pla
     np.testing.assert_allclose(seen[5], biased.x[5], atol=0.0)
     assert not np.allclose(biased.x, exact.x)       # ... and the controller acted on the biased ones
     assert biased.metrics["max_abs_error"] == pytest.approx(float(np.max(np.abs(biased.y_ref[:, 0] - biased.x[:, 1]))))
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples" / "campaigns").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_example_spec_loads_and_builds_its_scenarios(path) -> None:
+    spec = cp.load_spec(path)
+    cases = spec.cases()
+    assert cases and len({c.id for c in cases}) == len(cases)
+    for name in spec.scenarios:
+        sc = spec.nominal(name)           # overrides applied and validated (limits, gains, terminal)
+        if "limits" in path.stem:
+            assert sc.y_limits is not None and sc.limit_weight is not None and sc.terminal == "soft"
