@@ -484,6 +484,10 @@ class _TickController:
     def tick_index(self, t: float) -> int:
         return self.tr.reference.index_of(t)
 
+    def can_run(self, t: float) -> bool:
+        """As :meth:`RTIController.can_run`: a shrinking window needs at least 2 nodes left."""
+        return self.tr.mode != "shrinking" or self.tick_index(t) <= self.tr.reference.K - 2
+
     def reset(self, x0: np.ndarray, t0: float, *, guess: np.ndarray | None = None, U: np.ndarray | None = None,
               c0: float | None = None, dtil: np.ndarray | None = None) -> None:
         """As :meth:`RTIController.reset`: window, estimate, tube width, state and the marched guess."""
