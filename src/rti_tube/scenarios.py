@@ -18,7 +18,7 @@ from scipy.interpolate import PchipInterpolator
 from ._typing import FloatArray
 from ._validate import one_of, positive
 from .errors import SettingsError
-from .transcription.problems import Reference
+from .transcription.problems import Reference, check_output_limits
 
 __all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names"]
 
@@ -187,9 +187,8 @@ class Scenario:
         if self.u_max is not None:
             positive(self.u_max, "u_max")
         if self.y_limits is not None:
+            check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))
-            if len(self.y_limits) != 2 or not self.y_limits[0] < self.y_limits[1]:
-                raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {self.y_limits}.")
         if self.limit_weight is not None:
             positive(self.limit_weight, "limit_weight")
         if self.horizon == "receding" and self.N_receding < 2:

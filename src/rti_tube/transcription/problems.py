@@ -158,7 +158,7 @@ class Scaling:
         return float(self.variables.get(kind, self.default))
 
 
-def _check_limits(y_limits: tuple[float, float] | None, limit_weight: float | None) -> None:
+def check_output_limits(y_limits: tuple[float, float] | None, limit_weight: float | None) -> None:
     """``y_limits = (low, high)`` finite with ``low < high``; ``limit_weight`` positive and only with limits."""
     if y_limits is not None:
         try:
@@ -322,7 +322,7 @@ class BaselineMPCProblem:
         _check_reference(self.reference, self.model, self.horizon.h)
         if self.u_max is not None:
             positive(self.u_max, "u_max")
-        _check_limits(self.y_limits, self.limit_weight)
+        check_output_limits(self.y_limits, self.limit_weight)
         one_of(self.input_cost, "input_cost", ("rate", "level"))
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         object.__setattr__(self, "Q", _check_weight(self.Q, "Q", self.model.ny))
@@ -441,7 +441,7 @@ class TubeMPCProblem:
         nonnegative(self.tracking_Q, "tracking_Q")
         if self.u_max is not None:
             positive(self.u_max, "u_max")
-        _check_limits(self.y_limits, self.limit_weight)
+        check_output_limits(self.y_limits, self.limit_weight)
         positive(self.tightening_eta, "tightening_eta")
         if not isinstance(self.design, IdaPbcDesign):
             raise SettingsError("`design` must be an IdaPbcDesign.")

@@ -302,11 +302,7 @@ class Transcription:
             rl = rows.index("y_lim")
             self._block("y_lim_hi", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, :ny], 1.0, "con")
             self._block("y_lim_lo", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, ny:], 1.0, "con")
-        lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
-        nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
-        nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
-        # node 0 is the measured state (and c_0 the controller's width): nothing left to choose
-        nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
+        # the rows' bounds depend on the window (node 0 measured, a free tail): set_window writes them
         if prob.limit_weight is not None:  # type: ignore[union-attr]
             s = var.index("s_y")
             nlp.con_lin.add(rl[:, :ny].ravel(), s.ravel(), -1.0)
