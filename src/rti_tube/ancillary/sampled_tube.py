@@ -35,14 +35,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .._typing import ArrayLike, FloatArray
+from .._typing import ArrayLike, FloatArray, IntArray
 from .._validate import positive
 from ..errors import ModelError, SettingsError
 from ..models.base import MechanicalModel
 from .conditions import check_conditions, linearize_closed_loop
 from .ida_pbc import IdaPbcDesign
 
-__all__ = ["SampledTube", "sampled_tube", "energy_hessian", "energy_growth", "sampled_loop"]
+__all__ = ["SampledTube", "sampled_tube", "energy_hessian", "energy_growth", "sampled_loop", "TubeBounds",
+           "SampledTightening", "sampled_tightening"]
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
@@ -269,3 +270,194 @@ def sampled_tube(design: IdaPbcDesign, h: float, *, plants: Sequence[MechanicalM
     kappa = np.sqrt(np.einsum("ji,ji->j", C, np.linalg.solve(P, C.T).T))
     return SampledTube(P=P, P_H=P_H, a=a, a_model=a_model, b_matched=b_m, b_unmatched=b_u, b_input=b_v,
                        b_target=b_D, kappa_y=kappa, h=float(h), n_sub=int(n_sub), k_a=float(k_a))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TubeBounds:
+    """What the sampled tube must hold for: bounds on the unknown inputs of the true plant (decision F3).
+
+    Attributes
+    ----------
+    force : tuple of float, length n
+        ``|f_j(t)| <= force[j]``: a bound on an unknown generalized force on coordinate ``j`` of the
+        true plant [N or N m], any measurable signal; matched (actuated coordinates) and unmatched
+        alike. It must cover everything the prediction model leaves out along the true trajectory:
+        external forces, an unmodelled spring force (the two-mass ``2 k11 x1^3``), the force of a
+        damper mismatch (``Delta b (dq1 - dq2)``), the error of a disturbance estimate.
+    measurement : tuple of float, length 2n
+        ``|x_meas,k - x_k| <= measurement[k]``: a bound on the measurement error of each state
+        component (the plan starts at the measured state, the plant at the true one).
+    """
+
+    force: tuple[float, ...]
+    measurement: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("force", "measurement"):
+            try:
+                v = tuple(float(a) for a in np.atleast_1d(np.asarray(getattr(self, name), dtype=np.float64)))
+            except (TypeError, ValueError):
+                raise SettingsError(f"`TubeBounds.{name}` must be a sequence of numbers, got {getattr(self, name)!r}.") from None
+            if not all(np.isfinite(a) and a >= 0.0 for a in v):
+                raise SettingsError(f"`TubeBounds.{name}` must be finite and >= 0, got {v}.")
+            object.__setattr__(self, name, v)
+        if not self.force:
+            raise SettingsError("`TubeBounds.force` needs one bound per generalized coordinate.")
+        if self.measurement and len(self.measurement) != 2 * len(self.force):
+            raise SettingsError(f"`TubeBounds.measurement` has {len(self.measurement)} values; the state has "
+                                f"2 n = {2 * len(self.force)} (one per component of (q, dq)), or give none.")
+
+    def measurement_vector(self, n: int) -> FloatArray:
+        """The measurement bound as a state vector (zeros if none was given)."""
+        return np.zeros(2 * n) if not self.measurement else np.asarray(self.measurement, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class SampledTightening:
+    """The sampled tube around the plan, per node of a window (docs/decisions.md F3).
+
+    The plan is re-started at the measured state every tick and is driven by the policy the
+    plant receives (the ancillary law ``k_a u_ida`` held over each period plus the MPC's part),
+    so the true state minus the plan, ``e_i``, obeys the sampled loop ``e_{i+1} = F_p e_i + w_i``
+    of the true plant ``p``, with ``w_i`` the response over one period to the unknown forces of
+    :class:`TubeBounds`, and ``e_0`` the measurement error.
+
+    Attributes
+    ----------
+    beta : ndarray, shape (N, ny)
+        ``|y_j(x_true(t_i)) - y_j(x_plan_i)| <= beta[i, j] + sum_{l<i} G[i-1-l, j] . zeta_l``: the
+        exact worst case of the linearized loop (eq. F3.2), the worst over the plants; the output
+        limits of the plan are tightened by it.
+    mismatch_cols : ndarray of int
+        The velocity components ``k`` (state indices ``n..2n-1``) whose damping differs between a
+        plant and the model: the plan's own motion forces the error through them (eq. F3.4).
+    G : ndarray, shape (N, ny, len(mismatch_cols))
+        ``G[d, j, c] = max_p int_0^h |C_j F_p^d e^(A_p s) (A_p - A_m)[:, k_c]| ds``: the output
+        worst case ``d`` periods later per unit ``zeta = max |dq_k|`` of the plan over a period.
+    width : ndarray, shape (N,)
+        The norm form ``sqrt(W(x_true(t_i) - x_plan_i)) <= width[i]``, ``W = e^T P e``: the rate
+        ``width[i+1] = a width[i] + sum_j b_force[j] force[j]`` (eq. F3.3), ``width[0]`` the largest
+        ``sqrt(W)`` of a measurement error inside its box.
+    b_force : ndarray, shape (n,)
+        Growth of ``sqrt(W)`` per period per unit force bound on each coordinate (worst plant).
+    tube : SampledTube
+        ``P``, the contraction ``a`` (worst plant) and the other constants of the norm form.
+    """
+
+    beta: FloatArray
+    width: FloatArray
+    b_force: FloatArray
+    tube: SampledTube
+    mismatch_cols: IntArray
+    G: FloatArray
+
+
+def _box_norm(R: FloatArray, m: FloatArray) -> float:
+    """``max ||R e||`` over the box ``|e_k| <= m_k`` (a vertex; exact by enumeration up to 2^12 vertices)."""
+    idx = np.flatnonzero(m > 0.0)
+    if idx.size == 0:
+        return 0.0
+    if idx.size > 12:
+        return float(np.linalg.norm(R[:, idx] * m[idx], 2) * np.sqrt(idx.size))
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * idx.size)).reshape(idx.size, -1)
+    return float(np.max(np.linalg.norm(R[:, idx] @ (signs * m[idx, None]), axis=0)))
+
+
+def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBounds, *,
+                       plants: Sequence[MechanicalModel] = (), k_a: float = 1.0, r: ArrayLike | None = None,
+                       dtil: ArrayLike | None = None) -> SampledTightening:
+    """The output tightening and norm width of the sampled tube around the plan (docs/decisions.md F3).
+
+    For each plant ``p`` (the design's model and ``plants``), with ``F_p`` its sampled loop under
+    ``k_a u_ida`` held over ``h`` and ``A_p`` its open loop, linearized at the target of ``r, dtil``,
+    and ``C`` the output Jacobian there (eq. F3.2)::
+
+        beta_i = max_p [ sum_k |(C F_p^i)_k| m_k
+                         + sum_{j<i} sum_c force_c int_0^h |C F_p^(i-1-j) e^(A_p s) E_c| ds ]
+
+    with ``E_c = (0, M^-1 e_c)`` the channel of a force on coordinate ``c`` and ``m`` the measurement
+    bound: the exact worst case of the linear loop over every force signal inside the bounds.
+
+    Parameters
+    ----------
+    design : IdaPbcDesign
+    h : float
+        Sampling period [s].
+    N : int
+        Nodes of the window (>= 2).
+    bounds : TubeBounds
+    plants : sequence of MechanicalModel
+        The true plants the tube must hold for (e.g. the ends of a damping range); the design's
+        model is always included.
+    k_a : float
+        Gain of the ancillary law in the applied input (eq. 52).
+    r, dtil : array_like, optional
+        Reference and estimate of the target the loop is linearized at.
+    """
+    if not isinstance(bounds, TubeBounds):
+        raise SettingsError(f"`bounds` must be a TubeBounds, got {type(bounds).__name__}.")
+    model = design.model
+    n, ny = model.n, model.ny
+    if len(bounds.force) != n:
+        raise SettingsError(f"`TubeBounds.force` has {len(bounds.force)} values; the model has n = {n} coordinates.")
+    if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
+        raise SettingsError(f"`N` must be an integer >= 2, got {N!r}.")
+    tube = sampled_tube(design, h, plants=plants, k_a=k_a, r=r, dtil=dtil)
+    R = np.linalg.cholesky(tube.P).T
+    eps = np.asarray(bounds.force, dtype=np.float64)
+    meas = bounds.measurement_vector(n)
+    qs = design.q_star(r, dtil)
+    C = np.zeros((ny, 2 * n))
+    for i in range(n):
+        dq = np.zeros(n)
+        dq[i] = 1e-7 * max(1.0, abs(float(qs[i])))
+        C[:, i] = (model.output(qs + dq) - model.output(qs - dq)) / (2 * dq[i])
+    edges = np.linspace(0.0, float(h), 5)
+    s_nodes = np.array([0.5 * (b - a) * x + 0.5 * (a + b) for a, b in zip(edges[:-1], edges[1:]) for x in _GL_X])
+    s_wts = np.array([0.5 * (b - a) * w for a, b in zip(edges[:-1], edges[1:]) for w in _GL_W])
+    beta = np.zeros((N, ny))
+    b_force = np.zeros(n)
+    # the plants may differ from the model in damping only (the A_ol velocity block, eq. F3.4)
+    _, A_m, B_m, _ = linearize_closed_loop(design, None, r=r, dtil=dtil, k_a=k_a)
+    dA = []
+    for pl in plants:
+        _, A_p, B_p, _ = linearize_closed_loop(design, pl, r=r, dtil=dtil, k_a=k_a)
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(A_m))))
+        if np.max(np.abs(A_p[:, :n] - A_m[:, :n])) > tol or np.max(np.abs(B_p - B_m)) > 1e-9 * max(1.0, float(np.max(np.abs(B_m)))):
+            raise SettingsError(f"`plants`: plant {getattr(pl, 'name', pl)!r} differs from the model in more than its "
+                                "damping (stiffness, gravity or inertia at the target); the sampled tube takes a "
+                                "damping range as plants and every other difference as a bound on a force (TubeBounds.force).")
+        dA.append(A_p - A_m)
+    cols = np.array(sorted({int(k) for d_ in dA for k in np.flatnonzero(np.max(np.abs(d_), axis=0) > 0.0)}), dtype=np.int64)
+    G = np.zeros((N, ny, cols.size))
+    for pl, d_ in zip((None, *plants), [np.zeros_like(A_m), *dA]):
+        F, _, _, A, _ = sampled_loop(design, pl, h, 1, k_a=k_a, r=r, dtil=dtil)
+        Minv = np.linalg.inv((model if pl is None else pl).mass_matrix(qs))
+        E = np.vstack([np.zeros((n, n)), Minv])                       # force on each coordinate
+        resp = np.stack([scipy.linalg.expm(A * s) @ E for s in s_nodes])   # (S, 2n, n)
+        for c in range(n):
+            if eps[c] > 0.0:
+                b_force[c] = max(b_force[c], float(np.sum(s_wts * np.linalg.norm(R @ resp[:, :, c].T, axis=0))))
+        # g[j] = eps . int |C F^j e^(A s) E| ds  (ny,), and the measurement term |C F^i| m
+        b = np.zeros((N, ny))
+        Fj = np.eye(2 * n)
+        g = np.zeros((N, ny))
+        for j in range(N):
+            b[j] = np.abs(C @ Fj) @ meas
+            CF = np.einsum("yk,skc->syc", C @ Fj, resp)               # (S, ny, n)
+            g[j] = np.einsum("s,syc,c->y", s_wts, np.abs(CF), eps)
+            Fj = F @ Fj
+        cum = np.concatenate([np.zeros((1, ny)), np.cumsum(g[:-1], axis=0)])   # beta_i uses g_0..g_{i-1}
+        beta = np.maximum(beta, b + cum)
+        if cols.size and pl is not None:
+            rm = np.stack([scipy.linalg.expm(A * s) @ d_[:, cols] for s in s_nodes])   # (S, 2n, nc)
+            Fj = np.eye(2 * n)
+            for j in range(N):
+                G[j] = np.maximum(G[j], np.einsum("s,syc->yc", s_wts, np.abs(np.einsum("yk,skc->syc", C @ Fj, rm))))
+                Fj = F @ Fj
+    width = np.zeros(N)
+    width[0] = _box_norm(R, meas)
+    drive = float(b_force @ eps)
+    for i in range(1, N):
+        width[i] = tube.a * width[i - 1] + drive
+    return SampledTightening(beta=beta, width=width, b_force=b_force, tube=tube, mismatch_cols=cols, G=G)

@@ -355,7 +355,7 @@ class RTIController:
         self._x_pred = np.zeros(self._x0_idx.shape[0])
         self._pred_err = np.zeros(self._x0_idx.shape[0])  # last measured - predicted state (presolve_correction)
         self._pred_valid = False
-        self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.kind == "P3" else -1
+        self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.has_tube_state else -1
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
@@ -438,13 +438,13 @@ class RTIController:
         tr.set_window(k)
         if dtil is not None:
             tr.set_estimate(as_vector(dtil, "dtil", tr.model.n))
-        if tr.kind == "P3":
+        if tr.has_tube_state:
             c = c0 if c0 is not None else tr.design.H_d(x, r=tr.reference_window[0],  # type: ignore[union-attr]
                                                             dtil=dtil)
             self._c0 = max(float(c), 0.0)
             tr.set_tube_width(self._c0)
         tr.set_state(x)
-        xg = guess if guess is not None else tr.guess(x, U, c0=self._c0 if tr.kind == "P3" else None, dtil=dtil)
+        xg = guess if guess is not None else tr.guess(x, U, c0=self._c0 if tr.has_tube_state else None, dtil=dtil)
         xg = np.asarray(xg, dtype=np.float64)
         if xg.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(xg)):
             raise SettingsError(f"`guess` must be a finite vector of length {tr.nlp.n_var}.")
@@ -504,7 +504,7 @@ class RTIController:
             if st.presolve_correction and self._pred_valid and jump == 1:
                 self._x_pred += self._pred_err
             tr.set_state(self._x_pred)
-            if tr.kind == "P3":
+            if tr.has_tube_state:
                 c_pred = float(self._xbar[self._c0_idx])
                 if st.presolve_correction and self._pred_valid and jump == 1:
                     c_pred += self._c_err
@@ -545,7 +545,7 @@ class RTIController:
             self._pred_valid = k == self._k + 1
         tr = self.tr
         tr.set_state(xv)
-        if tr.kind == "P3":
+        if tr.has_tube_state:   # the sampled tube (F3) has no width variable: c0 is ignored
             if c0 is not None:
                 self._c0 = float(c0)
             tr.set_tube_width(self._c0)
@@ -628,7 +628,7 @@ class RTIController:
         U = tr.node_values(self._xbar, "u").copy()
         dtil = tr.aux_block.zdata[0, tr.model.layout.dtil].copy() if tr.kind == "P3" else None
         try:
-            guess = tr.guess(x, U, c0=self._c0 if tr.kind == "P3" else None, dtil=dtil)
+            guess = tr.guess(x, U, c0=self._c0 if tr.has_tube_state else None, dtil=dtil)
         except Exception:  # noqa: BLE001 - a diverging march keeps the shifted plan
             return
         if np.all(np.isfinite(guess)):

@@ -17,7 +17,11 @@ u_end=sup.u_end)``): the plan's input at the next node (``u_ff(t_{k+1})`` with t
 
 The tube width is a controller state: at activation ``c = max(H_d(x), c_min)`` (the state starts
 in the closed tube), then it is propagated along the measured trajectory with the applied
-``alpha`` by backward Euler (seed-math 7, 4.4). The disturbance estimate, when an observer is
+``alpha`` by backward Euler (seed-math 7, 4.4). With the sampled tube (P3 ``tube="sampled"``,
+docs/decisions.md F3) nothing is propagated: every MPC tick logs the measured width about the
+target, ``c = r_0^2`` with ``r_0 = max(sqrt(W(x - x*)), sqrt(max(H_d, 0)))``, ``alpha = 0`` (the law
+is applied without its tube action) and, as ``c_plan``, the square of the width the plan promises
+for the next tick (:meth:`Transcription.planned_widths`). The disturbance estimate, when an observer is
 given, is updated every tick with the input actually applied (seed-math 5.1).
 """
 
@@ -162,6 +166,8 @@ class Supervisor:
         self._shadow_warm = False
         self._ref = feedforward.y_ref
         self._c_cap = np.inf
+        #: the sampled tube (F3): no tube state to propagate, the width is measured every tick
+        self._sampled = controller is not None and controller.tr.tube_mode == "sampled"
         if controller is not None and self.design is not None:
             prob = controller.tr.problem
             # the policy prediction and the applied-input limit both model pi = k_m u + k_a u_aux
@@ -217,7 +223,7 @@ class Supervisor:
                 np.add(self._u_prev, self._u_end_prev, out=self._u_obs)
                 self._u_obs *= 0.5
                 self._dtil[:] = self.observer.update(self._x_prev, self._u_obs, xv, self.ff.h)
-            if self._active and self.design is not None:
+            if self._active and self.design is not None and not self._sampled:
                 terms = self.design.kernels.tube_terms.value(
                     self.design.point(xv, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
                 self._c = min(backward_euler_width(self._c, self.ff.h, float(terms[0]), self._alpha, float(terms[2])),
@@ -233,7 +239,9 @@ class Supervisor:
             assert self.ctrl is not None
             ctrl = self.ctrl
             k = ctrl.tick_index(t)
-            if not self._active:
+            if self._sampled:   # the measured width r_0 about this tick's target (F3), nothing propagated
+                self._c = ctrl.tr.measured_width(xv, yd, self._dtil) ** 2
+            elif not self._active:
                 if self.design is not None:
                     # the tube starts at the state's energy; it cannot exceed what alpha c <= k_v
                     # (and c <= c_max) allows, in which case the state starts outside the tube
@@ -249,14 +257,18 @@ class Supervisor:
             status = ctrl.status
             np.copyto(self._u1, u1)
             if self.design is not None:
-                self._alpha = float(ctrl.first("alpha")[0])
+                # the sampled tube (F3) applies the law without its tube action (alpha = 0)
+                self._alpha = 0.0 if self._sampled else float(ctrl.first("alpha")[0])
                 u_ida = self.design.u_ida(xv, alpha=self._alpha, c=self._c, r=yd, dtil=self._dtil)
                 u_aux = u_ida - self._u1
                 self._u[:] = s.k_m * self._u1 + s.k_a * u_aux
                 self.log.u_aux[i] = u_aux
                 self.log.alpha[i] = self._alpha
                 self.log.c[i] = self._c
-                self.log.c_plan[i] = float(ctrl.first("c")[0])
+                if self._sampled:   # the width promised for the next tick, squared (F3)
+                    self.log.c_plan[i] = float(ctrl.tr.planned_widths(ctrl.plan, self._dtil)[1]) ** 2
+                else:
+                    self.log.c_plan[i] = float(ctrl.first("c")[0])
             else:
                 self._u[:] = self._u1
             self.log.u_mpc[i] = self._u1

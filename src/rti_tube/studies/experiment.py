@@ -17,6 +17,7 @@ import numpy as np
 from .._typing import FloatArray
 from .._validate import one_of
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.rti import RTIController, RTISettings, RTIStatus
@@ -33,7 +34,9 @@ from .system import SCALE_KINDS, System, Units, derive_scale
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "Loop", "build", "make_controller", "wire", "run_scenario",
            "compute_metrics", "diverged", "output_trajectory", "PlantInputObserver"]
 
-CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled")
+CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube")
+#: The P3 variants (an IDA-PBC ancillary law in the policy).
+P3_KINDS = ("p3", "p3_fixed_alpha", "p3_coupled", "p3_tube")
 
 
 @dataclass
@@ -127,10 +130,15 @@ def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, flo
 
 def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float | None = None,
                     settings: RTISettings | None = None) -> RTIController | None:
-    """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha or the coupled P3.
+    """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha, the coupled P3
+    or P3 with the sampled tube.
 
-    The scenario's limits go into every MPC (plain in P2, tube-tightened in P3, C1); the tube
-    width is capped by the system's :attr:`~rti_tube.studies.system.System.tube_width_limit`.
+    The scenario's limits go into every MPC (plain in P2, tube-tightened in P3, C1, F3); the
+    continuous tube's width is capped by the system's
+    :attr:`~rti_tube.studies.system.System.tube_width_limit`. ``"p3_tube"`` (F3): the sampled
+    tube with the scenario's ``tube_force``, ``tube_measurement`` and ``tube_plant_params``, the
+    policy prediction, the P2 tracking term (``p2_Q``), a soft terminal, and the observer's estimate
+    in the prediction when the scenario has an observer.
     """
     one_of(kind, "controller", CONTROLLERS)
     sc = setup.scenario
@@ -149,6 +157,17 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     if kind == "p2":
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
                                   scaling=setup.scaling, terminal=sc.terminal, **limits)
+    elif kind == "p3_tube":
+        n = setup.model.n
+        bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement)
+        try:
+            plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
+        except (KeyError, ValueError) as exc:
+            raise SettingsError(f"scenario {sc.name!r}: bad `tube_plant_params`: {exc}") from None
+        prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R, scaling=setup.scaling,
+                              tube="sampled", prediction="policy", tracking_Q=sc.p2_Q, terminal="soft",
+                              tube_bounds=bounds, tube_plants=plants, predict_disturbance=sc.observer_gamma > 0.0,
+                              k_m=k_m, k_a=k_a, **limits)
     else:
         lim = setup.system.tube_width_limit
         c_max = lim(setup.design) if lim is not None else None
@@ -185,7 +204,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None
-    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha", "p3_coupled"):
+    if sc.observer_gamma > 0.0 and controller in P3_KINDS:
         obs = PlantInputObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always), observer=obs,
@@ -194,7 +213,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     return Loop(setup, controller, sup, plant, obs)
 
 
-def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"] = "p3", *,
+def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"] = "p3", *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, progress: Any = None,
                  measure: Callable[[FloatArray], FloatArray] | None = None) -> RunResult:
@@ -203,8 +222,9 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     Parameters
     ----------
     sc : Scenario
-    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"}
-        ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (issue 6).
+    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"}
+        ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (C1-C5).
+        ``"p3_tube"``: the same with the sampled tube instead of the tube ODE (F3).
     setup : Setup, optional
         Reuse a built setup (same scenario) to skip P1.
     mpc_always : bool
@@ -238,7 +258,10 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         t = k * sc.h
         u = sup.step(x_meas, t)
         if ctrl is not None and sup.active and ctrl.tr.kind == "P3":
-            plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
+            if ctrl.tr.has_tube_state:
+                plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
+            else:   # the sampled tube (F3): squared widths about the targets, as c
+                plans.append((t, ctrl.tr.planned_widths(ctrl.plan, sup.log.dtil[sup.log.n - 1])[: ctrl.tr.terminal_node + 1] ** 2))
         try:
             if sc.inner_substeps > 1 and sup.active:
                 acc: list[FloatArray] = []

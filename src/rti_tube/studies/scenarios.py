@@ -140,6 +140,14 @@ class Scenario:
         returns) or ramped to the next node's (the plant then ramps it too).
     substeps : int
         Integrator steps of the transcription per control interval (T1).
+    tube_force : tuple of float
+        ``"p3_tube"`` (the sampled tube, docs/decisions.md F3): bounds on the unknown generalized
+        forces of the true plant per coordinate [N or N m] (``TubeBounds.force``; ``()``: none).
+    tube_measurement : tuple of float
+        ``"p3_tube"``: bounds on the measurement error per state component (``()``: none).
+    tube_plant_params : tuple of parameter sets
+        ``"p3_tube"``: the true plants the tube must hold for, each as ``(name, value)`` pairs of
+        the model's parameters (e.g. the ends of a damping range).
     """
 
     name: str
@@ -180,6 +188,9 @@ class Scenario:
     terminal: Literal["hard", "soft"] = "hard"
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
+    tube_force: tuple[float, ...] = ()
+    tube_measurement: tuple[float, ...] = ()
+    tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -226,6 +237,26 @@ class Scenario:
         if self.y_limits is not None:
             check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))
+        for name in ("tube_force", "tube_measurement"):
+            v = getattr(self, name)
+            try:
+                vv = tuple(float(a) for a in v)
+            except (TypeError, ValueError):
+                raise SettingsError(f"`{name}` must be a sequence of numbers, got {v!r}.") from None
+            if not all(np.isfinite(a) and a >= 0.0 for a in vv):
+                raise SettingsError(f"`{name}` must be finite and >= 0, got {vv}.")
+            object.__setattr__(self, name, vv)
+        if self.tube_force and len(self.tube_force) != x0.shape[0] // 2:
+            raise SettingsError(f"`tube_force` has {len(self.tube_force)} values; the system has n = {x0.shape[0] // 2} coordinates.")
+        if self.tube_measurement and len(self.tube_measurement) != x0.shape[0]:
+            raise SettingsError(f"`tube_measurement` has {len(self.tube_measurement)} values; the state has {x0.shape[0]}.")
+        try:
+            tpp = tuple(tuple((str(k), float(v)) for k, v in (ps.items() if isinstance(ps, Mapping) else ps))
+                        for ps in self.tube_plant_params)
+        except (TypeError, ValueError):
+            raise SettingsError("`tube_plant_params` must be a sequence of parameter sets, each (name, value) pairs, "
+                                f"got {self.tube_plant_params!r}.") from None
+        object.__setattr__(self, "tube_plant_params", tpp)
         if self.horizon == "receding" and self.N_receding < 2:
             raise SettingsError(f"`N_receding` must be >= 2, got {self.N_receding}.")
 

@@ -22,11 +22,16 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, in_closed_interval, nonnegative, one_of, positive
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.sampled_tube import TubeBounds
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
 
 __all__ = ["Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem",
-           "INPUT_HOLDS"]
+           "INPUT_HOLDS", "TUBE_MODES"]
+
+#: The tube of P3: the paper's continuous-time tube ODE (``"continuous"``, eq. 25/36, the literal
+#: mode) or the sampled-data tube around the plan (``"sampled"``, docs/decisions.md F3).
+TUBE_MODES = ("continuous", "sampled")
 
 #: How the input acts between two nodes (decision T1): held over the interval (``"zoh"``, what
 #: :meth:`RTIController.step` and :meth:`Supervisor.step` return and :meth:`Plant.step` applies) or
@@ -453,6 +458,22 @@ class TubeMPCProblem:
         choose ``W`` large against the other weights.
     tightening_eta : float
         ``eta`` of the tightening margin (keeps ``m`` differentiable at ``c = 0``).
+    tube : {"continuous", "sampled"}
+        ``"continuous"`` (default): the paper's tube ODE (eq. 25/36) with ``c, alpha`` per node, as
+        above. ``"sampled"`` (docs/decisions.md F3, not in the paper): the tube of the sampled loop
+        around the plan. The per-node variables are ``q, dq, ddq, a, u, u_aux`` (no ``c, alpha, dc,
+        dalpha``); the prediction is the policy (``prediction="policy"`` is required) with the
+        ancillary law without its tube action (``u_aux + u = u_ida(q, dq; alpha = 0)``, eq. 52 with
+        ``alpha = c = 0``); the output limits ``y_limits`` are tightened by the exact worst case
+        ``beta_i`` of the sampled loop under ``tube_bounds`` (eq. F3.2): ``y_lo + beta_i <= y(q_i)
+        <= y_hi - beta_i``, elastic with ``limit_weight``. ``gamma_obj``, ``alpha_min``,
+        ``kv_margin`` play no role; ``c_max`` and ``fixed_alpha`` must not be set.
+    tube_bounds : TubeBounds, optional
+        ``tube="sampled"``: bounds on the unknown forces and on the measurement error the tube
+        must hold for (default: none, a tube of zero width).
+    tube_plants : tuple of MechanicalModel
+        ``tube="sampled"``: the true plants the tube must hold for (e.g. the ends of a damping
+        range; the design's model is always included): ``beta`` is the worst over them.
     input_hold, substeps : as in :class:`FeedforwardProblem`.
     rho_inf : float
     scaling : Scaling
@@ -480,6 +501,9 @@ class TubeMPCProblem:
     y_limits: tuple[float, float] | None = None
     limit_weight: float | None = None
     tightening_eta: float = 1e-6
+    tube: Literal["continuous", "sampled"] = "continuous"
+    tube_bounds: TubeBounds | None = None
+    tube_plants: tuple[MechanicalModel, ...] = ()
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
     rho_inf: float = 0.9
@@ -487,6 +511,8 @@ class TubeMPCProblem:
 
     def __post_init__(self) -> None:
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
+        one_of(self.tube, "tube", TUBE_MODES)
+        self._check_sampled()
         one_of(self.prediction, "prediction", ("nominal", "policy"))
         for name in ("k_m", "k_a"):
             v = float(getattr(self, name))
@@ -517,6 +543,30 @@ class TubeMPCProblem:
                 raise SettingsError(f"`fixed_alpha` ({a}) is below `alpha_min` ({self.alpha_min}).")
         _check_terminal(self.terminal, self.terminal_weight, self.min_hard_nodes, self.rho_inf)
         _check_hold(self.input_hold, self.substeps)
+
+    def _check_sampled(self) -> None:
+        """The settings of ``tube="sampled"`` (and that its own settings are not given otherwise)."""
+        plants = tuple(self.tube_plants)
+        object.__setattr__(self, "tube_plants", plants)
+        if self.tube != "sampled":
+            if self.tube_bounds is not None or plants:
+                raise SettingsError("`tube_bounds` and `tube_plants` belong to tube='sampled'; the continuous "
+                                    "tube (eq. 25/36) takes its bound from the design.")
+            return
+        if self.prediction != "policy":
+            raise SettingsError("tube='sampled' is the tube of the loop the plant receives: give prediction='policy' "
+                                f"(got prediction={self.prediction!r}).")
+        if self.fixed_alpha is not None or self.c_max is not None:
+            raise SettingsError("tube='sampled' has no tube ODE: `fixed_alpha` and `c_max` must not be set.")
+        if self.tube_bounds is not None and not isinstance(self.tube_bounds, TubeBounds):
+            raise SettingsError(f"`tube_bounds` must be a TubeBounds, got {type(self.tube_bounds).__name__}.")
+        for p in plants:
+            if not isinstance(p, MechanicalModel):
+                raise SettingsError(f"`tube_plants` must be MechanicalModels, got {type(p).__name__}.")
+        n = getattr(getattr(self.design, "model", None), "n", None)
+        if self.tube_bounds is not None and n is not None and len(self.tube_bounds.force) != n:
+            raise SettingsError(f"`tube_bounds.force` has {len(self.tube_bounds.force)} values; the model has "
+                                f"n = {n} coordinates.")
 
     @property
     def model(self) -> MechanicalModel:

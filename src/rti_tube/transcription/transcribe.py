@@ -29,6 +29,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray, IntArray
 from .._validate import as_vector
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.sampled_tube import SampledTightening, TubeBounds, sampled_tightening
 from ..codegen import KernelSpec, compile_kernels
 from ..errors import SettingsError
 from ..integrators.generalized_alpha import GeneralizedAlpha, GeneralizedAlphaStepper
@@ -113,6 +114,10 @@ class Transcription:
             raise SettingsError(f"cannot transcribe {type(problem).__name__}.")
         self.model: MechanicalModel = model
         self.reference: Reference = problem.reference
+        #: P3's tube: "continuous" (eq. 25/36, the c/alpha variables) or "sampled" (F3); None for P1/P2
+        self.tube_mode: str | None = str(problem.tube) if isinstance(problem, TubeMPCProblem) else None
+        self.sampled: SampledTightening | None = None
+        self._n_zeta = 0
         self.N, self.h = int(N), float(h)
         if self.kind != "P1" and self.N > self.reference.K and problem.horizon.mode == "shrinking":  # type: ignore[union-attr]
             raise SettingsError(f"a shrinking horizon of N={self.N} nodes exceeds the reference ({self.reference.K}).")
@@ -128,8 +133,19 @@ class Transcription:
         if S > 1:
             # interior points of the interval that ends at the node (T1, substeps)
             kinds += [(f"{k}_sub", n * (S - 1)) for k in MECH_KINDS]
-        if self.kind == "P3":
+        if self.tube_mode == "continuous":
             kinds += [("c", 1), ("alpha", 1), ("dc", 1), ("dalpha", 1), ("u", m), ("u_aux", m)]
+        elif self.tube_mode == "sampled":
+            kinds += [("u", m), ("u_aux", m)]   # no tube state: the width is data (F3)
+            prob3 = problem
+            assert isinstance(prob3, TubeMPCProblem) and self.design is not None
+            bounds = prob3.tube_bounds if prob3.tube_bounds is not None else TubeBounds(force=(0.0,) * n)
+            self.sampled = sampled_tightening(self.design, h, self.N, bounds, plants=prob3.tube_plants,
+                                              k_a=float(prob3.k_a), r=self.reference.values[0])
+            self._n_zeta = int(self.sampled.mismatch_cols.size) if prob3.y_limits is not None else 0
+            if self._n_zeta:
+                # zeta_i >= |dq_k| of the plan over interval i, for the damping a plant changes (F3.4)
+                kinds += [("zeta", self._n_zeta)]
         else:
             kinds += [("u", m)]
         limits = self.kind != "P1" and problem.y_limits is not None  # type: ignore[union-attr]
@@ -156,6 +172,18 @@ class Transcription:
                 row_kinds += [("u_applied", m, nodes)]
             if limits:
                 row_kinds += [("y_lim", 2 * ny, nodes)]
+        elif self.tube_mode == "sampled":
+            row_kinds += [("c_aux", m, nodes)]
+            if problem.u_max is not None:  # type: ignore[union-attr]
+                row_kinds += [("u_applied", m, nodes)]
+            if limits:
+                row_kinds += [("y_lim", 2 * ny, nodes)]   # plain output rows, bounds tightened by beta (F3)
+            if self._n_zeta:
+                row_kinds += [("zeta_bound", 4 * self._n_zeta, intervals)]
+                res_kinds += [("zeta", self._n_zeta, nodes)]
+            res_kinds += [("effort", m, nodes), ("terminal_soft", ny, nodes)]
+            if problem.tracking_Q > 0.0:  # type: ignore[union-attr]
+                res_kinds += [("track", ny, nodes)]
         else:
             row_kinds += [("c_tube", 1, nodes), ("c_int", 1, intervals), ("c_init", 1, [0]), ("c_aux", m, nodes),
                           ("c_alpha", 1, intervals), ("c_alpha_last", 1, [self.N - 1]), ("alpha_c", 1, nodes),
@@ -174,8 +202,10 @@ class Transcription:
         self.nlp = nlp
         self.var = var
         self._build_mechanics()
-        if self.kind == "P3":
+        if self.tube_mode == "continuous":
             self._build_tube()
+        elif self.tube_mode == "sampled":
+            self._build_sampled()
         if self.kind != "P1":
             self._build_limits()
         self._build_cost()
@@ -369,6 +399,64 @@ class Transcription:
                 nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
             nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
 
+    def _build_sampled(self) -> None:
+        """P3 with the sampled tube (F3): the policy's ancillary part and the tube's tightening (data)."""
+        assert self.design is not None
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem)
+        nlp, var, design, m = self.nlp, self.var, self.design, self.model.m
+        # c_aux: -(u_aux + u) + u_ida(q, dq; alpha = 0, r_i, dtil) = 0 (the law without its tube action)
+        raux = nlp.rows.index("c_aux")
+        self.aux_block = self._block("c_aux", design.kernels.u_ida, design.theta, {"q": [("q", 1.0)], "dq": [("dq", 1.0)]},
+                                     raux, 1.0, "con")
+        for j in range(m):
+            nlp.con_lin.add(raux[:, j], var.index("u_aux")[:, j], -1.0)
+            nlp.con_lin.add(raux[:, j], var.index("u")[:, j], -1.0)
+        if prob.u_max is not None:
+            rua = nlp.rows.index("u_applied")
+            for j in range(m):
+                nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
+                nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
+            nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
+        assert self.sampled is not None
+        if prob.y_limits is not None:
+            lo, hi = (float(v) for v in prob.y_limits)
+            self._lim_hi = np.ascontiguousarray(hi - self.sampled.beta)
+            self._lim_lo = np.ascontiguousarray(lo + self.sampled.beta)
+
+    def _build_zeta(self, rl: IntArray) -> None:
+        """The plan's own motion through a damping mismatch (F3.4): ``+- sum_{l<i} G[i-1-l] zeta_l`` in the limit rows.
+
+        ``zeta_l >= |dq_k|`` at both ends of interval ``l`` (``zeta_bound``); a small cost keeps
+        ``zeta`` at that bound where no limit is active. The rows of node ``i`` couple to every
+        earlier interval (a lower-triangular block).
+        """
+        assert self.sampled is not None
+        nlp, var, n, ny, N = self.nlp, self.var, self.model.n, self.model.ny, self.N
+        G, cols = self.sampled.G, self.sampled.mismatch_cols
+        z = var.index("zeta")
+        for i in range(1, N):
+            for l_ in range(i):
+                g = G[i - 1 - l_]                       # (ny, nc)
+                for j in range(ny):
+                    nz = np.flatnonzero(g[j] > 0.0)
+                    if nz.size:
+                        nlp.con_lin.add(np.full(nz.size, rl[i, j]), z[l_, nz], g[j, nz])
+                        nlp.con_lin.add(np.full(nz.size, rl[i, ny + j]), z[l_, nz], -g[j, nz])
+        rz = nlp.rows.index("zeta_bound")            # (N-1, 4 nc)
+        nc = cols.size
+        dq = var.index("dq")
+        for c, k in enumerate(cols):
+            kq = int(k) - n
+            for blk, (node_off, sign) in enumerate(((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))):
+                r_ = rz[:, blk * nc + c]
+                nlp.con_lin.add(r_, z[:-1, c], 1.0)
+                nlp.con_lin.add(r_, dq[node_off:N - 1 + node_off, kq], sign)
+                nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+        rr = nlp.res_rows.index("zeta")
+        nlp.res_lin.add(rr.ravel(), z.ravel(), 1.0)
+        nlp.res_weight[rr.ravel()] = np.sqrt(self.h) * 1e-3   # a regularization, not a design weight
+
     def _build_limits(self) -> None:
         """Output limits (issue 6): tightened by the tube in P3, plain in P2; hard or elastic.
 
@@ -385,7 +473,7 @@ class Transcription:
             nlp.lo[ru.ravel()], nlp.hi[ru.ravel()] = -prob.u_max, prob.u_max  # type: ignore[union-attr]
         if prob.y_limits is None:  # type: ignore[union-attr]
             return
-        if self.kind == "P3":
+        if self.tube_mode == "continuous":
             assert self.design is not None
             kappa = self.design.output_error_gain()
             rl = rows.index("y_tight")
@@ -396,6 +484,8 @@ class Transcription:
             rl = rows.index("y_lim")
             self._block("y_lim_hi", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, :ny], 1.0, "con")
             self._block("y_lim_lo", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, ny:], 1.0, "con")
+            if self.tube_mode == "sampled" and self._n_zeta:
+                self._build_zeta(rl)
         # the rows' bounds depend on the window (node 0 measured, a free tail): set_window writes them
         if prob.limit_weight is not None:  # type: ignore[union-attr]
             s = var.index("s_y")
@@ -500,6 +590,10 @@ class Transcription:
             lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
             nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
             nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
+            if self.tube_mode == "sampled":
+                # the plan's output within the limits less the tube's worst case beta_i (F3)
+                nlp.hi[rl[:, :ny]] = self._lim_hi
+                nlp.lo[rl[:, ny:]] = self._lim_lo
             nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
             nlp.lo[rl[iT + 1:].ravel()], nlp.hi[rl[iT + 1:].ravel()] = -INF, INF
         if "track" in rr:
@@ -530,7 +624,8 @@ class Transcription:
             self.aux_block.zdata[:, lay.dtil] = d
             if self.tight_block is not None:
                 self.tight_block.zdata[:, lay.dtil] = d
-            self.tube_block.zdata[:, lay.dtil] = d
+            if self.tube_mode == "continuous":
+                self.tube_block.zdata[:, lay.dtil] = d
             if self.problem.predict_disturbance:  # type: ignore[union-attr]
                 for blk in self.dynamics_blocks:
                     blk.zdata[:, lay.dtil] = d
@@ -547,10 +642,16 @@ class Transcription:
         self.nlp.lo[ra] = 0.0
         self.nlp.hi[ra] = 0.0
 
+    @property
+    def has_tube_state(self) -> bool:
+        """Whether the decision vector holds a tube width ``c`` (the continuous tube of P3; F3 has none)."""
+        return self.tube_mode == "continuous"
+
     def set_tube_width(self, c0: float) -> None:
         """Tube width at node 0 (the controller's state, A5) [J]."""
-        if self.kind != "P3":
-            raise SettingsError("only P3 has a tube width.")
+        if not self.has_tube_state:
+            raise SettingsError("only P3 with the continuous tube has a tube width variable (tube='sampled': "
+                                "the width is data, Transcription.sampled).")
         rc0 = self.nlp.rows.index("c_init")[0, 0]
         self.nlp.lo[rc0] = c0
         self.nlp.hi[rc0] = c0
@@ -592,7 +693,19 @@ class Transcription:
         if self.substeps > 1:
             for kind, arr in (("q", grid.sub_q), ("dq", grid.sub_dq), ("ddq", grid.sub_ddq), ("a", grid.sub_a)):
                 x[var.index(f"{kind}_sub")] = arr.reshape(N, -1)
-        if self.kind == "P3":
+        if self.tube_mode == "sampled":
+            assert self.design is not None
+            prob = self.problem
+            d = self.design
+            dt = np.zeros(n) if dtil is None else as_vector(dtil, "dtil", n)
+            km, ka = float(prob.k_m), float(prob.k_a)  # type: ignore[union-attr]
+            for i in range(N):
+                ui = d.u_ida(np.concatenate([Q[i], DQ[i]]), r=self._yref[i], dtil=dt, smooth=True)
+                # the march used U as the plant input: k_m u + k_a u_aux = U with u + u_aux = u_ida
+                u_mpc = (Uv[i] - ka * ui) / (km - ka) if km != ka else Uv[i]
+                x[var.at("u", i)] = u_mpc
+                x[var.at("u_aux", i)] = ui - u_mpc
+        elif self.kind == "P3":
             assert self.design is not None
             prob = self.problem
             d = self.design
@@ -643,6 +756,8 @@ class Transcription:
             return
         assert self.design is not None
         d, var, N, h = self.design, self.var, self.N, self.h
+        if self.tube_mode == "sampled":
+            return   # no tube states (F3); u_aux drives the prediction, it is not a tube variable
         lay = self.model.layout
         q, dq = x[var.index("q")], x[var.index("dq")]
         alpha = x[var.index("alpha")[:, 0]]
@@ -665,6 +780,38 @@ class Transcription:
         x[var.index("dc")[:, 0]] = dc
         x[var.index("dalpha")[:-1, 0]] = np.diff(alpha) / h
         x[var.at("dalpha", N - 1)] = x[var.at("dalpha", N - 2)]
+
+    # ============================================================ the sampled tube (F3)
+    def target_state(self, i: int, dtil: ArrayLike | None = None) -> FloatArray:
+        """``x*_i = (q*(y_d(t_i), dtil), 0)``: the ancillary law's target at node ``i`` (P3; allocates)."""
+        assert self.design is not None
+        return np.concatenate([self.design.q_star(self._yref[i], dtil), np.zeros(self.model.n)])
+
+    def measured_width(self, x: ArrayLike, r: ArrayLike | None = None, dtil: ArrayLike | None = None) -> float:
+        """``r_0 = max(sqrt(W(x - x*)), sqrt(max(H_d(x), 0)))``: the measured width of the tube about the target (F3).
+
+        ``x* = (q*(r, dtil), 0)`` with ``r`` the reference now (default: node 0's of the window).
+        """
+        if self.sampled is None or self.design is None:
+            raise SettingsError("measured_width needs P3 with tube='sampled'.")
+        xv = np.asarray(x, dtype=np.float64)
+        rv = self._yref[0] if r is None else np.asarray(r, dtype=np.float64)
+        xs = np.concatenate([self.design.q_star(rv, dtil), np.zeros(self.model.n)])
+        w = self.sampled.tube.width(xv, xs)
+        return max(w, float(np.sqrt(max(self.design.H_d(xv, r=rv, dtil=dtil), 0.0))))
+
+    def planned_widths(self, x: FloatArray, dtil: ArrayLike | None = None) -> FloatArray:
+        """Widths of the planned tube about each node's target, shape (N,) (F3; allocates).
+
+        ``r_i = sqrt(W(x_plan,i - x*_i)) + width_i``: the true state at node ``i`` lies within
+        ``width_i`` of the plan (the tube about the plan, :attr:`sampled`), so within ``r_i`` of
+        the target (triangle inequality): ``W(x_true(t_i) - x*_i) <= r_i^2``.
+        """
+        if self.sampled is None:
+            raise SettingsError("planned_widths needs P3 with tube='sampled'.")
+        X = np.hstack([self.node_values(x, "q"), self.node_values(x, "dq")])
+        r = np.array([self.sampled.tube.width(X[i], self.target_state(i, dtil)) for i in range(self.N)])
+        return r + self.sampled.width
 
     # ============================================================ reading
     def node_values(self, x: FloatArray, kind: str) -> FloatArray:
