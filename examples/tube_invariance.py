@@ -69,7 +69,8 @@ def main(argv: list[str]) -> None:
             y1 = st.model.output(x1[: st.model.n])
             r1 = float(tr.planned_widths(plan, dtil)[1])
             xs1 = tr.target_state(1, dtil)
-            beta1, w1 = float(tr.sampled.beta[1, 0]), float(tr.sampled.width[1])
+            beta, width = tr.tube_promise(plan)
+            beta1, w1 = float(beta[1, 0]), float(width[1])
             if sc.y_limits is not None:
                 half = 0.5 * (sc.y_limits[1] - sc.y_limits[0])
                 nodes += tr.terminal_node

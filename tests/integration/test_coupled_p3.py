@@ -196,12 +196,12 @@ def test_scenario_limits_reach_every_mpc_with_the_scenario_gains():
 
     sc = get_scenario("inertia_wheel").with_(u_max=0.2, y_limits=(0.0, 0.102), limit_weight=1e4, terminal="soft")
     st = build(sc)
-    for kind in ("p2", "p3", "p3_fixed_alpha", "p3_coupled"):
+    for kind in ("p2", "p3", "p3_fixed_alpha", "p3_coupled", "p3_tube"):
         tr = make_controller(st, kind).tr
         assert "s_y" in tr.var and tr.problem.u_max == 0.2 and tr.problem.terminal == "soft"
-        assert ("y_tight" if kind != "p2" else "y_lim") in tr.nlp.rows
+        assert ("y_tight" if kind not in ("p2", "p3_tube") else "y_lim") in tr.nlp.rows
         if kind != "p2":
-            assert (tr.problem.k_m, tr.problem.k_a) == (sc.k_m, sc.k_a) == (1.0, 0.0)
+            assert (tr.problem.k_m, tr.problem.k_a) == (sc.k_m, sc.k_a) == (1.25, 0.25)
     for bad in (dict(y_limits=(1.0, 0.0)), dict(u_max=-1.0), dict(limit_weight=0.0), dict(terminal="none")):
         with pytest.raises(SettingsError):
             sc.with_(**bad)

@@ -172,6 +172,37 @@ def test_the_plan_motion_through_a_damper_mismatch_tightens_the_limits(two_mass)
         transcribe(_p3s(two_mass.design, N=5, y_limits=(0.8, 1.6), tube_plants=(m.with_params(k2=3.5),)))
 
 
+def test_long_lags_of_the_mismatch_term_are_bounded_by_a_geometric_accumulator(two_mass, rng) -> None:
+    """Beyond ZETA_LAGS the coupling is gamma sigma_i >= sum_{d >= L} G[d] zeta (a banded upper bound, F3.4)."""
+    from rti_tube.transcription.transcribe import ZETA_LAGS
+
+    m, N = two_mass.model, 16
+    tr = transcribe(_p3s(two_mass.design, N=N, y_limits=(0.8, 1.6), limit_weight=1e4, scaling=Scaling.identity(),
+                         tube_plants=(m.with_params(b=11.0),)))
+    assert "sigma" in tr.var and ZETA_LAGS < N - 1
+    tr.set_state(X0_TM)
+    x = tr.guess(X0_TM, np.full((N, 1), 7.0))
+    zeta = np.abs(rng.normal(size=(N, 2)))
+    x[tr.var.index("zeta")] = zeta
+    # sigma from its recursion (the equality rows)
+    L, lam = ZETA_LAGS, tr._zeta_lambda
+    sig = np.zeros((N, 2))
+    for i in range(N - 1):
+        sig[i + 1] = lam * sig[i] + (lam**L * zeta[i - L] if i >= L else 0.0)
+    x[tr.var.index("sigma")] = sig
+    assert np.max(np.abs(tr.nlp.constraints(x)[0][tr.nlp.rows.index("sigma_rec").ravel()])) < 1e-12
+    G = tr.sampled.G[:, 0, :]
+    J = tr.nlp.constraints(x, jac=True)[1]
+    rl = tr.nlp.rows.index("y_lim")
+    cols = np.concatenate([tr.var.index("zeta").ravel(), tr.var.index("sigma").ravel()])
+    for i in range(1, N):
+        planned = J[rl[i, 0], cols] @ np.concatenate([zeta.ravel(), sig.ravel()])
+        exact = sum(G[i - 1 - l] @ zeta[l] for l in range(i))
+        assert planned >= exact - 1e-12                  # an upper bound ...
+        if i <= L:
+            assert planned == pytest.approx(exact, rel=1e-12)   # ... exact within the first L lags
+
+
 def test_sampled_settings_are_checked(two_mass) -> None:
     d = two_mass.design
     with pytest.raises(SettingsError, match="prediction='policy'"):

@@ -1,8 +1,11 @@
 """Sect. 5.2 closed loops (the whole 0.15 s horizon is only 120 cheap ticks).
 
 * The printed tuning falls within a few ticks of the first MPC activation (E14, E18).
-* The working tuning (k_m = 1, k_a = 0, receding 8-node P3) keeps the pendulum up and q2
-  within 0.0015 rad after the MPC phase, for Fig. 9's and the larger-angle initial states.
+* The working tuning (the ancillary law in the loop, k_m = 1.25, k_a = 0.25, receding 8 nodes; F4)
+  with the sampled-tube P3 keeps the pendulum up and q2 within 0.0015 rad after the MPC phase, for
+  Fig. 9's and the larger-angle initial states; during the MPC phase the error reaches 1.2-1.5x
+  the tolerance (Algorithm 1 switches the MPC on once it is exceeded).
+* The literal P3 predicts with the MPC input alone: with the law in the loop it does not track.
 * Why no ancillary action can be kept: balancing the pendulum spins the wheel away (physics).
 """
 
@@ -37,11 +40,9 @@ def test_printed_tuning_diverges_right_after_the_mpc_switches_on(name: str) -> N
                                                      ("inertia_wheel_q1_1", 1.0, False)])
 def test_working_tuning_keeps_the_pendulum_up_and_q2_within_tolerance_after_the_mpc(name: str, q1_min: float | None,
                                                                                     off_at_end: bool) -> None:
-    """For Fig. 12's start the disturbance drifts q2 out of the band again at the end: the MPC is on over
-    the last two ticks (0.1475 s on), max |e| 0.00169 rad. The converged solver (6 SQP iterations per
-    tick) gives the same run to 1e-9 rad; it ended inside the band only with the earlier biased RTI
-    step (T5)."""
-    res = run(name)
+    """The sampled-tube P3 (F3) with the working tuning (F4). Measured max |e| 0.00180 / 0.00201 / 0.00222
+    rad (1.2 / 1.3 / 1.5x the tolerance); for Fig. 12's start the MPC is still on at the end."""
+    res = run(name, "p3_tube")
     m = res.metrics
     assert m["finished"]
     assert np.all(np.isfinite(res.log["u_plant"]))
@@ -54,7 +55,7 @@ def test_working_tuning_keeps_the_pendulum_up_and_q2_within_tolerance_after_the_
     assert m["mpc_on_at_end"] is not off_at_end
     if off_at_end:
         assert m["max_abs_error_after_mpc"] <= TOL
-    assert m["max_abs_error"] < 1.2 * TOL                             # never far outside the band
+    assert m["max_abs_error"] < 1.6 * TOL                             # never far outside the band
 
 
 def test_feedforward_alone_leaves_the_tolerance() -> None:
@@ -98,8 +99,12 @@ def test_ancillary_law_is_zoh_unstable_with_the_printed_gains_and_stable_for_sma
     assert lin[(0.001, 4.0)]["amplification_per_tick"]["1"] < 1.0      # or a small k_v under ZOH at h
 
 
-def test_dynamic_and_fixed_alpha_p3_both_work_with_the_working_tuning() -> None:
-    """With k_a = 0 the tube does not reach the plant; both variants track (Fig. 10)."""
+def test_dynamic_and_fixed_alpha_p3_work_without_the_law_and_not_with_it() -> None:
+    """With k_a = 0 (the former working tuning) the tube does not reach the plant and both literal variants
+    track (Fig. 10); with the law in the loop (k_a = 0.25) their plan, driven by the MPC input alone, misses
+    the law's action (A6) and they do not (measured max |e| 0.047 and 0.041 rad)."""
     for ctrl in ("p3", "p3_fixed_alpha"):
-        m = run("inertia_wheel", ctrl).metrics
+        m = run("inertia_wheel", ctrl, k_m=1.0, k_a=0.0).metrics
         assert m["finished"] and m["max_abs_error_after_mpc"] <= TOL
+        m = run("inertia_wheel", ctrl).metrics
+        assert m["finished"] and m["max_abs_error"] > 10 * TOL

@@ -287,13 +287,19 @@ class TubeBounds:
     measurement : tuple of float, length 2n
         ``|x_meas,k - x_k| <= measurement[k]``: a bound on the measurement error of each state
         component (the plan starts at the measured state, the plant at the true one).
+    prediction : tuple of float, length 2n
+        A bound on the plan's own one-step error per state component: the transcription's
+        integrator (generalized-alpha) against the exact sampled model over one period, which
+        enters every period like a state disturbance (F3.2). It is not zero at a coarse step
+        (two-mass, h = 0.25 s).
     """
 
     force: tuple[float, ...]
     measurement: tuple[float, ...] = ()
+    prediction: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        for name in ("force", "measurement"):
+        for name in ("force", "measurement", "prediction"):
             try:
                 v = tuple(float(a) for a in np.atleast_1d(np.asarray(getattr(self, name), dtype=np.float64)))
             except (TypeError, ValueError):
@@ -303,13 +309,19 @@ class TubeBounds:
             object.__setattr__(self, name, v)
         if not self.force:
             raise SettingsError("`TubeBounds.force` needs one bound per generalized coordinate.")
-        if self.measurement and len(self.measurement) != 2 * len(self.force):
-            raise SettingsError(f"`TubeBounds.measurement` has {len(self.measurement)} values; the state has "
-                                f"2 n = {2 * len(self.force)} (one per component of (q, dq)), or give none.")
+        for name in ("measurement", "prediction"):
+            v = getattr(self, name)
+            if v and len(v) != 2 * len(self.force):
+                raise SettingsError(f"`TubeBounds.{name}` has {len(v)} values; the state has 2 n = {2 * len(self.force)} "
+                                    "(one per component of (q, dq)), or give none.")
 
     def measurement_vector(self, n: int) -> FloatArray:
         """The measurement bound as a state vector (zeros if none was given)."""
         return np.zeros(2 * n) if not self.measurement else np.asarray(self.measurement, dtype=np.float64)
+
+    def prediction_vector(self, n: int) -> FloatArray:
+        """The per-period prediction-error bound as a state vector (zeros if none was given)."""
+        return np.zeros(2 * n) if not self.prediction else np.asarray(self.prediction, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -334,6 +346,8 @@ class SampledTightening:
     G : ndarray, shape (N, ny, len(mismatch_cols))
         ``G[d, j, c] = max_p int_0^h |C_j F_p^d e^(A_p s) (A_p - A_m)[:, k_c]| ds``: the output
         worst case ``d`` periods later per unit ``zeta = max |dq_k|`` of the plan over a period.
+    b_mismatch : ndarray, shape (len(mismatch_cols),)
+        The same for the norm width: ``max_p int_0^h ||R e^(A_p s) (A_p - A_m)[:, k_c]|| ds``.
     width : ndarray, shape (N,)
         The norm form ``sqrt(W(x_true(t_i) - x_plan_i)) <= width[i]``, ``W = e^T P e``: the rate
         ``width[i+1] = a width[i] + sum_j b_force[j] force[j]`` (eq. F3.3), ``width[0]`` the largest
@@ -350,6 +364,28 @@ class SampledTightening:
     tube: SampledTube
     mismatch_cols: IntArray
     G: FloatArray
+    b_mismatch: FloatArray
+
+    def promise(self, dq_plan: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The full promise of a plan with velocities ``dq_plan`` (N, n): ``(beta_eff (N, ny), width_eff (N,))``.
+
+        ``beta_eff[i] = beta[i] + sum_{l<i} G[i-1-l] zeta_l`` and ``width_eff[i+1] = a width_eff[i] +
+        drive + b_mismatch . zeta_i``, ``zeta_l = max(|dq_l|, |dq_{l+1}|)`` on the mismatch columns
+        (eq. F3.2-F3.4; allocates).
+        """
+        N = self.beta.shape[0]
+        n = dq_plan.shape[1]
+        beta = self.beta.copy()
+        width = self.width.copy()
+        if self.mismatch_cols.size:
+            v = np.abs(dq_plan[:, self.mismatch_cols - n])
+            zeta = np.maximum(v[:-1], v[1:])                  # (N-1, nc)
+            for i in range(1, N):
+                beta[i] += sum(self.G[i - 1 - l] @ zeta[l] for l in range(i))
+            for i in range(1, N):
+                width[i] = self.tube.a * width[i - 1] + (self.width[i] - self.tube.a * self.width[i - 1]) \
+                    + float(self.b_mismatch @ zeta[i - 1])
+        return beta, width
 
 
 def _box_norm(R: FloatArray, m: FloatArray) -> float:
@@ -373,10 +409,12 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
     and ``C`` the output Jacobian there (eq. F3.2)::
 
         beta_i = max_p [ sum_k |(C F_p^i)_k| m_k
-                         + sum_{j<i} sum_c force_c int_0^h |C F_p^(i-1-j) e^(A_p s) E_c| ds ]
+                         + sum_{j<i} ( sum_c force_c int_0^h |C F_p^(i-1-j) e^(A_p s) E_c| ds
+                                       + sum_k |(C F_p^(i-1-j))_k| d_k ) ]
 
-    with ``E_c = (0, M^-1 e_c)`` the channel of a force on coordinate ``c`` and ``m`` the measurement
-    bound: the exact worst case of the linear loop over every force signal inside the bounds.
+    with ``E_c = (0, M^-1 e_c)`` the channel of a force on coordinate ``c``, ``m`` the measurement
+    bound and ``d`` the plan's one-step prediction error bound: the exact worst case of the linear
+    loop over every force signal inside the bounds.
 
     Parameters
     ----------
@@ -406,6 +444,7 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
     R = np.linalg.cholesky(tube.P).T
     eps = np.asarray(bounds.force, dtype=np.float64)
     meas = bounds.measurement_vector(n)
+    pred = bounds.prediction_vector(n)
     qs = design.q_star(r, dtil)
     C = np.zeros((ny, 2 * n))
     for i in range(n):
@@ -430,6 +469,7 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
         dA.append(A_p - A_m)
     cols = np.array(sorted({int(k) for d_ in dA for k in np.flatnonzero(np.max(np.abs(d_), axis=0) > 0.0)}), dtype=np.int64)
     G = np.zeros((N, ny, cols.size))
+    b_mis = np.zeros(cols.size)
     for pl, d_ in zip((None, *plants), [np.zeros_like(A_m), *dA]):
         F, _, _, A, _ = sampled_loop(design, pl, h, 1, k_a=k_a, r=r, dtil=dtil)
         Minv = np.linalg.inv((model if pl is None else pl).mass_matrix(qs))
@@ -445,19 +485,21 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
         for j in range(N):
             b[j] = np.abs(C @ Fj) @ meas
             CF = np.einsum("yk,skc->syc", C @ Fj, resp)               # (S, ny, n)
-            g[j] = np.einsum("s,syc,c->y", s_wts, np.abs(CF), eps)
+            g[j] = np.einsum("s,syc,c->y", s_wts, np.abs(CF), eps) + np.abs(C @ Fj) @ pred
             Fj = F @ Fj
         cum = np.concatenate([np.zeros((1, ny)), np.cumsum(g[:-1], axis=0)])   # beta_i uses g_0..g_{i-1}
         beta = np.maximum(beta, b + cum)
         if cols.size and pl is not None:
             rm = np.stack([scipy.linalg.expm(A * s) @ d_[:, cols] for s in s_nodes])   # (S, 2n, nc)
+            b_mis = np.maximum(b_mis, np.einsum("s,sc->c", s_wts, np.linalg.norm(np.einsum("ak,skc->sac", R, rm), axis=1)))
             Fj = np.eye(2 * n)
             for j in range(N):
                 G[j] = np.maximum(G[j], np.einsum("s,syc->yc", s_wts, np.abs(np.einsum("yk,skc->syc", C @ Fj, rm))))
                 Fj = F @ Fj
     width = np.zeros(N)
     width[0] = _box_norm(R, meas)
-    drive = float(b_force @ eps)
+    drive = float(b_force @ eps) + _box_norm(R, pred)
     for i in range(1, N):
         width[i] = tube.a * width[i - 1] + drive
-    return SampledTightening(beta=beta, width=width, b_force=b_force, tube=tube, mismatch_cols=cols, G=G)
+    return SampledTightening(beta=beta, width=width, b_force=b_force, tube=tube, mismatch_cols=cols, G=G,
+                             b_mismatch=b_mis)

@@ -136,8 +136,9 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     The scenario's limits go into every MPC (plain in P2, tube-tightened in P3, C1, F3); the
     continuous tube's width is capped by the system's
     :attr:`~rti_tube.studies.system.System.tube_width_limit`. ``"p3_tube"`` (F3): the sampled
-    tube with the scenario's ``tube_force``, ``tube_measurement`` and ``tube_plant_params``, the
-    policy prediction, the P2 tracking term (``p2_Q``), a soft terminal, and the observer's estimate
+    tube with the scenario's ``tube_force``, ``tube_measurement``, ``tube_prediction`` and
+    ``tube_plant_params``, the policy prediction, a tracking term (``tube_Q``, default P2's ``p2_Q``),
+    a soft terminal, and the observer's estimate
     in the prediction when the scenario has an observer.
     """
     one_of(kind, "controller", CONTROLLERS)
@@ -159,13 +160,15 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                                   scaling=setup.scaling, terminal=sc.terminal, **limits)
     elif kind == "p3_tube":
         n = setup.model.n
-        bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement)
+        bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement,
+                            prediction=sc.tube_prediction)
         try:
             plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
         except (KeyError, ValueError) as exc:
             raise SettingsError(f"scenario {sc.name!r}: bad `tube_plant_params`: {exc}") from None
         prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R, scaling=setup.scaling,
-                              tube="sampled", prediction="policy", tracking_Q=sc.p2_Q, terminal="soft",
+                              tube="sampled", prediction="policy", terminal="soft",
+                              tracking_Q=sc.p2_Q if sc.tube_Q is None else sc.tube_Q,
                               tube_bounds=bounds, tube_plants=plants, predict_disturbance=sc.observer_gamma > 0.0,
                               k_m=k_m, k_a=k_a, **limits)
     else:
@@ -180,6 +183,11 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
                               fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
                               k_m=k_m, k_a=k_a, **coupled, **limits)
+    if settings is None and kind == "p3_tube":
+        # the exact KKT refinement (T5) factorizes ~10 KKT matrices per tick on the sampled tube's
+        # degenerate |dq| rows (two-mass: 50 s against 6 s per run, the same closed loop and tube
+        # checks; docs/decisions.md F3); the sampled tube has no alpha for ADMM's error to bias
+        settings = RTISettings(exact_kkt=False)
     return RTIController(prob, settings or RTISettings())
 
 

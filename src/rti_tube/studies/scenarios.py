@@ -145,6 +145,11 @@ class Scenario:
         forces of the true plant per coordinate [N or N m] (``TubeBounds.force``; ``()``: none).
     tube_measurement : tuple of float
         ``"p3_tube"``: bounds on the measurement error per state component (``()``: none).
+    tube_prediction : tuple of float
+        ``"p3_tube"``: bounds on the plan's one-step prediction error per state component (the
+        transcription's integrator against the exact sampled model; ``TubeBounds.prediction``).
+    tube_Q : float, optional
+        ``"p3_tube"``: weight of its tracking term [1/m^2 s or 1/rad^2 s] (``None``: ``p2_Q``, P2's).
     tube_plant_params : tuple of parameter sets
         ``"p3_tube"``: the true plants the tube must hold for, each as ``(name, value)`` pairs of
         the model's parameters (e.g. the ends of a damping range).
@@ -190,6 +195,8 @@ class Scenario:
     substeps: int = 1
     tube_force: tuple[float, ...] = ()
     tube_measurement: tuple[float, ...] = ()
+    tube_prediction: tuple[float, ...] = ()
+    tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -221,7 +228,7 @@ class Scenario:
         if self.disturbance:
             d = as_vector(self.disturbance, "disturbance", x0.shape[0] // 2, error=SettingsError)
             object.__setattr__(self, "disturbance", tuple(float(v) for v in d))
-        for name in ("k_v", "tube_bound", "u_max", "limit_weight"):
+        for name in ("k_v", "tube_bound", "u_max", "limit_weight", "tube_Q"):
             if getattr(self, name) is not None:
                 positive(getattr(self, name), name)
         if not self.reference.covers(0.0, self.tf):
@@ -237,7 +244,7 @@ class Scenario:
         if self.y_limits is not None:
             check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))
-        for name in ("tube_force", "tube_measurement"):
+        for name in ("tube_force", "tube_measurement", "tube_prediction"):
             v = getattr(self, name)
             try:
                 vv = tuple(float(a) for a in v)
@@ -248,8 +255,9 @@ class Scenario:
             object.__setattr__(self, name, vv)
         if self.tube_force and len(self.tube_force) != x0.shape[0] // 2:
             raise SettingsError(f"`tube_force` has {len(self.tube_force)} values; the system has n = {x0.shape[0] // 2} coordinates.")
-        if self.tube_measurement and len(self.tube_measurement) != x0.shape[0]:
-            raise SettingsError(f"`tube_measurement` has {len(self.tube_measurement)} values; the state has {x0.shape[0]}.")
+        for name in ("tube_measurement", "tube_prediction"):
+            if getattr(self, name) and len(getattr(self, name)) != x0.shape[0]:
+                raise SettingsError(f"`{name}` has {len(getattr(self, name))} values; the state has {x0.shape[0]}.")
         try:
             tpp = tuple(tuple((str(k), float(v)) for k, v in (ps.items() if isinstance(ps, Mapping) else ps))
                         for ps in self.tube_plant_params)
@@ -292,8 +300,14 @@ class Scenario:
 
 _TM_POINTS_T = (0.0, 2.0, 4.0, 6.0, 24.0, 26.0, 28.0, 30.0)
 _TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
+#: The sampled tube (p3_tube, docs/decisions.md F3) holds for the damper range b in [7, 11] N s/m (the
+#: model's 7 to the campaigns' 7 + 4; the scenario's plant has 9), no unknown force (linear spring) and
+#: the transcription's one-step error at h = 0.25 s: 1.5x its largest value along the nominal run on the
+#: model itself (at the first tick, x1' = 0.83 m/s), per state component.
+_TM_TUBE = dict(tube_plant_params=((("b", 7.0),), (("b", 11.0),)), tube_force=(0.0, 0.0),
+                tube_prediction=(0.0126, 0.0053, 0.1, 0.037))
 _TM = dict(x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
-           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, plant_params=(("b", 9.0),), plant_integrator="DOP853")
+           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
 _TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
 
 #: Inertia wheel, Sect. 5.2 as printed: q(0) = (0, 0.01) rad, q'(0) = (0.1874, 0.1074) rad/s.
@@ -310,10 +324,14 @@ _IWP = dict(tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7, ob
 #: The paper's IDA-PBC numbers (m1 = 0.4, m3 = 5, psi = 1, k_p = 2, k_v = 0.8) for the printed scenarios; the
 #: others use the library's default design, stable with the plant's friction (docs/decisions.md F1).
 _PAPER = (("tuning", "paper"),)
-#: The working tuning (docs/reproduction.md, "inertia wheel: a tuning that works"): the policy
-#: applies the MPC input alone (k_m = 1, k_a = 0) and P3 runs on a receding 8-node (8.75 ms)
-#: window; every other number is printed.
-_IWP_WORKING = dict(k_m=1.0, k_a=0.0, horizon="receding", N_receding=8)
+#: The working tuning with the ancillary law in the loop (docs/decisions.md F4): k_a = 0.25, k_m = k_a + 1 (the
+#: MPC input on top of the law), P3 weight R = 0.05 and the sampled-tube P3's tracking weight tube_Q = 1e4 on
+#: a receding 8-node (8.75 ms) window: the smallest nominal max |q2_d - q2| of the sampled-tube P3 over
+#: k_a in {0.25, 0.5, 1}, R in {0.005, 0.05}, Q in {1e4, 1e5}. P2 keeps Q = 100 (with 1e4 its nominal max
+#: error is 1 % smaller). The sampled tube holds for the printed disturbance as a bound on an unknown
+#: force, |delta| = (0.2229, 0.0449) N m (its estimate is predicted; the error of the estimate must stay inside).
+_IWP_WORKING = dict(k_m=1.25, k_a=0.25, R=0.05, tube_Q=1e4, horizon="receding", N_receding=8,
+                    tube_force=tuple(abs(v) for v in _IWP_DELTA))
 #: Larger angles (Figs. 11, 12; our design): the pendulum starts beyond the angle at which gravity
 #: balances the printed disturbance (q1* = asin(0.2229/a3) = 0.525 rad), so it leans slowly
 #: further out and q1 stays above 0.2 rad (Fig. 11) and 1 rad (Fig. 12) over the horizon.
@@ -353,7 +371,7 @@ _add(_iw(name="inertia_wheel_printed", figure="Fig. 9, 10",
          description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls (E14, E18)",
          x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
 _add(_iw(name="inertia_wheel", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, working tuning: k_m = 1, k_a = 0, receding 8-node P3",
+         description="inertia-wheel pendulum, working tuning: the law in the loop (k_m = 1.25, k_a = 0.25), receding 8-node P3",
          x0=_IWP_X0, **_IWP_WORKING))
 _add(_iw(name="inertia_wheel_q1_02_printed", figure="Fig. 11",
          description="inertia wheel, larger angles (q1 >= 0.2), printed k_m = 10, k_a = -5",

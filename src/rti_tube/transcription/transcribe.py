@@ -41,6 +41,13 @@ from .problems import BaselineMPCProblem, FeedforwardProblem, Reference, TubeMPC
 __all__ = ["Transcription", "transcribe"]
 
 MECH_KINDS = ("q", "dq", "ddq", "a")
+#: Lags of the sampled tube's damper-mismatch term taken exactly; longer ones are bounded by a
+#: geometric envelope through an accumulator (F3.4), which keeps the KKT matrix banded.
+ZETA_LAGS = 8
+
+
+def var_kinds_of(kinds: list[tuple[str, int]]) -> set[str]:
+    return {k for k, _ in kinds}
 
 
 def _diag(W: FloatArray, name: str) -> FloatArray:
@@ -144,8 +151,12 @@ class Transcription:
                                               k_a=float(prob3.k_a), r=self.reference.values[0])
             self._n_zeta = int(self.sampled.mismatch_cols.size) if prob3.y_limits is not None else 0
             if self._n_zeta:
-                # zeta_i >= |dq_k| of the plan over interval i, for the damping a plant changes (F3.4)
+                # zeta_i >= |dq_k| of the plan over interval i, for the damping a plant changes (F3.4);
+                # lags below L exactly, the tail through a geometric accumulator sigma (banded)
+                self._zeta_L = min(ZETA_LAGS, self.N - 1)
                 kinds += [("zeta", self._n_zeta)]
+                if self._zeta_L < self.N - 1:
+                    kinds += [("sigma", self._n_zeta)]
         else:
             kinds += [("u", m)]
         limits = self.kind != "P1" and problem.y_limits is not None  # type: ignore[union-attr]
@@ -181,6 +192,8 @@ class Transcription:
             if self._n_zeta:
                 row_kinds += [("zeta_bound", 4 * self._n_zeta, intervals)]
                 res_kinds += [("zeta", self._n_zeta, nodes)]
+                if "sigma" in var_kinds_of(kinds):
+                    row_kinds += [("sigma_rec", self._n_zeta, intervals), ("sigma_init", self._n_zeta, [0])]
             res_kinds += [("effort", m, nodes), ("terminal_soft", ny, nodes)]
             if problem.tracking_Q > 0.0:  # type: ignore[union-attr]
                 res_kinds += [("track", ny, nodes)]
@@ -434,15 +447,40 @@ class Transcription:
         assert self.sampled is not None
         nlp, var, n, ny, N = self.nlp, self.var, self.model.n, self.model.ny, self.N
         G, cols = self.sampled.G, self.sampled.mismatch_cols
+        L = self._zeta_L
         z = var.index("zeta")
+
+        def add(i: int, idx: IntArray, g: FloatArray) -> None:   # +g x in row i's upper, -g x in its lower rows
+            for j in range(ny):
+                nz = np.flatnonzero(g[j] > 0.0)
+                if nz.size:
+                    nlp.con_lin.add(np.full(nz.size, rl[i, j]), idx[nz], g[j, nz])
+                    nlp.con_lin.add(np.full(nz.size, rl[i, ny + j]), idx[nz], -g[j, nz])
+
         for i in range(1, N):
-            for l_ in range(i):
-                g = G[i - 1 - l_]                       # (ny, nc)
-                for j in range(ny):
-                    nz = np.flatnonzero(g[j] > 0.0)
-                    if nz.size:
-                        nlp.con_lin.add(np.full(nz.size, rl[i, j]), z[l_, nz], g[j, nz])
-                        nlp.con_lin.add(np.full(nz.size, rl[i, ny + j]), z[l_, nz], -g[j, nz])
+            for l_ in range(max(0, i - L), i):         # lags d = i-1-l < L: exact
+                add(i, z[l_], G[i - 1 - l_])
+        if "sigma" in self.var:
+            # lags d >= L: G[d] <= gamma lam^d; sigma_i = sum_{l <= i-1-L} lam^(i-1-l) zeta_l, i.e.
+            # sigma_{i+1} = lam sigma_i + lam^L zeta_{i-L} (sigma_i = 0 for i <= L)
+            tail = G[L:]                                # (N-L, ny, nc)
+            lam = float(np.clip(self.sampled.tube.a, 0.5, 0.999))
+            lam_d = lam ** np.arange(L, N)
+            self._zeta_gamma = np.max(tail / lam_d[:, None, None], axis=0)   # (ny, nc): G[d] <= gamma lam^d, d >= L
+            self._zeta_lambda = lam
+            sg = var.index("sigma")
+            for i in range(L + 1, N):
+                add(i, sg[i], self._zeta_gamma)
+            rs = nlp.rows.index("sigma_rec")            # (N-1, nc)
+            for c in range(cols.size):
+                nlp.con_lin.add(rs[:, c], sg[1:, c], 1.0)
+                nlp.con_lin.add(rs[:, c], sg[:-1, c], -lam)
+                i_ok = np.arange(L, N - 1)              # interval i carries zeta_{i-L}
+                nlp.con_lin.add(rs[i_ok, c], z[i_ok - L, c], -lam ** L)
+            r0 = nlp.rows.index("sigma_init")[0]
+            nlp.con_lin.add(r0, sg[0], 1.0)
+            nlp.lo[rs.ravel()], nlp.hi[rs.ravel()] = 0.0, 0.0
+            nlp.lo[r0], nlp.hi[r0] = 0.0, 0.0
         rz = nlp.rows.index("zeta_bound")            # (N-1, 4 nc)
         nc = cols.size
         dq = var.index("dq")
@@ -811,7 +849,17 @@ class Transcription:
             raise SettingsError("planned_widths needs P3 with tube='sampled'.")
         X = np.hstack([self.node_values(x, "q"), self.node_values(x, "dq")])
         r = np.array([self.sampled.tube.width(X[i], self.target_state(i, dtil)) for i in range(self.N)])
-        return r + self.sampled.width
+        return r + self.sampled.promise(self.node_values(x, "dq"))[1]
+
+    def tube_promise(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """What the plan ``x`` promises about the true state (F3): ``(beta (N, ny), width (N,))``.
+
+        ``|y(x_true(t_i)) - y(q_i)| <= beta[i]`` and ``sqrt(W(x_true(t_i) - x_i)) <= width[i]``, with
+        the plan's own motion through a damping mismatch included (:meth:`SampledTightening.promise`).
+        """
+        if self.sampled is None:
+            raise SettingsError("tube_promise needs P3 with tube='sampled'.")
+        return self.sampled.promise(self.node_values(x, "dq"))
 
     # ============================================================ reading
     def node_values(self, x: FloatArray, kind: str) -> FloatArray:
