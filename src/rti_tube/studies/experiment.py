@@ -312,8 +312,36 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
                     ctrl.log.t_feedback.copy() if ctrl else np.zeros(0),
                     ctrl.log.qp_iter.copy() if ctrl else np.zeros(0), units=st.system.units)
     res.y = output_trajectory(xs, st.model)
+    _tube_along_run(res, st, ctrl)
     res.metrics = compute_metrics(res, st, diverged_at=diverged_at)
     return res
+
+
+def _tube_along_run(res: RunResult, st: Setup, ctrl: RTIController | None) -> None:
+    """The plant's own tube function at the grid times, for the tube panel of the figure.
+
+    ``log["H_d_true"]``: ``H_d(x_k; y_d(t_k), dtil_k)`` (P3). With the sampled tube (F3) also
+    ``log["W_true"]``: ``W(x_k - x*_k)`` with ``W`` the tube's ``P`` (the squared width about the target).
+    """
+    if ctrl is None or ctrl.tr.kind != "P3":
+        return
+    d, K = st.design, res.x.shape[0]
+    dt = res.log["dtil"]
+    Hd = np.full(K, np.nan)
+    W = np.full(K, np.nan)
+    samp = ctrl.tr.sampled
+    for k in range(K):
+        xk = res.x[k]
+        if not np.all(np.isfinite(xk)):
+            break
+        dk = dt[min(k, dt.shape[0] - 1)] if dt.shape[0] else None
+        Hd[k] = d.H_d(xk, r=res.y_ref[k], dtil=dk)
+        if samp is not None:
+            xs = np.concatenate([d.q_star(res.y_ref[k], dk), np.zeros(st.model.n)])
+            W[k] = samp.tube.width(xk, xs) ** 2
+    res.log["H_d_true"] = Hd
+    if samp is not None:
+        res.log["W_true"] = W
 
 
 def _exact(x: FloatArray) -> FloatArray:

@@ -70,7 +70,9 @@ def _output(res: RunResult) -> FloatArray:
 
 def plot_run(res: RunResult, path: str | Path, *, title: str | None = None) -> Path:
     """Nine panels as in Fig. 3/9: error, inputs, positions, velocities, phase portrait of the
-    first coordinate, alpha, alpha', planned c per MPC iteration, tube geometry (units: ``res.units``)."""
+    first coordinate, alpha, alpha', planned c per MPC iteration, and the tube: the width at each
+    MPC tick, the width it promised for the next tick and the plant's own ``H_d`` (continuous tube)
+    or ``W(x - x*)`` (sampled tube, F3) along the run (units: ``res.units``)."""
     pu, vu, fu, sym, yname = _units(res)
     t, h = _grid_times(res)
     tk = res.log["t"]
@@ -158,15 +160,29 @@ def plot_run(res: RunResult, path: str | Path, *, title: str | None = None) -> P
         _maybe_symlog(ax, *[p[1] for p in plans], typical=max(float(np.nanmax(np.abs(plans[0][1]))), 1e-6))
     else:
         ax.text(0.5, 0.5, "no P3 tick", transform=ax.transAxes, ha="center", va="center", color="0.4")
-    ax.set(xlabel="t [s]", ylabel="planned c [J]", title="(h) c planned at each MPC iteration")
+    if "W_true" in res.log:   # the sampled tube (F3): squared widths about each node's target
+        ax.set(xlabel="t [s]", ylabel="planned r^2 about the target [-]", title="(h) tube planned at each MPC iteration")
+    else:
+        ax.set(xlabel="t [s]", ylabel="planned c [J]", title="(h) c planned at each MPC iteration")
 
     ax = axs[2, 2]
+    _shade_mpc(ax, res, h)
+    sampled = "W_true" in res.log
     c1 = np.where(used, res.log["c"], np.nan)
-    ax.plot(tk, c1, "o-", ms=3, color="b", label="c (first node)")
-    ax.plot(tk, -c1, "o:", ms=2, color="b", label="-c (mirror, as in the paper)")
+    ax.plot(tk, c1, "o", ms=3, color="b", label="r_0^2 (measured width)" if sampled else "c (first node)")
+    if plans:   # the width each tick promised for the next one (node 1 of its plan)
+        ax.plot([p[0] + h for p in plans], [p[1][1] if p[1].shape[0] > 1 else np.nan for p in plans], "v", ms=4,
+                color="C3", label="promised for t + h (node 1)")
+    true = res.log.get("W_true") if sampled else res.log.get("H_d_true")
+    if true is not None:
+        ax.plot(t[: true.shape[0]], true, "-", lw=1.2, color="k",
+                label="plant: W(x - x*)" if sampled else "plant: H_d(x)")
     if not np.any(np.isfinite(c1)):
-        ax.text(0.5, 0.5, "no P3 tick", transform=ax.transAxes, ha="center", va="center", color="0.4")
-    ax.set(xlabel="t [s]", ylabel="c [J]", title="(i) tube geometry")
+        ax.text(0.5, 0.5, "no P3 tick (MPC off)", transform=ax.transAxes, ha="center", va="center", color="0.4")
+    arrays = [a_ for a_ in (c1, true) if a_ is not None]
+    _maybe_symlog(ax, *arrays, typical=max(float(np.nanmax(np.abs(c1))) if np.any(np.isfinite(c1)) else 1.0, 1e-9))
+    ax.set(xlabel="t [s]", ylabel="W [-]" if sampled else "c, H_d [J]",
+           title="(i) tube: width promised vs the plant" + (" (sampled, F3)" if sampled else ""))
     ax.legend(fontsize=8, loc="best")
 
     for a in axs.flat:
