@@ -17,7 +17,11 @@ u_end=sup.u_end)``): the plan's input at the next node (``u_ff(t_{k+1})`` with t
 
 The tube width is a controller state: at activation ``c = max(H_d(x), c_min)`` (the state starts
 in the closed tube), then it is propagated along the measured trajectory with the applied
-``alpha`` by backward Euler (seed-math 7, 4.4). The disturbance estimate, when an observer is
+``alpha`` by backward Euler (seed-math 7, 4.4). With the sampled tube (P3 ``tube="sampled"``,
+docs/decisions.md F3) nothing is propagated: every MPC tick logs the measured width about the
+target, ``c = r_0^2`` with ``r_0 = max(sqrt(W(x - x*)), sqrt(max(H_d, 0)))``, ``alpha = 0`` (the law
+is applied without its tube action) and, as ``c_plan``, the square of the width the plan promises
+for the next tick (:meth:`Transcription.planned_widths`). The disturbance estimate, when an observer is
 given, is updated every tick with the input actually applied (seed-math 5.1).
 
 A controller you can leave running (docs/robustness.md, R1-R6)
@@ -362,6 +366,8 @@ class Supervisor:
         self._ref = feedforward.y_ref
         self._c_cap = np.inf
         self._a_low = 0.0
+        #: the sampled tube (F3): no tube state to propagate, the width is measured every tick
+        self._sampled = controller is not None and controller.tr.tube_mode == "sampled"
         if controller is not None and self.design is not None:
             # the policy prediction and the applied-input limit both model pi = k_m u + k_a u_aux
             uses_gains = prob.prediction == "policy" or prob.u_max is not None  # type: ignore[union-attr]
@@ -370,8 +376,9 @@ class Supervisor:
                                     f"but the supervisor applies ({settings.k_m}, {settings.k_a}).")
             kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))
             a_low = prob.fixed_alpha if prob.fixed_alpha is not None else prob.alpha_min  # type: ignore[union-attr]
-            self._a_low = float(a_low)
-            self._c_cap = (kv - prob.kv_margin) / a_low  # type: ignore[union-attr]
+            # the sampled tube (F3) has no alpha: its law and the fallback run without the tube action
+            self._a_low = 0.0 if self._sampled else float(a_low)
+            self._c_cap = (kv - prob.kv_margin) / a_low if not self._sampled else np.inf  # type: ignore[union-attr]
             if prob.c_max is not None:  # type: ignore[union-attr]
                 self._c_cap = min(self._c_cap, prob.c_max)  # type: ignore[union-attr]
         # the actuator limit (R5)
@@ -689,7 +696,7 @@ class Supervisor:
                 if not all_finite(self._dtil):
                     self._dtil[:] = self.observer.reset(xg)
                 self._obs_ok = accepted
-            if self._active and self.design is not None:
+            if self._active and self.design is not None and not self._sampled:
                 terms = self.design.kernels.tube_terms.value(
                     self.design.point(xg, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
                 self._c = tube_width_step(self._c, J * ff.h, float(terms[0]), self._alpha, float(terms[2]), self._c_cap)
@@ -709,7 +716,9 @@ class Supervisor:
         if use_mpc:
             assert ctrl is not None
             kk = ctrl.tick_index(t)
-            if not self._active:
+            if self._sampled:   # the measured width r_0 about this tick's target (F3), nothing propagated
+                self._c = ctrl.tr.measured_width(xg, yd, self._dtil) ** 2
+            elif not self._active:
                 if self.design is not None:
                     # the tube starts at the state's energy; it cannot exceed what alpha c <= k_v
                     # (and c <= c_max) allows, in which case the state starts outside the tube
@@ -726,11 +735,15 @@ class Supervisor:
             status_rti = ctrl.status
             np.copyto(self._u1, u1)
             if self.design is not None:
-                a = float(ctrl.first("alpha")[0])
-                c_plan = float(ctrl.first("c")[0])
-                if not a >= (1.0 - ALPHA_TOL) * self._a_low:   # R3: below alpha_min beyond the QP's tolerance, or NaN
-                    ev |= int(TickEvent.ITERATE_CLAMPED)
-                    a = self._a_low
+                if self._sampled:   # the sampled tube (F3) applies the law without its tube action (alpha = 0)
+                    a = 0.0
+                    c_plan = float(ctrl.tr.planned_widths(ctrl.plan, self._dtil)[1]) ** 2   # promised for the next tick
+                else:
+                    a = float(ctrl.first("alpha")[0])
+                    c_plan = float(ctrl.first("c")[0])
+                    if not a >= (1.0 - ALPHA_TOL) * self._a_low:   # R3: below alpha_min beyond the QP's tolerance, or NaN
+                        ev |= int(TickEvent.ITERATE_CLAMPED)
+                        a = self._a_low
                 self._alpha = a
                 u_ida = self.design.u_ida(xg, alpha=self._alpha, c=self._c, r=yd, dtil=self._dtil)
                 u_aux = u_ida - self._u1

@@ -17,6 +17,7 @@ import numpy as np
 from .._typing import FloatArray
 from .._validate import one_of
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.gate import GateSettings
@@ -34,7 +35,9 @@ from .system import SCALE_KINDS, System, Units, derive_scale
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "Loop", "build", "make_controller", "wire", "run_scenario",
            "compute_metrics", "diverged", "output_trajectory", "PlantInputObserver"]
 
-CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled")
+CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube")
+#: The P3 variants (an IDA-PBC ancillary law in the policy).
+P3_KINDS = ("p3", "p3_fixed_alpha", "p3_coupled", "p3_tube")
 
 
 @dataclass
@@ -128,10 +131,16 @@ def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, flo
 
 def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float | None = None,
                     settings: RTISettings | None = None) -> RTIController | None:
-    """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha or the coupled P3.
+    """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha, the coupled P3
+    or P3 with the sampled tube.
 
-    The scenario's limits go into every MPC (plain in P2, tube-tightened in P3, C1); the tube
-    width is capped by the system's :attr:`~rti_tube.studies.system.System.tube_width_limit`.
+    The scenario's limits go into every MPC (plain in P2, tube-tightened in P3, C1, F3); the
+    continuous tube's width is capped by the system's
+    :attr:`~rti_tube.studies.system.System.tube_width_limit`. ``"p3_tube"`` (F3): the sampled
+    tube with the scenario's ``tube_force``, ``tube_measurement``, ``tube_prediction`` and
+    ``tube_plant_params``, the policy prediction, a tracking term (``tube_Q``, default P2's ``p2_Q``),
+    a soft terminal, and the observer's estimate
+    in the prediction when the scenario has an observer.
     """
     one_of(kind, "controller", CONTROLLERS)
     sc = setup.scenario
@@ -150,6 +159,19 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     if kind == "p2":
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
                                   scaling=setup.scaling, terminal=sc.terminal, **limits)
+    elif kind == "p3_tube":
+        n = setup.model.n
+        bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement,
+                            prediction=sc.tube_prediction)
+        try:
+            plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
+        except (KeyError, ValueError) as exc:
+            raise SettingsError(f"scenario {sc.name!r}: bad `tube_plant_params`: {exc}") from None
+        prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R, scaling=setup.scaling,
+                              tube="sampled", prediction="policy", terminal="soft",
+                              tracking_Q=sc.p2_Q if sc.tube_Q is None else sc.tube_Q,
+                              tube_bounds=bounds, tube_plants=plants, predict_disturbance=sc.observer_gamma > 0.0,
+                              k_m=k_m, k_a=k_a, **limits)
     else:
         lim = setup.system.tube_width_limit
         c_max = lim(setup.design) if lim is not None else None
@@ -162,6 +184,11 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
                               fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
                               k_m=k_m, k_a=k_a, **coupled, **limits)
+    if settings is None and kind == "p3_tube":
+        # the exact KKT refinement (T5) factorizes ~10 KKT matrices per tick on the sampled tube's
+        # degenerate |dq| rows (two-mass: 50 s against 6 s per run, the same closed loop and tube
+        # checks; docs/decisions.md F3); the sampled tube has no alpha for ADMM's error to bias
+        settings = RTISettings(exact_kkt=False)
     return RTIController(prob, settings or RTISettings())
 
 
@@ -194,7 +221,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None
-    if sc.observer_gamma > 0.0 and controller in ("p3", "p3_fixed_alpha", "p3_coupled"):
+    if sc.observer_gamma > 0.0 and controller in P3_KINDS:
         obs = PlantInputObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
     if gate is None:
         # with an inner ancillary loop the plant's input is not held over the period: no
@@ -209,7 +236,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     return Loop(setup, controller, sup, plant, obs)
 
 
-def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"] = "p3", *,
+def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"] = "p3", *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, progress: Any = None,
                  measure: Callable[[FloatArray], FloatArray] | None = None) -> RunResult:
@@ -218,8 +245,9 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
     Parameters
     ----------
     sc : Scenario
-    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled"}
-        ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (issue 6).
+    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"}
+        ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (C1-C5).
+        ``"p3_tube"``: the same with the sampled tube instead of the tube ODE (F3).
     setup : Setup, optional
         Reuse a built setup (same scenario) to skip P1.
     mpc_always : bool
@@ -253,7 +281,10 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         t = k * sc.h
         u = sup.step(x_meas, t)
         if ctrl is not None and sup.active and ctrl.tr.kind == "P3":
-            plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
+            if ctrl.tr.has_tube_state:
+                plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
+            else:   # the sampled tube (F3): squared widths about the targets, as c
+                plans.append((t, ctrl.tr.planned_widths(ctrl.plan, sup.log.dtil[sup.log.n - 1])[: ctrl.tr.terminal_node + 1] ** 2))
         try:
             if sc.inner_substeps > 1 and sup.active:
                 acc: list[FloatArray] = []
@@ -297,8 +328,36 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
                     ctrl.log.t_feedback.copy() if ctrl else np.zeros(0),
                     ctrl.log.qp_iter.copy() if ctrl else np.zeros(0), units=st.system.units)
     res.y = output_trajectory(xs, st.model)
+    _tube_along_run(res, st, ctrl)
     res.metrics = compute_metrics(res, st, diverged_at=diverged_at)
     return res
+
+
+def _tube_along_run(res: RunResult, st: Setup, ctrl: RTIController | None) -> None:
+    """The plant's own tube function at the grid times, for the tube panel of the figure.
+
+    ``log["H_d_true"]``: ``H_d(x_k; y_d(t_k), dtil_k)`` (P3). With the sampled tube (F3) also
+    ``log["W_true"]``: ``W(x_k - x*_k)`` with ``W`` the tube's ``P`` (the squared width about the target).
+    """
+    if ctrl is None or ctrl.tr.kind != "P3":
+        return
+    d, K = st.design, res.x.shape[0]
+    dt = res.log["dtil"]
+    Hd = np.full(K, np.nan)
+    W = np.full(K, np.nan)
+    samp = ctrl.tr.sampled
+    for k in range(K):
+        xk = res.x[k]
+        if not np.all(np.isfinite(xk)):
+            break
+        dk = dt[min(k, dt.shape[0] - 1)] if dt.shape[0] else None
+        Hd[k] = d.H_d(xk, r=res.y_ref[k], dtil=dk)
+        if samp is not None:
+            xs = np.concatenate([d.q_star(res.y_ref[k], dk), np.zeros(st.model.n)])
+            W[k] = samp.tube.width(xk, xs) ** 2
+    res.log["H_d_true"] = Hd
+    if samp is not None:
+        res.log["W_true"] = W
 
 
 def _exact(x: FloatArray) -> FloatArray:
