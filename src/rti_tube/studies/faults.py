@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .._typing import FloatArray
 from ..control.rti import RTISettings
@@ -298,13 +299,13 @@ def _threshold(setup: Setup) -> FloatArray:
 def _bad_sample(rng: np.random.Generator, x: FloatArray, thr: FloatArray, *, allow_nan: bool = True) -> tuple[FloatArray, str]:
     y = x.copy()
     if allow_nan and rng.random() < 0.5:
-        comp = rng.random(y.shape[0]) < 0.5
+        comp: NDArray[np.bool_] = np.asarray(rng.random(y.shape[0]) < 0.5)
         comp[int(rng.integers(y.shape[0]))] = True
         y[comp] = rng.choice([np.nan, np.inf, -np.inf], size=int(comp.sum()))
         return y, "non-finite"
     if rng.random() < 0.2:
         return np.full_like(y, 1e6), "x = 1e6"
-    comp = rng.random(y.shape[0]) < 0.5
+    comp = np.asarray(rng.random(y.shape[0]) < 0.5)
     comp[int(rng.integers(y.shape[0]))] = True
     mag = 10.0 ** rng.uniform(math.log10(0.5), 6.0, size=y.shape[0])
     y[comp] += (rng.choice([-1.0, 1.0], size=y.shape[0]) * mag * thr)[comp]
@@ -368,7 +369,7 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
                 return y, t, None, 0
             if kind == "nan":
                 y = x.copy()
-                comp = rng.random(y.shape[0]) < 0.5
+                comp: NDArray[np.bool_] = np.asarray(rng.random(y.shape[0]) < 0.5)
                 comp[int(rng.integers(y.shape[0]))] = True
                 y[comp] = rng.choice([np.nan, np.inf, -np.inf], size=int(comp.sum()))
                 run.kind = "x = " + "(" + ", ".join("." if c else f"{v}" for c, v in zip(~comp, y)) + ")"

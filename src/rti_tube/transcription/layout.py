@@ -106,7 +106,7 @@ class RowLayout:
     (then by kind declaration order), which keeps each node's constraints together.
     """
 
-    def __init__(self, kinds: Sequence[tuple[str, int, Sequence[int]]]) -> None:
+    def __init__(self, kinds: Sequence[tuple[str, int, Sequence[int] | IntArray]]) -> None:
         """``kinds``: (name, rows per instance, node of each instance)."""
         names = [k for k, _, _ in kinds]
         if len(set(names)) != len(names):

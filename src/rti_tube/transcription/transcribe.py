@@ -105,7 +105,7 @@ class Transcription:
         if isinstance(problem, TubeMPCProblem):
             self.kind = "P3"
             self.design: IdaPbcDesign | None = problem.design
-            model = problem.design.model
+            model: MechanicalModel = problem.design.model
             N, h = problem.horizon.N, problem.horizon.h
         elif isinstance(problem, BaselineMPCProblem):
             self.kind = "P2"
@@ -544,7 +544,7 @@ class Transcription:
         if "track" in rr:
             self.track_block = self._block("track", model.kernels.output, model.theta, {"q": [("q", 1.0)]},
                                            rr.index("track"), 1.0, "res")
-            Qd = (_diag(prob.Q, "Q") if self.kind != "P3"  # type: ignore[arg-type]
+            Qd = (_diag(prob.Q, "Q") if self.kind != "P3"  # type: ignore[arg-type,union-attr]
                   else np.full(model.ny, float(prob.tracking_Q)))  # type: ignore[union-attr]
             self._track_w = np.sqrt(h * Qd)
             nlp.res_weight[rr.index("track")] = self._track_w[None, :]
