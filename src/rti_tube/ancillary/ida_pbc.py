@@ -389,8 +389,8 @@ class IdaPbcDesign:
         ``H`` is the Hessian of ``V'_d`` at ``q*(r, dtil)`` and ``C`` the output Jacobian there.
         Since ``H_d >= V'_d``, the bound is exact for a quadratic ``V'_d`` (the two-mass system:
         ``H = diag(3, 6)``, ``kappa = 1/6`` for ``y = x2``) and a second-order estimate otherwise
-        (the inertia wheel, whose ``V_d`` contains ``cos q1``; valid for small ``c``). Issue 6,
-        tube-tightened output limits.
+        (the inertia wheel, whose ``V_d`` contains ``cos q1``; valid for small ``c``). Used by the
+        tube-tightened output limits (docs/decisions.md C1).
         """
         model = self.model
         S = self.symbols

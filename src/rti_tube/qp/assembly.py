@@ -174,9 +174,8 @@ class QPAssembler:
 
         The same iteration as OSQP's own ``scaling`` (the infinity norms of the KKT columns
         ``[P; A]`` and of the rows of ``A`` driven to 1, then the cost normalised), computed once
-        here at the calibration point instead of inside OSQP at every matrix update: for the
-        inertia-wheel P3 at 121 nodes OSQP's 10 Ruiz passes are about 0.75 ms of its 1 ms matrix
-        update (the refactorization itself 0.2 ms). Run it with the backend's own scaling off
+        here at the calibration point instead of inside OSQP at every matrix update, where the
+        Ruiz passes are most of the cost of a matrix update (bench/README.md). Run it with the backend's own scaling off
         (``OSQPSettings(scaling=0)``). Allocates (setup only).
         """
         if iterations <= 0:

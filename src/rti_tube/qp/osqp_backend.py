@@ -229,8 +229,7 @@ class OSQPBackend:
 
         The shrinking horizon's terminal equality moves one row per tick; OSQP refactorizes the
         KKT matrix whenever a row changes class (free / inequality / equality), so that move
-        costs a refactorization in the bounds update on top of the one of the matrix update
-        (0.2 ms each on the inertia-wheel P3 at 121 nodes). Merged, the moving equality is one
+        costs a refactorization in the bounds update on top of the one of the matrix update. Merged, the moving equality is one
         row that always stays an equality: the move becomes a change of the row's coefficients
         (the active row's entries, the others zero), pushed with the tick's matrix update (one
         refactorization), and the free rows leave the KKT system. The rows must not share a

@@ -38,9 +38,8 @@ class OSQPSettings:
     #: all rows. Per class, OSQP refactorizes whenever a bounds update moves a row to another class.
     rho_is_vec: bool = True
     #: OSQP 1.x by default also stops only when the duality gap is below the tolerances. Off (our
-    #: default since issue 5): the classic primal/dual residual test alone. A warm-started RTI solve
-    #: then stops much sooner: inertia-wheel P3, 121 nodes, 119 ticks: iterations p50 30 -> 25,
-    #: p99 496 -> 64, max 645 -> 70, closed-loop max error within 0.4 % (``bench/speed_lab.py``).
+    #: default): the classic primal/dual residual test alone, with which a warm-started RTI solve
+    #: stops much sooner at the same closed loop (bench/README.md has the measurement).
     #: :meth:`accurate` keeps the gap test.
     check_dualgap: bool = False
 

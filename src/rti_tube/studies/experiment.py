@@ -185,9 +185,9 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                               fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
                               k_m=k_m, k_a=k_a, **coupled, **limits)
     if settings is None and kind == "p3_tube":
-        # the exact KKT refinement (T5) factorizes ~10 KKT matrices per tick on the sampled tube's
-        # degenerate |dq| rows (two-mass: 50 s against 6 s per run, the same closed loop and tube
-        # checks; docs/decisions.md F3); the sampled tube has no alpha for ADMM's error to bias
+        # the exact KKT refinement (T5) re-factorizes many times per tick on the sampled tube's
+        # degenerate |dq| rows at the same closed loop (docs/decisions.md F3 has the numbers);
+        # the sampled tube has no alpha for ADMM's error to bias
         settings = RTISettings(exact_kkt=False)
     return RTIController(prob, settings or RTISettings())
 

@@ -145,7 +145,7 @@ class Reference:
 
 @dataclass(frozen=True, kw_only=True)
 class Scaling:
-    """Variable and row scaling of the QP (seed-math; issue 3 item 5).
+    """Variable and row scaling of the QP (seed-math; docs/decisions.md T3).
 
     The QP solves for ``x / s_kind``, with ``s_kind`` the typical magnitude of each variable kind
     (``q``, ``dq``, ``ddq``, ``a``, ``u``, ``c``, ``alpha``, ``dc``, ``dalpha``, ``u_aux``). Kinds not
@@ -361,10 +361,10 @@ class BaselineMPCProblem:
         second RTI tick on, ``a_0 - ddq_0`` keeps the value of the shifted plan (the integrator's
         memory is carried over, so the shifted plan stays consistent and warm starts improve).
     u_max : float, optional
-        Input limit ``|u| <= u_max`` at every node [N or N m] (issue 6; not in the paper).
+        Input limit ``|u| <= u_max`` at every node [N or N m] (C3; not in the paper).
     y_limits : (float, float), optional
         Output limits ``y_lo <= y(q) <= y_hi`` at nodes 1.. (node 0 is measured), *not*
-        tightened: P2 has no tube (issue 6; not in the paper).
+        tightened: P2 has no tube (C5; not in the paper).
     limit_weight : float, optional
         ``None``: hard output limits; ``W > 0``: elastic, as in :class:`TubeMPCProblem`.
     input_hold, substeps : as in :class:`FeedforwardProblem`.
@@ -455,7 +455,7 @@ class TubeMPCProblem:
         As in :class:`BaselineMPCProblem`.
     prediction : {"nominal", "policy"}
         ``"nominal"``: ``c_mot`` is driven by the MPC input ``u`` (the paper, A6; the tube then
-        decouples, A7). ``"policy"`` (issue 6, not in the paper): ``c_mot`` is driven by the input
+        decouples, A7). ``"policy"`` (C1-C5, not in the paper): ``c_mot`` is driven by the input
         the plant will receive, ``pi = k_m u + k_a u_aux`` with ``u_aux + u = u_ida(q, dq; alpha, c)``,
         so ``alpha`` and ``c`` shape the predicted trajectory through the tube action ``u0``.
     k_m, k_a : float

@@ -65,7 +65,7 @@ def _alpha_c_kernel(model: MechanicalModel):  # type: ignore[no-untyped-def]
 
 
 def _tightening_kernel(design: IdaPbcDesign):  # type: ignore[no-untyped-def]
-    """Kernel ``(y* + m(c), y* - m(c))``: the output range of the tube ``{H_d <= c}`` (issue 6, C1).
+    """Kernel ``(y* + m(c), y* - m(c))``: the output range of the tube ``{H_d <= c}`` (docs/decisions.md C1).
 
     ``y* = y(q*(r, dtil))`` is the output at the ancillary controller's target, the centre of the
     tube, and ``m(c) = sqrt(2 kappa c+ + eta^2)`` bounds ``|y - y*|`` inside it. ``c+ = (c +
@@ -162,7 +162,7 @@ class Transcription:
         limits = self.kind != "P1" and problem.y_limits is not None  # type: ignore[union-attr]
         elastic = limits and problem.limit_weight is not None  # type: ignore[union-attr]
         if elastic:
-            kinds += [("s_y", ny)]   # slack of the elastic output limits (issue 6)
+            kinds += [("s_y", ny)]   # slack of the elastic output limits (C2)
         var = VariableLayout(kinds, self.N)
         nodes = np.arange(self.N)
         intervals = np.arange(self.N - 1)
@@ -405,7 +405,7 @@ class Transcription:
         nlp.con_lin.add(rcb, var.index("c")[:, 0], 1.0)
         nlp.lo[rcb], nlp.hi[rcb] = 0.0, (INF if prob.c_max is None else prob.c_max)
         if prob.u_max is not None:
-            # |pi| = |k_m u + k_a u_aux| <= u_max: the input the plant receives (issue 6)
+            # |pi| = |k_m u + k_a u_aux| <= u_max: the input the plant receives (C3)
             rua = rows.index("u_applied")
             for j in range(m):
                 nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
@@ -496,7 +496,7 @@ class Transcription:
         nlp.res_weight[rr.ravel()] = np.sqrt(self.h) * 1e-3   # a regularization, not a design weight
 
     def _build_limits(self) -> None:
-        """Output limits (issue 6): tightened by the tube in P3, plain in P2; hard or elastic.
+        """Output limits (C1, C2, C5): tightened by the tube in P3, plain in P2; hard or elastic.
 
         Rows come in pairs per output: ``upper_j = y_j (+ m_j(c)) - s_j <= y_hi`` and
         ``lower_j = y_j (- m_j(c)) + s_j >= y_lo``, the slack ``s >= 0`` only when elastic.
