@@ -180,6 +180,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     (out / f"{stem}.json").write_text(json.dumps(res.metrics, indent=2))
     fig = plot_run(res, out / f"{stem}.png", title=f"{sc.name} ({sc.figure}): {args.controller}")
     print(json.dumps(res.metrics, indent=2))
+    m = res.metrics
+    if args.controller != "ff" and m.get("mpc_ticks") == 0 and m.get("finished"):
+        # Algorithm 1 never needed the MPC: say so, the figure's MPC and tube panels are empty
+        print(f"note: the output error stayed within the tolerance {m['tolerance']:g} (max {m['max_abs_error']:.4g}), "
+              "so Algorithm 1 never switched the MPC on and the feed-forward ran alone; the tube panel shows the "
+              "plant's own tube function. To see the MPC and its tube: a smaller --tolerance; the sampled tube "
+              "(docs/decisions.md F3): --controller p3_tube --tolerance 0.01 --set k_m=2.0 (with k_m = k_a the plant "
+              "receives the law alone, whatever the MPC plans).",
+              file=sys.stderr)
     print(f"wrote {out / (stem + '.json')} and {fig}")
     return 0
 
