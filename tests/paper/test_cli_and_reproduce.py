@@ -72,10 +72,11 @@ def test_reproduce_writes_metrics_figures_and_summary(tmp_path: Path) -> None:
     assert main(["reproduce", "--only", "inertia_wheel", "--out", str(out), "--jobs", "1"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     runs = {r["run"]: r for r in summary["runs"]}
-    assert set(runs) == {"feed-forward only", "P2 baseline MPC, Q = 1e2", "P3 tube-MPC, fixed alpha", "P3 dynamic tube-MPC"}
+    assert set(runs) == {"feed-forward only", "P2 baseline MPC, Q = 1e2", "P3 tube-MPC, fixed alpha", "P3 dynamic tube-MPC",
+                         "P3 with the sampled tube (F3)"}
     assert all(r["scenario"] == "inertia_wheel" for r in summary["runs"])
     per_run = sorted((out / "runs").glob("*.json"))
-    assert len(per_run) == 4
+    assert len(per_run) == 5
     m = json.loads(per_run[0].read_text())
     for key in ("max_abs_error", "max_rel_error", "rms_error", "mpc_windows_s", "mpc_ticks", "input_effort",
                 "tube_width_range", "finished", "diverged_at_s"):
@@ -84,6 +85,7 @@ def test_reproduce_writes_metrics_figures_and_summary(tmp_path: Path) -> None:
     assert (out / "figures" / "fig09_inertia_wheel.png").stat().st_size > 10_000
     md = (out / "summary.md").read_text()
     assert "| inertia_wheel | P3 dynamic tube-MPC |" in md
+    assert "| inertia_wheel | P3 with the sampled tube (F3) |" in md
 
 
 def test_markdown_blocks_are_rewritten_between_their_markers(tmp_path: Path) -> None:

@@ -53,7 +53,7 @@ class RunSpec:
     overrides: tuple[tuple[str, Any], ...] = ()
     k_m: float | None = None
     k_a: float | None = None
-    group: str = "comparison"   # "comparison", "floor", "policy", "iwp_tuning"
+    group: str = "comparison"   # "comparison", "floor", "policy", "tube", "iwp_tuning"
     changes: str = ""           # what differs from the printed tuning (iwp_tuning group)
 
 
@@ -103,6 +103,9 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
         add(sc, "p2", f"P2 baseline MPC, Q = {_fmt_q(SCENARIOS[sc].p2_Q)}")
         add(sc, "p3_fixed_alpha", "P3 tube-MPC, fixed alpha")
         add(sc, "p3", "P3 dynamic tube-MPC")
+        add(sc, "p3_tube", "P3 with the sampled tube (F3)")
+    add("two_mass", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
+        overrides=(("tolerance", 0.01),), k_m=2.0, k_a=1.0, group="tube")
     for label, changes, ov, km_c, ka_c, bases in IWP_CANDIDATES:
         for base in bases:
             add(base, "p3", f"candidate: {label}", overrides=ov, k_m=km_c, k_a=ka_c, group="iwp_tuning", changes=changes)
@@ -130,7 +133,7 @@ IWP_CANDIDATES: tuple[tuple[str, str, tuple[tuple[str, Any], ...], float | None,
     ("k_m = 1, k_a = 0", "pi = u (the MPC input alone)", (), 1.0, 0.0, _IWP_ALL),
     ("k_a = 0, receding N = 8", "pi = k_m u; receding 8-node P3", _REC + (("N_receding", 8),), None, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 6", "pi = u; receding 6-node P3", _REC + (("N_receding", 6),), 1.0, 0.0, _IWP_ALL),
-    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning)",
+    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before F4)",
      _REC + (("N_receding", 8),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 12", "pi = u; receding 12-node P3", _REC + (("N_receding", 12),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 16", "pi = u; receding 16-node P3", _REC + (("N_receding", 16),), 1.0, 0.0, _IWP_BASE),
@@ -144,11 +147,14 @@ def _key(sc: str, label: str) -> str:
 _P3 = "P3 dynamic tube-MPC"
 _FIX = "P3 tube-MPC, fixed alpha"
 _FF = "feed-forward only"
+_TUBE = "P3 with the sampled tube (F3)"
+_TUBE_TM = "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01"
 
 
 def _cmp_keys(sc: str) -> tuple[str, ...]:
     p2 = [f"P2 baseline MPC, Q = {_fmt_q(q)}" for q in (P2_Q_VALUES if sc in TWO_MASS else (SCENARIOS[sc].p2_Q,))]
-    return tuple(_key(sc, lab) for lab in (_P3, _FIX, *p2, _FF))
+    tube = (_TUBE,) if sc in IWP else ()
+    return tuple(_key(sc, lab) for lab in (*tube, _P3, _FIX, *p2, _FF))
 
 
 def _policy_keys(sc: str) -> tuple[str, ...]:
@@ -174,19 +180,23 @@ FIGURES: tuple[FigureSpec, ...] = (
                "Fig. 6 -- two-mass, pulse command: P3"),
     FigureSpec("fig07_two_mass_nonlinear.png", "Fig. 7", "run", (_key("two_mass_nonlinear", _P3),),
                "Fig. 7 -- two-mass, nonlinear spring k1 = k10 + k11 x1^2: P3"),
-    FigureSpec("fig09_inertia_wheel.png", "Fig. 9", "run", (_key("inertia_wheel", _P3),),
-               "Fig. 9 -- inertia wheel, working tuning (k_m = 1, k_a = 0, receding 8-node P3): P3"),
+    FigureSpec("fig03_two_mass_tube.png", "Fig. 3 (sampled tube)", "run", (_key("two_mass", _TUBE_TM),),
+               "Fig. 3 with the sampled tube (F3): k_m = 2, tolerance 0.01 m; panel (i): the width promised vs the plant"),
+    FigureSpec("fig09_inertia_wheel.png", "Fig. 9", "run", (_key("inertia_wheel", _TUBE),),
+               "Fig. 9 -- inertia wheel, working tuning (F4: k_m = 1.25, k_a = 0.25, receding 8 nodes): P3 with the sampled tube"),
+    FigureSpec("fig09_inertia_wheel_literal_p3.png", "Fig. 9 (literal P3)", "run", (_key("inertia_wheel", _P3),),
+               "Fig. 9 -- inertia wheel, working tuning (F4): the literal P3 (its plan misses the law's action, A6)"),
     FigureSpec("fig09_inertia_wheel_printed.png", "Fig. 9 (printed)", "run", (_key("inertia_wheel_printed", _P3),),
                "Fig. 9 -- inertia wheel, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): P3"),
     FigureSpec("fig10_inertia_wheel_comparison.png", "Fig. 10", "comparison", _cmp_keys("inertia_wheel"),
                "Fig. 10 -- inertia wheel, working tuning: dynamic vs fixed-alpha tube-MPC (and P2, feed-forward)",
                second=_cmp_keys("inertia_wheel_printed"), second_title="printed tuning"),
-    FigureSpec("fig11_inertia_wheel_q1_02.png", "Fig. 11", "run", (_key("inertia_wheel_q1_02", _P3),),
-               "Fig. 11 -- inertia wheel, larger angles (q1 >= 0.2), working tuning: P3"),
+    FigureSpec("fig11_inertia_wheel_q1_02.png", "Fig. 11", "run", (_key("inertia_wheel_q1_02", _TUBE),),
+               "Fig. 11 -- inertia wheel, larger angles (q1 >= 0.2), working tuning (F4): P3 with the sampled tube"),
     FigureSpec("fig11_inertia_wheel_q1_02_printed.png", "Fig. 11 (printed)", "run",
                (_key("inertia_wheel_q1_02_printed", _P3),), "Fig. 11 -- larger angles, printed k_m = 10, k_a = -5: P3"),
-    FigureSpec("fig12_inertia_wheel_q1_1.png", "Fig. 12", "run", (_key("inertia_wheel_q1_1", _P3),),
-               "Fig. 12 -- inertia wheel, larger angles (q1 >= 1), working tuning: P3"),
+    FigureSpec("fig12_inertia_wheel_q1_1.png", "Fig. 12", "run", (_key("inertia_wheel_q1_1", _TUBE),),
+               "Fig. 12 -- inertia wheel, larger angles (q1 >= 1), working tuning (F4): P3 with the sampled tube"),
     FigureSpec("fig12_inertia_wheel_q1_1_printed.png", "Fig. 12 (printed)", "run",
                (_key("inertia_wheel_q1_1_printed", _P3),), "Fig. 12 -- larger angles, printed k_m = 2, k_a = -1.2: P3"),
 )
