@@ -554,8 +554,11 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
             f"{r7['mpc_ticks']} ticks" + (f" vs {r3['mpc_ticks']} (Fig. 3)" if r3 else ""), r7["key"])
         add("Fig. 7", "tracking achieved", "achieved (figure)",
             f"max |e| {r7['max_abs_error']} m, after the last MPC tick {r7['max_abs_error_after_mpc']} m", r7["key"])
-    for sc, fig, tag in (("inertia_wheel", "Fig. 9", "working"), ("inertia_wheel_printed", "Fig. 9", "printed")):
-        r = get(sc, _P3)
+    # the working tuning's controller is the sampled-tube P3 (F4: with the law in the loop the literal P3's
+    # plan misses the law's action); the printed tuning is run with the literal P3
+    for sc, fig, tag, lab in (("inertia_wheel", "Fig. 9", "working, sampled tube", _TUBE),
+                              ("inertia_wheel_printed", "Fig. 9", "printed", _P3)):
+        r = get(sc, lab)
         if r is None:
             continue
         h = SCENARIOS[sc].h
@@ -569,15 +572,17 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
         add(fig, f"MPC windows ({tag})", "0.100-0.111 s and 0.130-0.139 s", _win(r["mpc_windows_s"], h) + " s", r["key"])
         add(fig, f"MPC iterations ({tag})", "13 = 8 + 5", f"{r['mpc_ticks']} = {_ticks_per_window(r['mpc_windows_s'], h)}",
             r["key"])
+        width = "measured width r_0^2" if lab == _TUBE else "c"
         add(fig, f"c varies in time ({tag})", "varies",
-            f"c in [{r['tube_width_range'][0]}, {r['tube_width_range'][1]}] J" if r["tube_width_range"] else "no P3 tick",
-            r["key"])
+            f"{width} in [{r['tube_width_range'][0]}, {r['tube_width_range'][1]}]" + ("" if lab == _TUBE else " J")
+            if r["tube_width_range"] else "no P3 tick", r["key"])
         add(fig, f"pendulum angle q1 over the run ({tag})", "stays up (figure)",
             f"q1 in [{r['unactuated_range'][0]}, {r['unactuated_range'][1]}] rad", r["key"])
-    for sc, fig, lo in (("inertia_wheel_q1_02", "Fig. 11", 0.2), ("inertia_wheel_q1_1", "Fig. 12", 1.0),
-                        ("inertia_wheel_q1_02_printed", "Fig. 11 (printed)", 0.2),
-                        ("inertia_wheel_q1_1_printed", "Fig. 12 (printed)", 1.0)):
-        r = get(sc, _P3)
+    for sc, fig, lo, lab in (("inertia_wheel_q1_02", "Fig. 11 (sampled tube)", 0.2, _TUBE),
+                             ("inertia_wheel_q1_1", "Fig. 12 (sampled tube)", 1.0, _TUBE),
+                             ("inertia_wheel_q1_02_printed", "Fig. 11 (printed)", 0.2, _P3),
+                             ("inertia_wheel_q1_1_printed", "Fig. 12 (printed)", 1.0, _P3)):
+        r = get(sc, lab)
         if r is None:
             continue
         if not r["finished"]:
