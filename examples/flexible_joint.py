@@ -10,8 +10,9 @@ The IDA-PBC design (Ortega, Spong, Gomez-Estern, Blankenstein, IEEE TAC 47(8), 2
 of the tube-MPC paper) uses a constant diagonal ``M_d = diag(a1, a3)``: the matching PDE (22)
 then fixes the link part of ``V_d`` to ``(J_l/a1) V`` and leaves any function of the motor
 angle free, which places the minimum at ``q* = (r, r + m g l sin(r)/k)``. Because
-``(M^-1 M_d)_11 = a1/J_l > 0``, the link's physical friction dissipates ``H_d`` as well (the
-condition of Gomez-Estern & van der Schaft, 2004, that the inertia-wheel design violates).
+``(M^-1 M_d)_11 = a1/J_l > 0``, the link's physical friction dissipates ``H_d`` as well: the
+unactuated row of the matching forces the dissipation ``b_l (M^-1 M_d)_11``, which is negative for
+every inertia-wheel design with a strict minimum (docs/decisions.md F1).
 ``docs/your-own-system.md`` derives it step by step.
 
 Run it::
