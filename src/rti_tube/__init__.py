@@ -3,7 +3,8 @@
 Everything a user's own loop needs is here, ``import rti_tube as rt``:
 
 * models and designs: :class:`SymbolicModel`, :class:`MechanicalModel`, :class:`IdaPbcDesign`,
-  :class:`TubeSettings`, the observer, the condition checks; the paper's examples in
+  :class:`TubeSettings`, the sampled-data tube (:class:`TubeBounds`, :func:`sampled_tube`,
+  :func:`sampled_tightening`; docs/decisions.md F2, F3), the observer, the condition checks; the paper's examples in
   :mod:`rti_tube.systems`;
 * problems P1-P3 (:class:`FeedforwardProblem`, :class:`BaselineMPCProblem`,
   :class:`TubeMPCProblem`) on a :class:`Horizon` with a :class:`Reference` and a :class:`Scaling`;
@@ -30,6 +31,11 @@ from .ancillary.conditions import zoh_spectral_radius as zoh_spectral_radius
 from .ancillary.ida_pbc import IdaPbcDesign as IdaPbcDesign
 from .ancillary.observer import DisturbanceObserver as DisturbanceObserver
 from .ancillary.observer import observer_gain as observer_gain
+from .ancillary.sampled_tube import SampledTightening as SampledTightening
+from .ancillary.sampled_tube import SampledTube as SampledTube
+from .ancillary.sampled_tube import TubeBounds as TubeBounds
+from .ancillary.sampled_tube import sampled_tightening as sampled_tightening
+from .ancillary.sampled_tube import sampled_tube as sampled_tube
 from .ancillary.tube import TubeSettings as TubeSettings
 from .ancillary.tube import backward_euler_width as backward_euler_width
 from .control.feedforward import Feedforward as Feedforward
@@ -90,7 +96,8 @@ __version__ = "0.1.0"
 __all__ = [
     # models and designs
     "MechanicalModel", "SymbolicModel", "ParameterSet", "PointLayout", "IdaPbcDesign", "TubeSettings",
-    "DisturbanceObserver", "observer_gain", "backward_euler_width", "ConditionsReport", "check_conditions",
+    "DisturbanceObserver", "observer_gain", "backward_euler_width",
+    "TubeBounds", "SampledTube", "SampledTightening", "sampled_tube", "sampled_tightening", "ConditionsReport", "check_conditions",
     "linearize_closed_loop", "zoh_spectral_radius", "GeneralizedAlpha", "GeneralizedAlphaStepper", "systems",
     # problems
     "Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem",
