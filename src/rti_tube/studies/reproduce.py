@@ -36,6 +36,8 @@ __all__ = ["RunSpec", "FigureSpec", "FIGURES", "run_specs", "execute", "reproduc
 TWO_MASS = ("two_mass", "two_mass_free_ic", "two_mass_linear_interp", "two_mass_pulse", "two_mass_nonlinear")
 IWP = ("inertia_wheel_printed", "inertia_wheel", "inertia_wheel_q1_02_printed", "inertia_wheel_q1_02",
        "inertia_wheel_q1_1_printed", "inertia_wheel_q1_1")
+#: the inertia-wheel scenarios with the working tuning of F4 (the default design, the law in the loop)
+IWP_WORKING = ("inertia_wheel", "inertia_wheel_q1_02", "inertia_wheel_q1_1")
 #: The two values of the P2 tracking weight compared (the paper gives none; seed-math 12).
 P2_Q_VALUES = (1e2, 1e4)
 #: Policy gains of the Fig. 4c, d comparison (k_a = 1 as printed; k_m varied).
@@ -103,7 +105,8 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
         add(sc, "p2", f"P2 baseline MPC, Q = {_fmt_q(SCENARIOS[sc].p2_Q)}")
         add(sc, "p3_fixed_alpha", "P3 tube-MPC, fixed alpha")
         add(sc, "p3", "P3 dynamic tube-MPC")
-        add(sc, "p3_tube", "P3 with the sampled tube (F3)")
+        if sc in IWP_WORKING:   # the printed design's sampled loop is unstable (E18): it has no sampled tube
+            add(sc, "p3_tube", "P3 with the sampled tube (F3)")
     add("two_mass", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
         overrides=(("tolerance", 0.01),), k_m=2.0, k_a=1.0, group="tube")
     for label, changes, ov, km_c, ka_c, bases in IWP_CANDIDATES:
@@ -153,7 +156,7 @@ _TUBE_TM = "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01"
 
 def _cmp_keys(sc: str) -> tuple[str, ...]:
     p2 = [f"P2 baseline MPC, Q = {_fmt_q(q)}" for q in (P2_Q_VALUES if sc in TWO_MASS else (SCENARIOS[sc].p2_Q,))]
-    tube = (_TUBE,) if sc in IWP else ()
+    tube = (_TUBE,) if sc in IWP_WORKING else ()
     return tuple(_key(sc, lab) for lab in (*tube, _P3, _FIX, *p2, _FF))
 
 
