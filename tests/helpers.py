@@ -45,6 +45,18 @@ def central_difference(kernel: Kernel, z: np.ndarray, theta: np.ndarray, cols: n
     return J
 
 
+def constraint_jacobian_fd(nlp, x: np.ndarray, rel_step: float = 1e-6) -> np.ndarray:
+    """Central differences of an NLP's constraints ``nlp.constraints(x)[0]`` in every variable (dense)."""
+    J = np.zeros((nlp.n_con, nlp.n_var))
+    for j in range(nlp.n_var):
+        e = rel_step * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += e
+        xm[j] -= e
+        J[:, j] = (nlp.constraints(xp)[0] - nlp.constraints(xm)[0]) / (2.0 * e)
+    return J
+
+
 def jacobian_relative_error(kernel: Kernel, z: np.ndarray, theta: np.ndarray, cols: np.ndarray,
                             rel_step: float = 1e-6) -> float:
     """Largest row-wise relative error ``max_j |J_fd - J| / max_j |J|`` over the decision columns.

@@ -18,6 +18,7 @@ from rti_tube.errors import SettingsError
 from rti_tube.qp.assembly import QPAssembler
 from rti_tube.transcription.problems import Horizon, Reference, Scaling, TubeMPCProblem
 from rti_tube.transcription.transcribe import transcribe
+from helpers import constraint_jacobian_fd
 
 
 def _p3s(design, N: int = 6, **kw) -> TubeMPCProblem:  # type: ignore[no-untyped-def]
@@ -26,17 +27,6 @@ def _p3s(design, N: int = 6, **kw) -> TubeMPCProblem:  # type: ignore[no-untyped
                 tube_bounds=TubeBounds(force=(0.2, 0.1)))
     base.update(kw)
     return TubeMPCProblem(**base)
-
-
-def _fd(nlp, x: np.ndarray, rel: float = 1e-6) -> np.ndarray:
-    J = np.zeros((nlp.n_con, nlp.n_var))
-    for j in range(nlp.n_var):
-        e = rel * max(1.0, abs(x[j]))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += e
-        xm[j] -= e
-        J[:, j] = (nlp.constraints(xp)[0] - nlp.constraints(xm)[0]) / (2 * e)
-    return J
 
 
 def test_layout_has_no_tube_state_and_the_degrees_of_freedom_are_p2s(two_mass, rng) -> None:
@@ -69,7 +59,7 @@ def test_sampled_p3_jacobian(two_mass, rng, hold: str, substeps: int) -> None:
     asm = QPAssembler(tr.nlp)
     asm.calibrate(x)
     A = asm.A.toarray()
-    J = _fd(tr.nlp, x)
+    J = constraint_jacobian_fd(tr.nlp, x)
     scale = np.maximum(1.0, np.max(np.abs(J), axis=1))
     assert np.max(np.abs(A - J) / scale[:, None]) < 1e-6
     # the policy drives the prediction: c_mot depends on u (k_m) and on u_aux (k_a)
@@ -93,7 +83,7 @@ def test_inertia_wheel_sampled_p3_jacobian(rng) -> None:
     x = x + 1e-3 * rng.normal(size=x.shape) * np.maximum(1.0, np.abs(x))
     asm = QPAssembler(tr.nlp)
     asm.calibrate(x)
-    J = _fd(tr.nlp, x, rel=1e-7)
+    J = constraint_jacobian_fd(tr.nlp, x, rel_step=1e-7)
     scale = np.maximum(1.0, np.max(np.abs(J), axis=1))
     assert np.max(np.abs(asm.A.toarray() - J) / scale[:, None]) < 1e-5
 

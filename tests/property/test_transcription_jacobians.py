@@ -18,19 +18,9 @@ from rti_tube.qp.assembly import QPAssembler
 from rti_tube.systems import two_mass_spring_damper
 from rti_tube.transcription.problems import FeedforwardProblem, Reference, Scaling
 from rti_tube.transcription.transcribe import transcribe
+from helpers import constraint_jacobian_fd
 
 VARIANTS = [("zoh", 1), ("foh", 1), ("zoh", 3), ("foh", 2)]
-
-
-def _fd_constraints(nlp, x: np.ndarray, rel_step: float = 1e-6) -> np.ndarray:
-    J = np.zeros((nlp.n_con, nlp.n_var))
-    for j in range(nlp.n_var):
-        e = rel_step * max(1.0, abs(x[j]))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += e
-        xm[j] -= e
-        J[:, j] = (nlp.constraints(xp)[0] - nlp.constraints(xm)[0]) / (2.0 * e)
-    return J
 
 
 def _check(tr, rng) -> None:
@@ -40,7 +30,7 @@ def _check(tr, rng) -> None:
     asm.calibrate(x)
     assert np.all(asm.E == 1.0) and np.all(asm.D == 1.0)
     A = asm.A.toarray()
-    J = _fd_constraints(tr.nlp, x)
+    J = constraint_jacobian_fd(tr.nlp, x)
     scale = np.maximum(1.0, np.max(np.abs(J), axis=1))
     err = np.max(np.abs(A - J) / scale[:, None])
     assert err < 1e-6, err
@@ -88,6 +78,6 @@ def test_inertia_wheel_p3_jacobian(inertia_wheel, rng) -> None:
         x = x + 1e-3 * rng.normal(size=x.shape) * np.maximum(1.0, np.abs(x))
         asm = QPAssembler(tr.nlp)
         asm.calibrate(x)
-        J = _fd_constraints(tr.nlp, x, rel_step=1e-7)
+        J = constraint_jacobian_fd(tr.nlp, x, rel_step=1e-7)
         scale = np.maximum(1.0, np.max(np.abs(J), axis=1))
         assert np.max(np.abs(asm.A.toarray() - J) / scale[:, None]) < 1e-5
