@@ -290,14 +290,14 @@ def test_step_is_transactional(two_mass, ff, monkeypatch) -> None:
         x = plant.step(sup.step(x, k * H_TM), H_TM)
     before = (sup._c, sup._alpha, sup._k_last, sup.gate.since, sup.log.n - 1,
               obs.delta_hat.copy(), sup._dtil.copy(), np.array(sup.gate.last))
-    real = sup.design.u_ida
+    real = sup._law.u_ida      # the law of the tick (fused kernels, control/fastlaw.py)
 
     def boom(*a, **k):  # type: ignore[no-untyped-def]
         raise FloatingPointError("injected")
 
-    monkeypatch.setattr(sup.design, "u_ida", boom)
+    monkeypatch.setattr(sup._law, "u_ida", boom)
     u = sup.step(x, 4 * H_TM)
-    monkeypatch.setattr(sup.design, "u_ida", real)
+    monkeypatch.setattr(sup._law, "u_ida", real)
     after = (sup._c, sup._alpha, sup._k_last - 1, sup.gate.since, sup.log.n - 2,
              obs.delta_hat.copy(), sup._dtil.copy(), np.array(sup.gate.last))
     for a, b in zip(before, after):

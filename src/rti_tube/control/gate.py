@@ -333,6 +333,16 @@ class MeasurementGate:
         self._raw_ok = False
         self._first = True
         self._saved: tuple = (True, 0, 0, 0.0, 0, 0, 0, False)
+        # the prediction of the next sample made ahead of it (predict_ahead): its inputs and result
+        self._ahead = False
+        self._ahead_ok = False
+        self._ahead_x = np.zeros(2 * n)
+        self._ahead_u = np.zeros(model.m)
+        self._ahead_d = np.zeros(n)
+        self._ahead_has_d = False
+        self._ahead_t = 0.0
+        #: checks whose prediction was made ahead of the sample (:meth:`predict_ahead`)
+        self.predicted_ahead = 0
         #: innovation ratio of the last sample (max over components of |x - xhat| / threshold; > 1 rejects)
         self.ratio = 0.0
         #: ticks since the last accepted sample
@@ -375,6 +385,7 @@ class MeasurementGate:
         self.streak = 0
         self.ratio = 0.0
         self.status = GateStatus.ACCEPTED
+        self._ahead = False
 
     def save(self) -> None:
         """Remember the state (for :meth:`restore`: a tick that fails leaves the gate as it was)."""
@@ -391,6 +402,7 @@ class MeasurementGate:
         self._first = bool(f)
         self._raw_ok = bool(raw_ok)
         self.status = GateStatus(status)
+        self._ahead = False
 
     @property
     def last(self) -> FloatArray:
@@ -465,6 +477,33 @@ class MeasurementGate:
             t += dt
         return all_finite(out)
 
+    def predict_ahead(self, u: FloatArray, dtil: FloatArray | None, t: float) -> None:
+        """Predict the next sample (one period from the last state, ``u`` held from ``t``) before it arrives.
+
+        The prediction :meth:`check` makes for a sample one period after the last one depends only
+        on the last state and the input since; made ahead (after the input is out), it is reused by
+        the next :meth:`check` with the same ``u``, ``dtil`` and ``t`` and ``J = 1``, so the check at
+        the sample only compares. Any other check predicts as usual.
+        """
+        self._ahead = False
+        if self._first:
+            return
+        self._ahead_ok = self.predict_into(self._last, u, dtil, t, self.h, self._ahead_x) and \
+            self.inside_envelope(self._ahead_x)
+        np.copyto(self._ahead_u, u)
+        self._ahead_has_d = dtil is not None
+        if dtil is not None:
+            np.copyto(self._ahead_d, dtil)
+        self._ahead_t = float(t)
+        self._ahead = True
+
+    def _ahead_matches(self, u: FloatArray, dtil: FloatArray | None, t: float, J: int) -> bool:
+        if not (self._ahead and J == 1 and t == self._ahead_t and (dtil is not None) == self._ahead_has_d):
+            return False
+        if not np.array_equal(u, self._ahead_u):
+            return False
+        return dtil is None or bool(np.array_equal(dtil, self._ahead_d))
+
     # ------------------------------------------------------------------ check
     def _ratio(self, x: FloatArray, ref: FloatArray, T: float) -> float:
         """``max_i |x_i - ref_i| / threshold_i(T)``, the threshold after ``T`` seconds of prediction."""
@@ -492,9 +531,13 @@ class MeasurementGate:
         first = self._first
         if first:
             np.copyto(self.x_pred, self._last)
+        elif self._ahead_matches(u_prev, dtil, t_prev, J):
+            np.copyto(self.x_pred, self._ahead_x if self._ahead_ok else self._last)
+            self.predicted_ahead += 1
         elif not (self.predict_into(self._last, u_prev, dtil, t_prev, J * self.h, self.x_pred)
                   and self.inside_envelope(self.x_pred)):
             np.copyto(self.x_pred, self._last)   # a prediction that fails or leaves the envelope holds the last state
+        self._ahead = False
         status = GateStatus.ACCEPTED
         self.ratio = 0.0
         if not all_finite(x):

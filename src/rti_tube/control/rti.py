@@ -288,7 +288,8 @@ class RTILog:
     """Per-tick records in preallocated arrays (``n`` valid entries)."""
 
     FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost", "refreshed",
-              "presolve_iter", "rho_updates")
+              "presolve_iter", "rho_updates", "factorizations", "t_factor", "t_solve")
+    _INT = ("qp_iter", "status", "refreshed", "presolve_iter", "rho_updates", "factorizations")
 
     def __init__(self, capacity: int) -> None:
         self.n = 0
@@ -297,17 +298,22 @@ class RTILog:
     def _alloc(self, cap: int) -> None:
         old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
         for f in self.FIELDS:
-            dtype = np.int64 if f in ("qp_iter", "status", "refreshed", "presolve_iter", "rho_updates") else np.float64
+            dtype = np.int64 if f in RTILog._INT else np.float64
             arr = np.zeros(cap, dtype=dtype)
             if old[f] is not None:
                 arr[: self.n] = old[f][: self.n]
             setattr(self, "_" + f, arr)
 
     def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
-               osqp_update: float, cost: float, refreshed: int, presolve_iter: int, rho_updates: int = 0) -> None:
+               osqp_update: float, cost: float, refreshed: int, presolve_iter: int, rho_updates: int = 0,
+               factorizations: int = 0, t_factor: float = 0.0, t_solve: float = 0.0) -> None:
+        """Append one tick. ``factorizations``: KKT factorizations of the tick (matrix pushes, rho updates,
+        constraint-class changes; :attr:`OSQPBackend.factorizations`); ``t_factor`` / ``t_solve`` [s]: wall
+        time of the backend's matrix updates and solve calls in the tick (``prepare`` and ``feedback``)."""
         if self.n == self._t.shape[0]:
             self._alloc(2 * self.n)
         i = self.n
+        self._factorizations[i], self._t_factor[i], self._t_solve[i] = factorizations, t_factor, t_solve
         self._t[i], self._t_prepare[i], self._t_feedback[i] = t, t_prepare, t_feedback
         self._qp_iter[i], self._status[i] = qp_iter, status
         self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
@@ -390,6 +396,8 @@ class RTIController:
         self._prepared_k = -1  # window the QP is prepared for
         self._t_prepare = 0.0
         self._c0 = 0.0
+        self._mark = (0, 0.0, 0.0)
+        self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
 
     def _init_bound_rows(self) -> None:
         """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): for :meth:`_project_bounds`."""
@@ -485,6 +493,7 @@ class RTIController:
         self._pred_valid = False
         self._k = k
         self._prepared_k = k
+        self._ahead = False
         self.status = RTIStatus.OK
 
     # ------------------------------------------------------------- phases
@@ -553,6 +562,7 @@ class RTIController:
             self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
                 st.presolve_max_iter is not None and res.status is QPStatus.MAX_ITER)
         self._prepared_k = k
+        self._ahead = k != self._k
         self._t_prepare = time.perf_counter() - t_start
 
     def feedback(self, x: ArrayLike, t: float, *, c0: float | None = None) -> FloatArray:
@@ -643,12 +653,21 @@ class RTIController:
         K.take_into(self._x, self._u_idx, self._u)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, int(status), solve_t, upd_t,
-                        eng.asm.cost(), self._refreshed, self._presolve_iter, self._rho_updates)
+                        eng.asm.cost(), self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
         self._rho_updates = 0
+        self._ahead = False
         return self._u_view
+
+    def _since_mark(self) -> tuple[int, float, float]:
+        """Backend factorizations and wall times [s] (matrix updates, solves) since the last record; moves the mark."""
+        b = self.engine.backend
+        now = (int(getattr(b, "factorizations", 0)), float(getattr(b, "t_factor", 0.0)), float(getattr(b, "t_solve", 0.0)))
+        m = self._mark
+        self._mark = now
+        return now[0] - m[0], now[1] - m[1], now[2] - m[2]
 
     def _learn_iter_time(self, wall: float, iterations: int) -> None:
         """Running average of the wall time per QP iteration (the ``time_budget`` cap)."""
@@ -710,8 +729,8 @@ class RTIController:
         try:
             if self._prepared_k != k:
                 self.prepare(tf, dtil=dtil)
-            else:
-                self._t_prepare = 0.0
+            elif not self._ahead:
+                self._t_prepare = 0.0   # the same tick again: nothing prepared for it
             return self.feedback(xv, tf, c0=c0)
         except UsageError:
             raise
@@ -739,7 +758,7 @@ class RTIController:
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)
         self.log.record(t, self._t_prepare, time.perf_counter() - t_start, 0, int(status), 0.0, 0.0, math.nan,
-                        self._refreshed, self._presolve_iter, self._rho_updates)
+                        self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0
@@ -749,7 +768,7 @@ class RTIController:
     def _stale(self, t: float) -> FloatArray:
         """A time the plan cannot serve: keep everything, return the current plan's first input (``BAD_TIME``)."""
         self.status = RTIStatus.BAD_TIME
-        self.log.record(t, 0.0, 0.0, 0, int(RTIStatus.BAD_TIME), 0.0, 0.0, math.nan, 0, 0, 0)
+        self.log.record(t, 0.0, 0.0, 0, int(RTIStatus.BAD_TIME), 0.0, 0.0, math.nan, 0, 0, 0, *self._since_mark())
         return self._u_view
 
     # ------------------------------------------------------------- reading

@@ -70,6 +70,7 @@ from .._validate import boolean, integer, is_real, one_of, optional_real, real
 from ..ancillary.observer import DisturbanceObserver
 from ..errors import ModelError, SettingsError, UsageError
 from ..qp import kernels as K
+from .fastlaw import TickLaw
 from .feedforward import Feedforward
 from .gate import GateSettings, GateStatus, MeasurementGate, all_finite, default_gate_bounds, default_substeps
 from .rti import RTIController, RTIStatus
@@ -381,6 +382,8 @@ class Supervisor:
             self._c_cap = (kv - prob.kv_margin) / a_low if not self._sampled else np.inf  # type: ignore[union-attr]
             if prob.c_max is not None:  # type: ignore[union-attr]
                 self._c_cap = min(self._c_cap, prob.c_max)  # type: ignore[union-attr]
+        #: the law, energy, width and error evaluations of a tick, allocation-free (fused kernels)
+        self._law = TickLaw(self.model, self.design, controller.tr if controller is not None else None)
         # the actuator limit (R5)
         limits = [v for v in (settings.u_max, getattr(prob, "u_max", None)) if v is not None]
         self.u_max: float | None = float(min(limits)) if limits else None
@@ -431,6 +434,15 @@ class Supervisor:
         self.time_faults = 0
         self.last_fault: str | None = None
         self._reset_done = False
+        # the two phases of a tick (prepare_next): a shadow tick deferred until after the input
+        self._two_phase = False
+        self._defer = False
+        self._pending_shadow = False
+        self._pending_warm = False
+        self._pending_x = np.zeros(2 * n)
+        self._pending_t = 0.0
+        #: shadow ticks run after the input (in :meth:`prepare_next`) instead of before it
+        self.deferred_shadows = 0
 
     def _ancillary_radius(self) -> float:
         """ZOH spectral radius of ``u = u_ida`` alone (no tube action) at h, worst over three reference samples."""
@@ -531,6 +543,11 @@ class Supervisor:
             raise UsageError("call reset(x0) before step().")
         if u_applied_prev is not None:
             self.input_applied(u_applied_prev)
+        self._defer = self._two_phase      # prepare_next() followed the last tick: it will follow this one
+        self._two_phase = False
+        if self._pending_shadow:           # a deferred shadow tick that never ran: the controller is as it was
+            self._pending_shadow = False
+            self._shadow_warm = self._pending_warm
         self._save()
         try:
             return self._step(xv, float(t))
@@ -579,6 +596,7 @@ class Supervisor:
         """The tick failed and the state was restored: log it, apply the fallback (R4, R6)."""
         self.faults += 1
         self.fallbacks += 1
+        self._pending_shadow = False
         msg = f"{type(exc).__name__}: {exc}"
         if self.last_fault is None or self.faults % 1000 == 1:
             _LOG.warning("Supervisor.step caught %s; the state was restored and the fallback applied", msg)
@@ -697,11 +715,10 @@ class Supervisor:
                     self._dtil[:] = self.observer.reset(xg)
                 self._obs_ok = accepted
             if self._active and self.design is not None and not self._sampled:
-                terms = self.design.kernels.tube_terms.value(
-                    self.design.point(xg, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
+                terms = self._law.tube_terms(xg, self.y_ref(t), self._dtil)
                 self._c = tube_width_step(self._c, J * ff.h, float(terms[0]), self._alpha, float(terms[2]), self._c_cap)
         yd = self.y_ref(t)
-        e = float(np.max(np.abs(yd - self.model.output(xg[:n]))))
+        e = self._law.output_error(xg, yd)
         u_ff = ff.input_at(t)
         ctrl = self.ctrl
         if self._restart:
@@ -717,13 +734,13 @@ class Supervisor:
             assert ctrl is not None
             kk = ctrl.tick_index(t)
             if self._sampled:   # the measured width r_0 about this tick's target (F3), nothing propagated
-                self._c = ctrl.tr.measured_width(xg, yd, self._dtil) ** 2
+                self._c = self._law.measured_width(xg, yd, self._dtil) ** 2
             elif not self._active:
                 if self.design is not None:
                     # the tube starts at the state's energy; it cannot exceed what alpha c <= k_v
                     # (and c <= c_max) allows, in which case the state starts outside the tube
                     # and the outside-tube part of Proposition 1 (u0 on) applies
-                    c_start = self.design.H_d(xg, r=yd, dtil=self._dtil)
+                    c_start = self._law.H_d(xg, yd, self._dtil)
                     self._c = min(max(c_start if math.isfinite(c_start) else s.c_min, s.c_min), self._c_cap)
             if not self._active and not self._shadow_warm:
                 ctrl.reset(xg, t, U=ff.window(kk, ctrl.tr.N), c0=self._c if self.design is not None else None,
@@ -737,7 +754,8 @@ class Supervisor:
             if self.design is not None:
                 if self._sampled:   # the sampled tube (F3) applies the law without its tube action (alpha = 0)
                     a = 0.0
-                    c_plan = float(ctrl.tr.planned_widths(ctrl.plan, self._dtil)[1]) ** 2   # promised for the next tick
+                    # promised for the next tick (Transcription.planned_widths(plan)[1], fused)
+                    c_plan = self._law.promised_width(ctrl.plan, self.y_ref(t + ff.h), self._dtil) ** 2
                 else:
                     a = float(ctrl.first("alpha")[0])
                     c_plan = float(ctrl.first("c")[0])
@@ -745,10 +763,9 @@ class Supervisor:
                         ev |= int(TickEvent.ITERATE_CLAMPED)
                         a = self._a_low
                 self._alpha = a
-                u_ida = self.design.u_ida(xg, alpha=self._alpha, c=self._c, r=yd, dtil=self._dtil)
-                u_aux = u_ida - self._u1
-                self._u[:] = s.k_m * self._u1 + s.k_a * u_aux
-                lg.u_aux[i] = u_aux
+                u_ida = self._law.u_ida(xg, self._alpha, self._c, yd, self._dtil)
+                lg.u_aux[i] = u_ida - self._u1
+                self._u[:] = s.k_m * self._u1 + s.k_a * lg.u_aux[i]
                 lg.alpha[i] = self._alpha
                 lg.c[i] = self._c
                 lg.c_plan[i] = c_plan
@@ -761,7 +778,13 @@ class Supervisor:
             self._u[:] = u_ff
             self._fail_streak = 0
             if s.shadow and ctrl is not None and ctrl.can_run(t):
-                self._shadow_tick(xg, t, yd)
+                if self._defer:            # after the input, in prepare_next (it is not applied)
+                    self._pending_shadow = True
+                    self._pending_warm = self._shadow_warm
+                    np.copyto(self._pending_x, xg)
+                    self._pending_t = t
+                else:
+                    self._shadow_tick(xg, t, yd)
         self._shadow_warm = bool(s.shadow and ctrl is not None and (use_mpc or self._shadow_warm))
         self._active = bool(use_mpc)
         # ---- the fallback (R4) and the actuator limit (R5)
@@ -941,8 +964,8 @@ class Supervisor:
         ctrl = self.ctrl
         assert ctrl is not None
         c0 = None
-        if self.design is not None:
-            c0 = min(max(self.design.H_d(x, r=yd, dtil=self._dtil), self.settings.c_min), self._c_cap)
+        if self.design is not None and not self._sampled:   # the sampled tube has no width variable (F3)
+            c0 = min(max(self._law.H_d(x, yd, self._dtil), self.settings.c_min), self._c_cap)
         if not self._shadow_warm:
             ctrl.reset(x, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0,
                        dtil=self._dtil if self.design is not None else None)
@@ -950,6 +973,59 @@ class Supervisor:
         else:
             ctrl.step(x, t, c0=c0, dtil=self._dtil if self.design is not None else None)
         self._shadow_warm = True
+
+    def prepare_next(self) -> None:
+        """The preparation phase of the next tick, before its sample arrives (RTI's two phases, Diehl).
+
+        After :meth:`step` of tick ``k`` has returned its input, shift and linearize the QP of
+        tick ``k + 1`` (:meth:`RTIController.prepare`) if the controller is warm (the MPC was on,
+        or runs as a shadow); the next :meth:`step` then only embeds the measurement and solves
+        (:meth:`RTIController.step` skips a prepared tick). The linearization uses the
+        disturbance estimate of tick ``k`` (the estimate of ``k + 1`` needs its sample). Nothing
+        happens when the controller is cold (its next MPC tick re-initializes it anyway), at
+        the end of a shrinking horizon, or before the first tick. Never raises for a fault of
+        the controller: the next tick prepares again.
+
+        Two more parts of the next tick move here, out of the time from its sample to its input:
+        the measurement gate's prediction of the next sample (:meth:`MeasurementGate.predict_ahead`,
+        from the input the plant now holds), and, with ``shadow=True`` and the MPC off, the shadow
+        tick of the tick just served (its input is ``u_ff`` and its QP result is not applied, so it
+        runs after the input). A supervisor whose :meth:`step` is not followed by ``prepare_next``
+        runs the shadow tick inside :meth:`step`, as without it.
+        """
+        if self._k_last is None or not self._reset_done:
+            return
+        self._two_phase = True
+        # the gate's prediction of the next sample: the last state and the input the plant holds now
+        t_now = float(self.ff.t[0]) + self._k_state * self.ff.h
+        try:
+            self.gate.predict_ahead(self._u_prev, self._dtil if self.observer is not None else None, t_now)
+        except Exception as exc:  # noqa: BLE001 - the check at the sample predicts again
+            self.last_fault = f"{type(exc).__name__}: {exc}"
+        ctrl = self.ctrl
+        if ctrl is None:
+            return
+        if self._pending_shadow:
+            self._pending_shadow = False
+            warm = self._shadow_warm
+            self._shadow_warm = self._pending_warm
+            try:
+                self._shadow_tick(self._pending_x, self._pending_t, self.y_ref(self._pending_t))
+                self.deferred_shadows += 1
+            except Exception as exc:  # noqa: BLE001 - R6: a failed shadow leaves the controller cold
+                self.last_fault = f"{type(exc).__name__}: {exc}"
+                self._shadow_warm = False
+                return
+            self._shadow_warm = warm or self._shadow_warm
+        if self._restart or not (self._active or self._shadow_warm):
+            return
+        t = float(self.ff.t[0]) + (self._k_last + 1) * self.ff.h
+        if not ctrl.can_run(t) or ctrl.tick_index(t) <= ctrl.tick:
+            return
+        try:
+            ctrl.prepare(t, dtil=self._dtil if self.design is not None else None)
+        except Exception as exc:  # noqa: BLE001 - R6: the tick itself prepares again
+            self.last_fault = f"{type(exc).__name__}: {exc}"
 
     def prime(self, x: ArrayLike, t: float = 0.0) -> None:
         """Activate the controller at ``(x, t)`` as this supervisor's first MPC tick would (reset,

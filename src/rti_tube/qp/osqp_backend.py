@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import time
+
 import numpy as np
 import osqp
 import scipy.sparse as sps
@@ -43,6 +45,29 @@ def _check_data(name: str, x: FloatArray | None, allow_inf: bool = False) -> Non
     if i >= 0:
         raise SolveError(f"QP data `{name}` has a {'NaN' if v[i] != v[i] else 'non-finite'} entry at index {i}; "
                          "not passed to OSQP.")
+
+
+@njit(cache=True, nogil=True)
+def _class_changes(l, u, cls):  # pragma: no cover - numba
+    """Rows whose OSQP constraint class (0 free, 1 inequality, 2 equality) changes with ``l, u``; updates ``cls``.
+
+    OSQP (``rho_is_vec``) gives each class its own step size and refactorizes the KKT matrix when
+    a bounds update moves any row to another class: a nonzero count is one refactorization.
+    """
+    n = 0
+    for i in range(l.shape[0]):
+        a = l[i]
+        b = u[i]
+        if a <= -_INF and b >= _INF:
+            c = 0
+        elif b - a < 1e-4:
+            c = 2
+        else:
+            c = 1
+        if c != cls[i]:
+            cls[i] = c
+            n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -206,8 +231,20 @@ class OSQPBackend:
         self._hi = np.zeros(0)
         self._ex_rows: np.ndarray | None = None
         self._ex: _ExclusiveRows | None = None
+        #: Bounds updates that moved a row to another OSQP constraint class (each refactorizes, with
+        #: ``rho_is_vec``; OSQP's own test is ``u - l < 1e-4`` on its scaled bounds, mirrored here).
+        self.class_changes = 0
+        #: Wall time [s] spent in matrix updates (the KKT refactorization) and in ``solve`` calls, summed.
+        self.t_factor = 0.0
+        self.t_solve = 0.0
+        self._cls = np.zeros(0, dtype=np.int64)
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
+
+    @property
+    def factorizations(self) -> int:
+        """KKT factorizations so far: setups, matrix updates, rho updates and constraint-class changes."""
+        return self.setups + self.matrix_updates + self.rho_updates + self.class_changes
 
     def set_stable_rows(self, rows: np.ndarray, band: float) -> None:
         """Keep ``rows`` in one OSQP constraint class for good (call before :meth:`setup`).
@@ -274,6 +311,8 @@ class OSQPBackend:
             raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
         self._solver = solver
         self.setups += 1
+        self._cls = np.full(l.shape[0], -1, dtype=np.int64)
+        _class_changes(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64), self._cls)
         self._x = np.zeros(A.shape[1])
         self._y = np.zeros(m_full)
 
@@ -321,10 +360,19 @@ class OSQPBackend:
             kw["Px"] = Px
         if Ax is not None:
             kw["Ax"] = Ax
-        if Px is not None or Ax is not None:
+        matrix = Px is not None or Ax is not None
+        if l is not None and u is not None and self.settings.rho_is_vec and not matrix:
+            if _class_changes(l, u, self._cls):
+                self.class_changes += 1
+        elif l is not None and u is not None:
+            _class_changes(l, u, self._cls)   # folded into the refactorization of the matrix update
+        if matrix:
             self.matrix_updates += 1
         if kw:
+            t0 = time.perf_counter()
             s.update(**kw)
+            if matrix:
+                self.t_factor += time.perf_counter() - t0
 
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
         ex = self._ex
@@ -343,10 +391,13 @@ class OSQPBackend:
 
     def solve(self) -> QPResult:
         s = self._need()
+        t0 = time.perf_counter()
         try:
             res = s.solve(raise_error=False)
         except Exception:  # never let a solver failure escape into a control loop
+            self.t_solve += time.perf_counter() - t0
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
+        self.t_solve += time.perf_counter() - t0
         info = res.info
         self.last_info = info
         status = _STATUS.get(int(info.status_val), QPStatus.ERROR)

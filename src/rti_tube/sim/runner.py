@@ -89,7 +89,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from .._typing import ArrayLike, FloatArray
-from .._validate import finite_scalar, integer, one_of, optional_real, real
+from .._validate import boolean, finite_scalar, integer, one_of, optional_real, real
 from ..errors import SettingsError, SolveError, UsageError
 
 __all__ = ["MISS_POLICIES", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
@@ -120,6 +120,14 @@ class FixedRateSettings:
     u_max : float, optional
         Actuator limit: every input the plant receives is clipped to ``|u_i| <= u_max`` [N or N m]
         (``log.saturated`` marks the ticks where it bites). ``None``: no limit.
+    prepare_ahead : bool
+        The real-time iteration's two phases in the loop (Diehl): after the input of tick ``k`` is
+        out, call ``controller.prepare_next()`` (when it has one: :meth:`Supervisor.prepare_next`),
+        which shifts and linearizes the QP of tick ``k + 1`` before its sample arrives. ``compute``
+        is then the tick's whole work (input plus preparation), ``t_feedback`` the time from the
+        sample to the input (the measurement-to-input latency), ``t_prepare`` the preparation that
+        followed, and the deadline applies to the input. ``False``: ``step`` does both phases after
+        the sample, ``t_prepare`` / ``t_feedback`` are the controller's own phase timers.
     """
 
     period: float
@@ -128,9 +136,11 @@ class FixedRateSettings:
     spin: float = 5e-4
     plant_time: Literal["excluded", "included"] = "excluded"
     u_max: float | None = None
+    prepare_ahead: bool = False
 
     def __post_init__(self) -> None:
         real(self.period, "period", lo=0.0, lo_open=True, hi=1e6, unit="s")
+        boolean(self.prepare_ahead, "prepare_ahead")
         real(self.rate_scale, "rate_scale", lo=0.0, lo_open=True, hi=1e6)
         real(self.spin, "spin", lo=0.0, hi=1.0, unit="s")
         one_of(self.miss_policy, "miss_policy", MISS_POLICIES)
@@ -171,11 +181,14 @@ class TickLog:
     start of the run. ``t_prepare``, ``t_feedback``, ``qp_iter`` and ``status`` come from the RTI
     controller's log when the tick wrote a record there (``NaN`` / ``-1`` otherwise; ``status`` is
     the RTI code: 0 ok, 1 inaccurate, 2 failed). ``u`` is the input the plant received.
+    ``t_factor`` and ``t_solve`` are the backend's wall time in matrix updates (the KKT
+    factorization) and in solve calls (the ADMM iterations) of the tick's record, ``factorizations``
+    its KKT factorizations (:attr:`RTILog.factorizations`).
     """
 
     FLOAT_FIELDS = ("t", "release", "start", "finish", "compute", "start_lateness", "lateness", "t_ancillary",
-                    "t_prepare", "t_feedback", "t_sim")
-    INT_FIELDS = ("qp_iter", "status")
+                    "t_prepare", "t_feedback", "t_sim", "t_factor", "t_solve")
+    INT_FIELDS = ("qp_iter", "status", "factorizations")
 
     def __init__(self, capacity: int, m: int) -> None:
         self.n = 0
@@ -202,6 +215,9 @@ class TickLog:
     t_prepare: FloatArray
     t_feedback: FloatArray
     t_sim: FloatArray
+    t_factor: FloatArray
+    t_solve: FloatArray
+    factorizations: FloatArray
     qp_iter: FloatArray
     status: FloatArray
     missed: FloatArray
@@ -263,6 +279,12 @@ class RealtimeSummary:
     stop_reason: str | None = None
     faults: int = 0
     saturations: int = 0
+    factor_p50: float = math.nan
+    solve_p50: float = math.nan
+    ours_p50: float = math.nan
+    ours_p99: float = math.nan
+    factorizations_max: int = -1
+    factorizations_mean: float = math.nan
 
     @property
     def miss_rate(self) -> float:
@@ -287,6 +309,11 @@ class RealtimeSummary:
         if math.isfinite(self.qp_iter_p50):
             lines.append(f"  QP iterations    p50 {self.qp_iter_p50:g}  max {self.qp_iter_max}; "
                          f"QP failures {self.qp_failures}")
+        if math.isfinite(self.factor_p50):
+            lines.append(f"  split [ms] p50   OSQP factorization {_fmt_ms(self.factor_p50).strip()}, OSQP iterations "
+                         f"{_fmt_ms(self.solve_p50).strip()}, our code {_fmt_ms(self.ours_p50).strip()} "
+                         f"(p99 {_fmt_ms(self.ours_p99).strip()})")
+            lines.append(f"  factorizations   per tick max {self.factorizations_max}, mean {self.factorizations_mean:.3g}")
         if self.faults or self.saturations:
             lines.append(f"  controller faults {self.faults} (fallback applied); input saturated {self.saturations}")
         if self.stop_reason:
@@ -302,6 +329,9 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
     it = log.qp_iter[:n]
     st = log.status[:n]
     has = it >= 0
+    fac, sol = log.t_factor[:n], log.t_solve[:n]
+    ours = comp - fac - sol
+    nf = log.factorizations[:n][has]
     return RealtimeSummary(
         ticks=n,
         misses=int(np.count_nonzero(log.missed[:n])),
@@ -324,6 +354,12 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
         stop_reason=stop_reason,
         faults=int(np.count_nonzero(log.fault[:n])),
         saturations=int(np.count_nonzero(log.saturated[:n])),
+        factor_p50=_pct(fac[has], 50) if has.any() else math.nan,
+        solve_p50=_pct(sol[has], 50) if has.any() else math.nan,
+        ours_p50=_pct(ours[has], 50) if has.any() else math.nan,
+        ours_p99=_pct(ours[has], 99) if has.any() else math.nan,
+        factorizations_max=int(np.max(nf)) if nf.size else -1,
+        factorizations_mean=float(np.mean(nf)) if nf.size else math.nan,
     )
 
 
@@ -456,6 +492,8 @@ class FixedRateRunner:
         clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
         told = getattr(ctrl, "input_applied", None)
         told = told if callable(told) else None
+        ahead = getattr(ctrl, "prepare_next", None) if s.prepare_ahead else None
+        ahead = ahead if callable(ahead) else None
         paused = 0.0            # simulator time excluded from the loop clock so far [s]
         n_done = 0              # ticks finished by the current release
         stop_reason: str | None = None
@@ -521,10 +559,26 @@ class FixedRateRunner:
                 log.t_feedback[k] = rlog.t_feedback[j]
                 log.qp_iter[k] = rlog.qp_iter[j]
                 log.status[k] = rlog.status[j]
+                for f in ("t_factor", "t_solve", "factorizations"):
+                    if hasattr(rlog, f):
+                        getattr(log, f)[k] = getattr(rlog, f)[j]
             log.n = k + 1
             np.copyto(u_hold, u_apply)
             if told is not None:
                 told(u_apply)
+            if ahead is not None:
+                # the preparation of tick k + 1, after the input of tick k is out (RTI's two phases)
+                p0 = clock()
+                try:
+                    ahead()
+                except UsageError:
+                    raise
+                except Exception:  # noqa: BLE001 - R5: the next tick prepares again
+                    pass
+                t_ahead = clock() - p0
+                log.t_feedback[k] = finish - start    # measurement to input
+                log.t_prepare[k] = t_ahead
+                log.compute[k] += t_ahead
             # ---- simulator section (the loop clock is paused over it with plant_time="excluded")
             p0 = clock()
             if on_applied is not None:

@@ -21,12 +21,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..errors import RtiTubeError, SettingsError
 
@@ -36,11 +39,14 @@ __all__ = ["main"]
 class _Progress:
     """A one-line text progress bar on stderr (no dependency); one line per step when not a terminal."""
 
-    def __init__(self, label: str, enabled: bool = True, *, every_line: bool | None = None) -> None:
+    def __init__(self, label: str, enabled: bool = True, *, every_line: bool | None = None, sparse: int = 0) -> None:
         self.label = label
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
         self.every_line = (not self.tty) if every_line is None else every_line
+        #: not a terminal: one line per ``1 / sparse`` of the run (0: only the last line)
+        self.sparse = int(sparse)
+        self._next = 1
         self.t0 = time.perf_counter()
 
     def __call__(self, k: int, K: int, what: str = "") -> None:
@@ -55,6 +61,9 @@ class _Progress:
             if k >= K:
                 sys.stderr.write("\n")
         elif self.every_line or k >= K:
+            sys.stderr.write(line + "\n")
+        elif self.sparse and k * self.sparse >= self._next * K:
+            self._next = k * self.sparse // max(K, 1) + 1
             sys.stderr.write(line + "\n")
         sys.stderr.flush()
 
@@ -212,25 +221,45 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_realtime(args: argparse.Namespace) -> int:
     from ..sim.runner import FixedRateSettings
-    from .realtime import run_realtime
+    from .realtime import default_controller, realtime_settings, run_realtime
 
-    sc = _base_scenario(args)
+    sc = _scenario_from_args(args)
     if args.hist:
         _writable_file(args.hist, "--hist", (".png", ".pdf", ".svg"))
-    st = FixedRateSettings(period=sc.h, rate_scale=args.rate_scale, miss_policy=args.policy, spin=args.spin)
-    res, sup = run_realtime(sc, args.controller, settings=st, ticks=args.ticks, mpc_always=args.mpc_always,
-                            k_m=args.k_m, k_a=args.k_a, progress=_Progress(f"{sc.name}/{args.controller} realtime"))
-    print(f"{sc.name} / {args.controller} ({'MPC every tick' if args.mpc_always else 'Algorithm 1'})")
+    controller = args.controller or default_controller(sc)
+    rti = None if args.rti_defaults else realtime_settings(sc)
+    shadow = not args.mpc_always and not args.no_shadow
+    st = FixedRateSettings(period=sc.h, rate_scale=args.rate_scale, miss_policy=args.policy, spin=args.spin,
+                           prepare_ahead=not args.rti_defaults)
+    res, sup = run_realtime(sc, controller, settings=st, ticks=args.ticks, mpc_always=args.mpc_always,
+                            k_m=args.k_m, k_a=args.k_a, rti_settings=rti, prime=not args.no_prime, shadow=shadow,
+                            progress=_Progress(f"{sc.name}/{controller} realtime", every_line=False, sparse=10))
+    mode = "MPC every tick" if args.mpc_always else ("Algorithm 1, shadow ticks" if shadow else "Algorithm 1")
+    what = "the library defaults" if args.rti_defaults else f"RTISettings.realtime({sc.h:g})"
+    print(f"{sc.name} / {controller} ({mode}; {what}; horizon {sc.horizon}"
+          f"{f' N = {sc.N_receding}' if sc.horizon == 'receding' else ''})")
     print(res.summary)
     if args.policy != "hold":
         used = ("the ancillary law" if sup.ancillary_radius < 1.0 else "the shifted plan") if args.policy == "ancillary" \
             else sup.fallback_kind.replace("_", " ")
         print(f"  miss fallback: {used} (the IDA-PBC law alone has ZOH spectral radius "
               f"{sup.ancillary_radius:.4g} at h = {sc.h:g} s)")
+    lg = sup.log
+    on = lg.used_mpc[: lg.n]
+    sw = [k for k in range(1, on.shape[0]) if on[k] and not on[k - 1]]
+    if sw and res.log.n:
+        comp = res.log.compute[: res.log.n]
+        worst = max(float(comp[k]) for k in sw if k < comp.shape[0]) if any(k < comp.shape[0] for k in sw) else math.nan
+        print(f"  activations      {len(sw)} MPC switch-ons, compute of the slowest {1e3 * worst:.3f} ms "
+              f"(period {1e3 * sc.h:.4g} ms)")
+    e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
+    e = e[np.all(np.isfinite(e), axis=1)]
+    if e.size:
+        print(f"  tracking         max |y_d - y| {float(np.max(np.abs(e))):.6g}")
     if args.hist:
         from .plots import plot_tick_histogram
 
-        fig = plot_tick_histogram(res, args.hist, title=f"{sc.name} / {args.controller}: fixed-rate loop, "
+        fig = plot_tick_histogram(res, args.hist, title=f"{sc.name} / {controller}: fixed-rate loop, "
                                   f"rate_scale {args.rate_scale:g}, policy {args.policy}")
         print(f"wrote {fig}")
     return 0
@@ -317,7 +346,17 @@ def _parser() -> argparse.ArgumentParser:
     rt = sub.add_parser("realtime", help="run a scenario in the fixed-rate wall-clock loop; print deadline misses")
     rt.add_argument("scenario", nargs="?", default=None, help="a scenario name or package.module:attr")
     rt.add_argument("--system", default=None, metavar="REF", help="the default scenario of a system (package.module:attr)")
-    rt.add_argument("--controller", default="p3", choices=("p3", "p3_fixed_alpha", "p2"))
+    rt.add_argument("--controller", default=None, choices=tuple(c for c in CONTROLLERS if c != "ff"),
+                    help="default: the scenario's own (p3_tube where it bounds the tube's forces, else p3)")
+    rt.add_argument("--tolerance", type=float, default=None, help="override the MPC switching tolerance (> 0)")
+    rt.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="override a scenario field (JSON value), e.g. --set horizon='\"receding\"' --set N_receding=120")
+    rt.add_argument("--scenario-file", default=None, metavar="FILE.json", help="JSON object of scenario overrides")
+    rt.add_argument("--rti-defaults", action="store_true",
+                    help="the controller's default settings instead of RTISettings.realtime(h), one-phase ticks")
+    rt.add_argument("--no-shadow", action="store_true",
+                    help="no shadow ticks: Algorithm 1 re-initializes the MPC at each switch-on")
+    rt.add_argument("--no-prime", action="store_true", help="do not activate the controller before the loop")
     rt.add_argument("--rate-scale", type=float, default=1.0, help="wall-clock seconds per simulated second")
     rt.add_argument("--ticks", type=int, default=None, help="ticks to run (default: the whole grid)")
     rt.add_argument("--policy", default="hold", choices=("hold", "ancillary", "fallback"),

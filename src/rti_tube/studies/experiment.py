@@ -205,14 +205,14 @@ class Loop:
 
 def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m: float | None = None,
          k_a: float | None = None, rti_settings: RTISettings | None = None, capacity: int | None = None,
-         gate: GateSettings | None = None, fallback: str = "auto") -> Loop:
+         gate: GateSettings | None = None, fallback: str = "auto", shadow: bool = False) -> Loop:
     """The supervisor (Algorithm 1 around the controller), the true plant and the observer of a scenario.
 
     The supervisor's measurement gate takes the system's :class:`~rti_tube.studies.system.Envelope`
     as its physical envelope, without the held-input consistency check when the scenario has an
     inner ancillary loop (``gate``, when given, replaces all of it); its actuator limit is the
-    scenario's ``u_max``, and ``fallback`` is :attr:`SupervisorSettings.fallback`
-    (docs/robustness.md).
+    scenario's ``u_max``, ``fallback`` is :attr:`SupervisorSettings.fallback`
+    (docs/robustness.md) and ``shadow`` :attr:`SupervisorSettings.shadow`.
     """
     sc = setup.scenario
     km = sc.k_m if k_m is None else float(k_m)
@@ -230,7 +230,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
         gate = GateSettings(q_max=env.q_max, dq_max=env.dq_max, consistency=sc.inner_substeps == 1)
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always, u_max=sc.u_max, gate=gate,
-                                                                 fallback=fallback),  # type: ignore[arg-type]
+                                                                 fallback=fallback, shadow=shadow),  # type: ignore[arg-type]
                      observer=obs, capacity=capacity or sc.n_intervals + 1)
     plant = Plant(setup.plant_model, delta=setup.delta, integrator=sc.plant_integrator)
     return Loop(setup, controller, sup, plant, obs)

@@ -22,7 +22,19 @@ from ..sim.runner import FixedRateRunner, FixedRateSettings, RealtimeResult
 from .experiment import CONTROLLERS, Setup, build, diverged, wire
 from .scenarios import Scenario
 
-__all__ = ["run_realtime"]
+__all__ = ["run_realtime", "realtime_settings", "default_controller"]
+
+
+def realtime_settings(sc: Scenario) -> RTISettings:
+    """The real-time controller settings of a scenario: :meth:`RTISettings.realtime` at its period ``h``."""
+    return RTISettings.realtime(sc.h)
+
+
+def default_controller(sc: Scenario) -> str:
+    """The controller a scenario recommends: the sampled-tube P3 (``"p3_tube"``, F3) where the scenario
+    bounds the tube's forces (``tube_force``, the working tunings with the law in the loop, F4), the
+    literal P3 (``"p3"``) otherwise."""
+    return "p3_tube" if sc.tube_force else "p3"
 
 
 class _ScenarioPlant:
@@ -69,7 +81,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
                  k_a: float | None = None, warmup_ticks: int = 20, setup: Setup | None = None, rti_settings: RTISettings | None = None,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
                  progress: Callable[[int, int], None] | None = None,
-                 prime: bool = False) -> tuple[RealtimeResult, Supervisor]:
+                 prime: bool = False, shadow: bool = False) -> tuple[RealtimeResult, Supervisor]:
     """Run a scenario's Algorithm 1 loop in the fixed-rate runner (wired as :func:`run_scenario`).
 
     Before the paced run, ``warmup_ticks`` unpaced ticks of the same loop with the MPC on compile
@@ -89,6 +101,12 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     activation tick costs tens of milliseconds (the marched guess and a cold QP) and, since
     overruns are not skipped, its backlog makes every later tick late unless the controller has
     that much slack; a real controller is initialized before the loop closes.
+
+    ``shadow=True`` keeps the RTI running (not applied) while Algorithm 1 has the MPC off
+    (:attr:`SupervisorSettings.shadow`): a switch-on is then an ordinary warm tick, with no
+    re-initialization inside the loop. With ``settings.prepare_ahead`` the runner calls
+    :meth:`Supervisor.prepare_next` after each input (the RTI preparation of the next tick).
+    :func:`realtime_settings` gives the controller settings derived from the scenario's period.
     """
     one_of(controller, "controller", tuple(c for c in CONTROLLERS if c != "ff"))
     if sc.input_hold != "zoh":
@@ -108,7 +126,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     warmup_ticks = integer(warmup_ticks, "warmup_ticks", lo=0, hi=10**6)
     setup = setup or build(sc)
     loop = wire(setup, controller, mpc_always=mpc_always, k_m=k_m, k_a=k_a, rti_settings=rti_settings,
-                capacity=max(K, warmup_ticks) + 1)
+                capacity=max(K, warmup_ticks) + 1, shadow=shadow)
     sup, plant, obs, ctrl = loop.supervisor, loop.plant, loop.observer, loop.supervisor.ctrl
     wrapped = _ScenarioPlant(plant, sup, sc.inner_substeps, obs)
     x0 = np.asarray(sc.x0, dtype=np.float64)
