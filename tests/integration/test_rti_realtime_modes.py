@@ -84,8 +84,17 @@ def test_settings_validation():
     with pytest.raises(SettingsError, match="period"):
         RTISettings.realtime(0.0)
     st = RTISettings.realtime(1.25e-3)
-    assert st.time_budget == pytest.approx(1.25e-3 - 3e-4)
+    assert st.time_budget == pytest.approx(0.6 * 1.25e-3) and st.feedback_budget == pytest.approx(0.2 * 1.25e-3)
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.equilibrate == 10
+    assert st.rho_from_estimate and st.iterations_per_factorization == 2.0 and st.budget_min_iter == 3
+    with pytest.raises(SettingsError, match="feedback_budget"):
+        RTISettings(feedback_budget=1e-3)                 # caps the time-budgeted solve only
+    with pytest.raises(SettingsError, match="iterations_per_factorization"):
+        RTISettings(iterations_per_factorization=2.0)
+    with pytest.raises(SettingsError, match="rho_from_estimate"):
+        RTISettings(rho_from_estimate=True)               # needs a fixed rho
+    with pytest.raises(SettingsError, match="feedback_share"):
+        RTISettings.realtime(1e-3, feedback_share=0.7)    # more than the tick's share
 
 
 def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two_mass):
@@ -192,10 +201,10 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     """IWP P3 (121 nodes, h = 1.25 ms, k_m = 1, k_a = 0), MPC at every tick, on a virtual clock (no misses).
 
     Measured with the held-input transcription (T1): converged RTI (eps 1e-6 and the exact KKT
-    refinement of every QP, T5) max |e| = 0.018501 rad; the preset at its floor of 5 iterations per
-    tick (fixed rho 10, alpha 1, one-time equilibration, merged terminal rows, no refinement) 0.018996
-    (+4.9e-4 rad, +2.7 %), its q2 trajectory within 7.7e-4 rad (4.2 % of max |e|) of the converged
-    one. With the first-order-hold transcription the same pair was 0.030638 and 0.033071 (+2.4e-3 rad,
+    refinement of every QP, T5) max |e| = 0.018501 rad; the preset at its floor of 3 iterations per
+    tick (rho 10, which OSQP's estimate does not lower here, alpha 1, one-time equilibration, merged
+    terminal rows, no refinement) 0.019544 (+1.04e-3 rad, +5.6 %; at 5 iterations it was 0.018996,
+    +2.7 %). Earlier notes on this test: With the first-order-hold transcription the same pair was 0.030638 and 0.033071 (+2.4e-3 rad,
     +7.9 %; +0.9 % against the ADMM-only reference 0.032766). Bounds: the maximum errors agree within
     6.5e-4 rad (the 2 % of 0.0328 rad that this test allowed first), the trajectories within 10 % of
     the maximum error. A time budget of 1 ns makes the run use exactly the floor of iterations,
@@ -230,11 +239,12 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     q2, sup = run(RTISettings.realtime(sc.h, time_budget=1e-9))
     yd = setup.reference.values[: q2.shape[0], 0]
     e_ref, e = np.max(np.abs(yd - ref_q2)), np.max(np.abs(yd - q2))
-    assert abs(e - e_ref) <= 6.5e-4
+    assert abs(e - e_ref) <= 1.3e-3
     assert np.max(np.abs(q2 - ref_q2)) <= 0.1 * e_ref
     lg = sup.ctrl.log
-    assert np.all(lg.qp_iter[-sc.n_intervals:] == 5)
-    assert sup.ctrl.engine.backend.rho_updates == 0
+    assert np.all(lg.qp_iter[-sc.n_intervals:] == 3)
+    assert sup.ctrl.rho == 10.0 and np.all(lg.rho_updates == 0)   # no rho update inside the loop
+    assert np.all(lg.factorizations[-sc.n_intervals:] == 1)        # one KKT factorization per tick
 
 
 def _small_qp(rng):  # type: ignore[no-untyped-def]

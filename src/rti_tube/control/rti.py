@@ -185,6 +185,25 @@ class RTISettings:
         the failing tick is the shifted plan's first input either way.
     capacity : int
         Ticks the log holds before it grows.
+    rho_from_estimate : bool
+        With a fixed ADMM step (``osqp.adaptive_rho=False``), set ``rho`` once, at the controller's
+        first :meth:`RTIController.reset`, to OSQP's own estimate for the first QP (the value of its
+        adaptive rule, from the ratio of the primal and dual residuals), iterated to a factor 2,
+        at most ``osqp.rho`` (:attr:`RTIController.rho`). A fixed ``rho`` far from it makes ADMM crawl: the two-mass P3
+        needs ``rho`` about 100 times smaller than the inertia wheel's.
+    feedback_budget : float, optional
+        Budget [s, wall clock] of the feedback phase alone (from the measurement to the input),
+        on top of ``time_budget``: the QP solve is capped at the iterations that fit in both (at
+        least ``budget_min_iter``). ``None``: only ``time_budget``.
+    iterations_per_factorization : float, optional
+        Under ``time_budget``, also cap the feedback's QP iterations so that they cost at most this
+        multiple of the tick's KKT refactorization, both measured by the controller (running
+        averages of the wall time of a matrix update and of an iteration): ``max(budget_min_iter,
+        floor(f t_factorization / t_iteration))``. Every tick pays one refactorization; ADMM
+        iterations beyond a few times its cost buy little in a real-time iteration. The cap is
+        scale-free: it follows the size of the QP, not the period, so a slow loop (where the
+        period's budget never binds) stops there instead of iterating towards ``max_iter``.
+        ``None``: no such cap.
     """
 
     sqp_iterations: int = 1
@@ -209,47 +228,50 @@ class RTISettings:
     max_step: float = 1e6
     reinit_on_failure: bool = True
     capacity: int = 4096
+    rho_from_estimate: bool = False
+    feedback_budget: float | None = None
+    iterations_per_factorization: float | None = None
 
     @classmethod
-    def realtime(cls, period: float, *, reserve: float = 3e-4, min_iter: int = 5, rho: float = 10.0,
-                 alpha: float = 1.0, **overrides: object) -> RTISettings:
-        """The fastest settings measured for a fixed-rate loop of ``period`` [s] (issue 5).
+    def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
+                 rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4, **overrides: object) -> RTISettings:
+        """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
-        Measured on the inertia-wheel P3 (121 nodes, h = 1.25 ms, ``bench/speed_lab.py``):
+        * No OSQP equilibration at every matrix update: ``equilibrate = 10`` Ruiz passes once at
+          setup and ``OSQPSettings(scaling=0)`` (OSQP's own passes were most of its matrix update);
+          the KKT refactorization of the matrix update is then the only one per tick
+          (:attr:`RTILog.factorizations`).
+        * The terminal rows merged into one backend row (``merge_terminal_rows``): the shrinking
+          horizon's moving terminal equality no longer changes a row's constraint class, which
+          refactorized a second time in the bounds update.
+        * A fixed ADMM step (``adaptive_rho=False``; the adaptive rule only acts after 25
+          iterations, which a capped solve never reaches) at OSQP's own estimate for the first QP
+          (``rho_from_estimate``, computed once at setup starting from ``rho``), and no
+          over-relaxation (``alpha = 1``: a capped iterate with OSQP's 1.6 diverged where 1.0
+          degrades gracefully).
+        * A time-budgeted QP solve: ``time_budget = tick_share * period`` for ``prepare +
+          feedback`` and ``feedback_budget = feedback_share * period`` for the feedback phase
+          alone (the measurement-to-input latency), at least ``min_iter`` iterations; the rest of
+          the period is the caller's (Algorithm 1, the loop) and the margin for jitter. In a slow
+          loop the budget does not bind and the solve stops at OSQP's tolerance ``eps``
+          (``eps_abs = eps_rel``), which the estimated ``rho`` reaches in tens of iterations.
 
-        * no OSQP equilibration at every matrix update: ``equilibrate = 10`` Ruiz passes once at
-          setup, ``OSQPSettings(scaling=0)`` (OSQP's matrix update drops from about 1 ms to 0.2 ms:
-          its 10 Ruiz passes were three quarters of it);
-        * the terminal rows merged into one backend row (``merge_terminal_rows``): the shrinking
-          horizon's moving terminal equality no longer refactorizes in the bounds update
-          (prepare 0.63 -> 0.44 ms p50, identical iterates);
-        * a fixed ADMM step ``rho`` (``adaptive_rho=False``; the adaptive rule only acts after 25
-          iterations, so a capped solve kept the initial rho 0.1 and tracked 2.5x worse) and no
-          over-relaxation (``alpha = 1``): with OSQP's 1.6, 6 iterations per tick diverged and 8
-          were needed; with 1.0 and rho 10 the closed loop degrades gracefully: maximum error
-          +1.8 % of the converged RTI's with 3 iterations, +1.2 % with 4, +0.9 % with 5, +0.6 %
-          with 6, and 2 iterations were 57 % worse;
-        * a time-budgeted QP solve: ``time_budget = period - reserve`` for ``prepare +
-          feedback`` (``reserve`` [s]: the caller's own work per tick, e.g. Algorithm 1's
-          0.14 ms, plus a margin for jitter), but at least ``min_iter`` iterations.
-
-        The exact Jacobian is kept: the frozen (inexact) Jacobian drifts 10-80x on the P3 tube
-        rows and diverged with capped solves. The exact KKT refinement of each QP is off
-        (``exact_kkt=False``): it would factorize a KKT matrix per tick outside the budget, and a
-        capped ADMM iterate is inexact anyway. Extra keyword arguments override fields.
-
-        Tuned for a fast loop (the budget binds). For a slow one the budget lets the fixed-rho
-        ADMM run towards convergence, which it does slowly: the two-mass P3 at h = 0.25 s took
-        213 ms per tick (median) against 3.1 ms with the default settings; use the defaults, or
-        cap with ``feedback_max_iter``, there.
+        The exact Jacobian is kept (the frozen Jacobian drifts on the literal P3's tube rows and
+        diverged with capped solves, T5), and the exact KKT refinement is off (``exact_kkt=False``:
+        a factorization per tick outside the budget; a capped ADMM iterate is inexact anyway).
+        Extra keyword arguments override fields.
         """
         period = real(period, "period", lo=0.0, lo_open=True, unit="s")
-        reserve = real(reserve, "reserve", lo=0.0, hi=period, hi_open=True, unit="s")
+        tick_share = real(tick_share, "tick_share", lo=0.0, lo_open=True, hi=1.0)
+        feedback_share = real(feedback_share, "feedback_share", lo=0.0, lo_open=True, hi=tick_share)
         min_iter = integer(min_iter, "min_iter", lo=1, hi=10**9)
         real(rho, "rho", lo=0.0, lo_open=True)
         real(alpha, "alpha", lo=0.0, lo_open=True, hi=2.0, hi_open=True)
-        kw: dict[str, object] = dict(equilibrate=10, osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha),
-                                     time_budget=period - reserve, budget_min_iter=min_iter,
+        real(eps, "eps", lo=0.0, lo_open=True, hi=1.0)
+        kw: dict[str, object] = dict(equilibrate=10, osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha,
+                                                                       eps_abs=eps, eps_rel=eps),
+                                     time_budget=tick_share * period, feedback_budget=feedback_share * period,
+                                     budget_min_iter=min_iter, rho_from_estimate=True, iterations_per_factorization=2.0,
                                      merge_terminal_rows=True, exact_kkt=False)
         kw.update(overrides)
         return cls(**kw)  # type: ignore[arg-type]
@@ -282,6 +304,15 @@ class RTISettings:
             raise SettingsError(f"`max_step` must be > 0 (inf: no check), got {self.max_step!r}.")
         boolean(self.reinit_on_failure, "reinit_on_failure")
         integer(self.capacity, "capacity", lo=1, hi=10**8)
+        boolean(self.rho_from_estimate, "rho_from_estimate")
+        if self.rho_from_estimate and self.osqp.adaptive_rho:
+            raise SettingsError("`rho_from_estimate` fixes rho: it needs `osqp.adaptive_rho=False`.")
+        optional_real(self.feedback_budget, "feedback_budget", lo=0.0, lo_open=True, hi=1e6, unit="s")
+        optional_real(self.iterations_per_factorization, "iterations_per_factorization", lo=0.0, lo_open=True, hi=1e6)
+        if self.iterations_per_factorization is not None and self.time_budget is None:
+            raise SettingsError("`iterations_per_factorization` caps the time-budgeted solve: set `time_budget` too.")
+        if self.feedback_budget is not None and self.time_budget is None:
+            raise SettingsError("`feedback_budget` caps the time-budgeted solve: set `time_budget` too.")
 
 
 class RTILog:
@@ -385,6 +416,7 @@ class RTIController:
         self._since_refresh = 0
         self._init_bound_rows()
         self._t_iter = 1e-4  # running wall time per QP iteration [s] (time_budget); first guess
+        self._t_fact = 0.0   # running wall time of a matrix update [s] (iterations_per_factorization)
         self._carry = getattr(tr.problem, "pseudo_acceleration", "reset") == "carry"
         self._u = np.zeros(tr.model.m)
         self._u_view = self._u.view()
@@ -397,6 +429,8 @@ class RTIController:
         self._t_prepare = 0.0
         self._c0 = 0.0
         self._mark = (0, 0.0, 0.0)
+        #: the ADMM step size in use (``osqp.rho``, or OSQP's estimate with ``rho_from_estimate``)
+        self.rho = float(self.settings.osqp.rho)
         self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
 
     def _init_bound_rows(self) -> None:
@@ -489,7 +523,10 @@ class RTIController:
         np.copyto(self._xbar, xg)
         self._y[:] = 0.0
         self._ybar[:] = 0.0
+        first = not self.engine.ready
         self.engine.setup(self._xbar)
+        if first and self.settings.rho_from_estimate:
+            self._calibrate_rho()
         self._pred_valid = False
         self._k = k
         self._prepared_k = k
@@ -526,9 +563,15 @@ class RTIController:
         frozen = st.jacobian == "frozen"
         self._since_refresh += 1
         force = frozen and st.refresh_every > 0 and self._since_refresh >= st.refresh_every
+        b = self.engine.backend
+        tf0 = float(getattr(b, "t_factor", 0.0))
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
                                                     refresh_tol=st.refresh_tol,
                                                     freeze_hessian=st.hessian == "frozen", force_refresh=force))
+        dtf = float(getattr(b, "t_factor", 0.0)) - tf0
+        if self._refreshed and dtf > 0.0 and math.isfinite(dtf):
+            # running wall time of one matrix update (the KKT refactorization), for `iterations_per_factorization`
+            self._t_fact = dtf if self._t_fact <= 0.0 else self._t_fact + 0.3 * (dtf - self._t_fact)
         if self._refreshed:
             self._since_refresh = 0
         if self._carry:
@@ -608,10 +651,16 @@ class RTIController:
                 np.copyto(self._ybar, self._y)
                 eng.linearize(self._xbar)
             if budget is not None:
-                left = budget - self._t_prepare - (time.perf_counter() - t_start)
+                el = time.perf_counter() - t_start
+                left = budget - self._t_prepare - el
+                if st.feedback_budget is not None:
+                    left = min(left, st.feedback_budget - el)
                 cap = max(st.budget_min_iter, int(left / self._t_iter)) if left > 0.0 else st.budget_min_iter
                 if st.feedback_max_iter is not None:
                     cap = min(cap, st.feedback_max_iter)
+                if st.iterations_per_factorization is not None and self._t_fact > 0.0:
+                    cap = min(cap, max(st.budget_min_iter,
+                                       int(st.iterations_per_factorization * self._t_fact / self._t_iter)))
                 eng.backend.set_max_iter(cap)
             # after a presolve the backend continues from that solution (its own warm start)
             t_s = time.perf_counter()
@@ -660,6 +709,34 @@ class RTIController:
         self._rho_updates = 0
         self._ahead = False
         return self._u_view
+
+    def _calibrate_rho(self) -> None:
+        """Fix the ADMM step size at OSQP's own estimate for this QP (``rho_from_estimate``; setup only).
+
+        Solves the first QP (at the guess) up to ``osqp.max_iter`` iterations and replaces ``rho`` by
+        the estimate OSQP computes from the ratio of its primal and dual residuals (the value its
+        adaptive rule would move to), until the estimate agrees with ``rho`` within a factor 2
+        (at most 6 rounds; each is one refactorization). ``osqp.rho`` is an upper bound: the
+        estimate only lowers it (a QP that the guess already solves has vanishing residuals and
+        an estimate without meaning, typically huge). The result of these solves is discarded.
+        """
+        b = self.engine.backend
+        set_rho = getattr(b, "set_rho", None)
+        if set_rho is None:
+            return
+        rho = top = float(self.settings.osqp.rho)
+        b.set_max_iter(self.settings.osqp.max_iter)
+        for _ in range(6):
+            self.engine.solve(self._ybar)
+            est = float(getattr(getattr(b, "last_info", None), "rho_estimate", math.nan))
+            if not (math.isfinite(est) and est > 0.0):
+                break
+            est = min(max(est, 1e-6), top)
+            if 0.5 <= est / rho <= 2.0:
+                break
+            rho = est
+            set_rho(rho)
+        self.rho = rho
 
     def _since_mark(self) -> tuple[int, float, float]:
         """Backend factorizations and wall times [s] (matrix updates, solves) since the last record; moves the mark."""

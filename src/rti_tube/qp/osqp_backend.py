@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import math
 import time
 
 import numpy as np
@@ -380,6 +381,14 @@ class OSQPBackend:
             _reduce_dual(y, ex.keep, ex.active, ex.y_red)
             y = ex.y_red
         self._need().warm_start(x=x, y=y)
+
+    def set_rho(self, rho: float) -> None:
+        """Set the ADMM step size (OSQP ``update_rho``: one KKT refactorization, counted in :attr:`rho_updates`)."""
+        r = float(rho)
+        if not (math.isfinite(r) and 1e-6 <= r <= 1e6):
+            raise SettingsError(f"`rho` must lie in [1e-6, 1e6], got {rho}.")
+        self._need().update_settings(rho=r)
+        self.rho_updates += 1
 
     def set_max_iter(self, max_iter: int) -> None:
         it = int(max_iter)
