@@ -12,10 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 import rti_tube as rt
-from rti_tube.control.rti import RTIController, RTISettings
-from rti_tube.studies.experiment import Setup, build
-from rti_tube.studies.scenarios import get_scenario
-from rti_tube.transcription.problems import Horizon, TubeMPCProblem
+RTIController = rt.RTIController
+RTISettings = rt.RTISettings
+Setup = rt.studies.Setup
+build = rt.studies.build
+get_scenario = rt.studies.get_scenario
+Horizon = rt.Horizon
+TubeMPCProblem = rt.TubeMPCProblem
 
 EXAMPLES = {"two_mass": "two_mass", "inertia_wheel": "inertia_wheel_printed"}
 

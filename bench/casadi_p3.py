@@ -45,18 +45,29 @@ import numpy as np
 import scipy.sparse as sps
 import sympy as sp
 
-from rti_tube.ancillary.observer import DisturbanceObserver, observer_gain
-from rti_tube.ancillary.tube import smooth_norm, smooth_switch
-from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
-from rti_tube.control.sqp import SQPSettings, SQPStatus, solve_sqp
-from rti_tube.control.qp_iteration import QPIteration
-from rti_tube.control.supervisor import Supervisor, SupervisorSettings
-from rti_tube.qp.assembly import QPAssembler
-from rti_tube.studies.experiment import Setup
-from rti_tube.sim.plant import Plant
-from rti_tube.transcription.nlp import INF, KernelBlock
-from rti_tube.transcription.problems import Horizon, TubeMPCProblem
-from rti_tube.transcription.transcribe import Transcription, transcribe
+import rti_tube as rt
+DisturbanceObserver = rt.DisturbanceObserver
+observer_gain = rt.observer_gain
+smooth_norm = rt.ancillary.tube.smooth_norm
+smooth_switch = rt.ancillary.tube.smooth_switch
+RTIController = rt.RTIController
+RTISettings = rt.RTISettings
+RTIStatus = rt.RTIStatus
+SQPSettings = rt.SQPSettings
+SQPStatus = rt.SQPStatus
+solve_sqp = rt.solve_sqp
+QPIteration = rt.control.qp_iteration.QPIteration
+Supervisor = rt.Supervisor
+SupervisorSettings = rt.SupervisorSettings
+QPAssembler = rt.qp.assembly.QPAssembler
+Setup = rt.studies.Setup
+Plant = rt.Plant
+INF = rt.transcription.nlp.INF
+KernelBlock = rt.transcription.nlp.KernelBlock
+Horizon = rt.Horizon
+TubeMPCProblem = rt.TubeMPCProblem
+Transcription = rt.transcription.transcribe.Transcription
+transcribe = rt.transcription.transcribe.transcribe
 
 __all__ = ["IPOPT_TOL", "sympy_to_casadi", "kernel_expressions", "CasadiP3", "IpoptTickController",
            "SQPTickController", "make_problem", "ClosedLoop", "closed_loop", "replay_inputs", "start", "rti_controller",
@@ -787,8 +798,8 @@ def optimum_equality(setup: Setup, N: int = 10) -> dict[str, Any]:
 
 
 if __name__ == "__main__":  # pragma: no cover - manual check
-    from rti_tube.studies.experiment import build
-    from rti_tube.studies.scenarios import get_scenario
+    build = rt.studies.build
+    get_scenario = rt.studies.get_scenario
 
     for name in ("two_mass", "inertia_wheel_printed"):
         st = build(get_scenario(name))

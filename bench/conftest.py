@@ -17,7 +17,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _replay import make_replay  # noqa: E402
 
-from rti_tube.control.rti import RTISettings  # noqa: E402
+import rti_tube as rt  # noqa: E402
+RTISettings = rt.RTISettings
 
 ROUNDS = 40
 WARMUP = 5
@@ -45,7 +46,7 @@ def replays_frozen():
 @pytest.fixture(scope="session")
 def replays_realtime():
     """The issue-5 preset ``RTISettings.realtime(h)``, shrinking horizon (121 nodes)."""
-    from rti_tube.studies.scenarios import get_scenario
+    get_scenario = rt.studies.get_scenario
 
     out = {}
     for ex in ("two_mass", "inertia_wheel"):

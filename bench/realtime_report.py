@@ -30,11 +30,12 @@ import os
 
 import numpy as np
 
-from rti_tube.control.rti import RTISettings
-from rti_tube.studies.experiment import build
-from rti_tube.sim.runner import FixedRateSettings
-from rti_tube.studies.realtime import run_realtime
-from rti_tube.studies.scenarios import get_scenario
+import rti_tube as rt
+RTISettings = rt.RTISettings
+build = rt.studies.build
+FixedRateSettings = rt.FixedRateSettings
+run_realtime = rt.studies.run_realtime
+get_scenario = rt.studies.get_scenario
 
 
 def _ms(a: np.ndarray) -> str:

@@ -17,8 +17,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import rti_tube as rt  # noqa: E402
 from engine_problems import H_TM, X0_TM, two_mass_feedforward, two_mass_p3  # noqa: E402
-from rti_tube.control.rti import RTIController  # noqa: E402
-from rti_tube.control.supervisor import Supervisor, SupervisorSettings  # noqa: E402
+RTIController = rt.RTIController
+Supervisor = rt.Supervisor
+SupervisorSettings = rt.SupervisorSettings
 
 
 def main() -> None:

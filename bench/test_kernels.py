@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import ROUNDS, WARMUP
+import rti_tube as rt
 
 
 @pytest.mark.parametrize("example", ["inertia_wheel"])
@@ -13,7 +14,7 @@ def test_kernel_block_numba(benchmark, replays, example):
     benchmark.group = f"kernels-{example}"
     rep = replays[example]
     blk = rep.ctrl.tr.tube_block
-    from rti_tube.transcription import kernels as K
+    K = rt.transcription.kernels
 
     x = rep.ctrl.plan.copy()
 

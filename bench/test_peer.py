@@ -39,8 +39,10 @@ pytest.importorskip("casadi", reason="the peer bench needs CasADi + IPOPT: pip i
 
 import casadi_p3 as peer  # noqa: E402
 
-from rti_tube.studies.experiment import Setup, build  # noqa: E402
-from rti_tube.studies.scenarios import get_scenario  # noqa: E402
+import rti_tube as rt  # noqa: E402
+Setup = rt.studies.Setup
+build = rt.studies.build
+get_scenario = rt.studies.get_scenario
 
 pytest_plugins = ["conftest_peer"]  # the summary hook; registered after this module is imported
 

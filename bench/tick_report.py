@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from rti_tube.studies.experiment import build, run_scenario
-from rti_tube.studies.scenarios import get_scenario
+import rti_tube as rt
+build = rt.studies.build
+run_scenario = rt.run_scenario
+get_scenario = rt.studies.get_scenario
 
 
 def report(name: str, **overrides: object) -> None:

@@ -51,12 +51,17 @@ def test_no_private_names_are_imported_outside_the_package(folder: str) -> None:
     assert not bad
 
 
-def test_examples_use_only_the_root_namespace() -> None:
+@pytest.mark.parametrize("folder", ["examples", "bench"])
+def test_examples_and_bench_use_only_the_root_namespace(folder: str) -> None:
+    """Every file of examples/ and bench/ reaches the library through ``import rti_tube as rt`` alone."""
     bad = []
-    for path in sorted((ROOT / "examples").rglob("*.py")):
+    for path in sorted((ROOT / folder).rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("rti_tube"):
                 bad.append(f"{path.relative_to(ROOT)}: from {node.module} import ...")
+            elif isinstance(node, ast.Import):
+                bad += [f"{path.relative_to(ROOT)}: import {a.name}" for a in node.names
+                        if a.name.startswith("rti_tube") and (a.name != "rti_tube" or a.asname != "rt")]
     assert not bad
 
 

@@ -355,7 +355,9 @@ class MeasurementGate:
         self.status = GateStatus.ACCEPTED
 
     @staticmethod
-    def _resolve(given: tuple[float, ...] | None, default: ArrayLike, size: int, name: str) -> FloatArray:
+    def _resolve(given: float | tuple[float, ...] | None, default: ArrayLike, size: int, name: str) -> FloatArray:
+        if isinstance(given, (int, float)):
+            given = (float(given),)
         if given is None:
             v = np.asarray(default, dtype=np.float64).reshape(-1)
             if v.shape[0] == 1:

@@ -331,8 +331,9 @@ class RTILog:
         for f in self.FIELDS:
             dtype = np.int64 if f in RTILog._INT else np.float64
             arr = np.zeros(cap, dtype=dtype)
-            if old[f] is not None:
-                arr[: self.n] = old[f][: self.n]
+            prev = old[f]
+            if prev is not None:
+                arr[: self.n] = prev[: self.n]
             setattr(self, "_" + f, arr)
 
     def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,

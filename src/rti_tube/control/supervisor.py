@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real, one_of, optional_real, real
@@ -231,6 +232,27 @@ class SupervisorLog:
 
     NAMES = ("t", "e", "used_mpc", "u_applied", "u_ff", "u_mpc", "u_aux", "alpha", "c", "c_plan", "dtil", "status",
              "events", "x", "gate_ratio", "k")
+
+    # the records, set by _alloc (annotations for type checkers, as TickLog does)
+    t: FloatArray
+    e: FloatArray
+    used_mpc: npt.NDArray[np.bool_]
+    u_applied: FloatArray
+    u_ff: FloatArray
+    u_mpc: FloatArray
+    u_aux: FloatArray
+    alpha: FloatArray
+    c: FloatArray
+    c_plan: FloatArray
+    dtil: FloatArray
+    status: npt.NDArray[np.int64]
+    events: npt.NDArray[np.int64]
+    x: FloatArray
+    gate_ratio: FloatArray
+    k: npt.NDArray[np.int64]
+    u_plan: FloatArray
+    plan_len: npt.NDArray[np.int64]
+    capacity: int
 
     def __init__(self, capacity: int, m: int, n: int) -> None:
         self.n = 0
@@ -918,7 +940,7 @@ class Supervisor:
                 cand = self.design.u_ida(xv, alpha=max(float(lg.alpha[j]), self._a_low), c=max(c, 0.0),  # type: ignore[union-attr]
                                          r=self.y_ref(tt), dtil=lg.dtil[j])
                 if all_finite(cand):
-                    u = cand
+                    u = np.asarray(cand, dtype=np.float64)
             elif in_plan:
                 u = lg.u_plan[j, d].copy()
         self._saturate(u)
