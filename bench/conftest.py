@@ -39,7 +39,7 @@ def replays_shrinking():
 @pytest.fixture(scope="session")
 def replays_frozen():
     """Inexact-Jacobian RTI (frozen constraint matrix, refreshed on drift)."""
-    st = RTISettings(jacobian="frozen", refresh_tol=1.0)
+    st = RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0)))
     return {ex: make_replay(ex, N=120, mode="receding", settings=st, n_ticks=60) for ex in ("two_mass", "inertia_wheel")}
 
 

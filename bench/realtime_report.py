@@ -52,11 +52,7 @@ def run(label: str, sc_over: dict, *, rate_scale: float = 1.0, rti: RTISettings 
     setup = build(sc)
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in ("compute", "prepare", "feedback", "solve", "update",
                                                             "other", "iter", "missed", "start_late")}
-    rti_txt = "default" if rti is None else (f"jacobian={rti.jacobian!r}, refresh_tol={rti.refresh_tol}, "
-                                             f"feedback_max_iter={rti.feedback_max_iter}, "
-                                             f"time_budget={rti.time_budget}, budget_min_iter={rti.budget_min_iter}, "
-                                             f"equilibrate={rti.equilibrate}, osqp scaling={rti.osqp.scaling}, "
-                                             f"adaptive_rho={rti.osqp.adaptive_rho}, rho={rti.osqp.rho}")
+    rti_txt = "default" if rti is None else repr(rti)
     rti_txt += ", primed" if prime else ""
     print(f"\n=== {label}: h = {1e3 * sc.h:.4g} ms, deadline {1e3 * sc.h * rate_scale:.4g} ms, "
           f"{sc.n_intervals} intervals, policy {policy}, RTI {rti_txt}, "
@@ -108,11 +104,11 @@ CONFIGS = {
                         rate_scale=1.3 / 1.25),
     "h1.3": dict(label="IWP, literal h = 1.3 ms grid (tf = 0.156 s), real rate", sc_over={"tf": 0.156}),
     "frozen": dict(label="IWP, h = 1.25 ms, inexact-Jacobian RTI (frozen matrix, refresh_tol 1.0)", sc_over={},
-                   rti=RTISettings(jacobian="frozen", refresh_tol=1.0)),
+                   rti=rt.RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0)))),
     "cap10": dict(label="IWP, h = 1.25 ms, real rate, feedback iteration cap 10", sc_over={},
-                  rti=RTISettings(feedback_max_iter=10)),
+                  rti=rt.RTISettings(iteration=rt.IterationSettings(feedback_max_iter=10))),
     "frozen_cap10": dict(label="IWP, h = 1.25 ms, real rate, inexact-Jacobian RTI with feedback iteration cap 10",
-                         sc_over={}, rti=RTISettings(jacobian="frozen", refresh_tol=1.0, feedback_max_iter=10)),
+                         sc_over={}, rti=rt.RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0), feedback_max_iter=10))),
     "realtime": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h) (one-time equilibration, fixed rho, "
                           "alpha 1, time-budgeted QP, >= 5 iterations)", sc_over={}, rti=RTISettings.realtime(0.15 / 120)),
     "realtime_primed": dict(label="IWP, h = 1.25 ms, real rate, RTISettings.realtime(h), controller primed before the "
@@ -122,7 +118,7 @@ CONFIGS = {
     "primed": dict(label="IWP, h = 1.25 ms, real rate, default RTI, controller primed before the loop", sc_over={},
                    prime=True),
     "frozen_nominal": dict(label="IWP, h = 1.25 ms, inexact-Jacobian RTI, 50x slower than real time", sc_over={},
-                           rti=RTISettings(jacobian="frozen", refresh_tol=1.0), rate_scale=50.0),
+                           rti=rt.RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0))), rate_scale=50.0),
 }
 
 if __name__ == "__main__":

@@ -148,14 +148,14 @@ def fixed(rho: float, **kw) -> OSQPSettings:  # type: ignore[no-untyped-def]
 
 
 CONFIGS: dict[str, RTISettings | None] = {
-    "ref": RTISettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)),
+    "ref": RTISettings(solver=rt.SolverSettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000))),
     "default": None,
-    "frozen": RTISettings(jacobian="frozen", refresh_tol=1.0),
-    "frozen_inf": RTISettings(jacobian="frozen", refresh_tol=1e30),
+    "frozen": RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0))),
+    "frozen_inf": RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1e30))),
 }
 for _r in (0.01, 0.03, 0.1, 0.3, 1.0, 2.0, 3.0, 5.0, 10.0, 30.0):
-    CONFIGS[f"fixrho{_r}"] = RTISettings(osqp=fixed(_r))
-    CONFIGS[f"frozen_fixrho{_r}"] = RTISettings(jacobian="frozen", refresh_tol=1e30, osqp=fixed(_r))
+    CONFIGS[f"fixrho{_r}"] = RTISettings(solver=rt.SolverSettings(osqp=fixed(_r)))
+    CONFIGS[f"frozen_fixrho{_r}"] = RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1e30)), solver=rt.SolverSettings(osqp=fixed(_r)))
 
 
 if __name__ == "__main__":

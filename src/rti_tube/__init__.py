@@ -37,6 +37,13 @@ from .control.feedforward import solve_feedforward as solve_feedforward
 from .control.rti import RTIController as RTIController
 from .control.rti import RTILog as RTILog
 from .control.rti import RTISettings as RTISettings
+from .control.rti_settings import BudgetSettings as BudgetSettings
+from .control.rti_settings import FrozenJacobian as FrozenJacobian
+from .control.rti_settings import IterationSettings as IterationSettings
+from .control.rti_settings import PresolveSettings as PresolveSettings
+from .control.rti_settings import RowSettings as RowSettings
+from .control.rti_settings import SolverSettings as SolverSettings
+from .control.rti_settings import StableRows as StableRows
 from .control.rti import RTIStatus as RTIStatus
 from .control.sqp import SQPResult as SQPResult
 from .control.sqp import SQPSettings as SQPSettings
@@ -96,7 +103,8 @@ __all__ = [
     "Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem",
     # solvers and controllers
     "Feedforward", "solve_feedforward", "SQPSettings", "SQPResult", "SQPStatus", "solve_sqp",
-    "RTISettings", "RTIStatus", "RTILog", "RTIController", "SupervisorSettings", "SupervisorLog", "Supervisor",
+    "RTISettings", "SolverSettings", "IterationSettings", "FrozenJacobian", "PresolveSettings", "BudgetSettings",
+    "RowSettings", "StableRows", "RTIStatus", "RTILog", "RTIController", "SupervisorSettings", "SupervisorLog", "Supervisor",
     # the safety layer (docs/robustness.md)
     "GateSettings", "GateStatus", "MeasurementGate", "TickEvent", "tube_width_step",
     # QP backend

@@ -12,7 +12,7 @@ from engine_problems import (H_IWP, H_TM, X0_IWP, X0_TM, heap_growth_over_ticks,
                              two_mass_feedforward,
                              two_mass_p2, two_mass_p3, two_mass_reference)
 from rti_tube.control.feedforward import solve_feedforward
-from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
+from rti_tube.control.rti import IterationSettings, RTIController, RTISettings, RTIStatus
 from rti_tube.control.sqp import solve_sqp
 from rti_tube.control.supervisor import Supervisor, SupervisorSettings
 from rti_tube.transcription.problems import FeedforwardProblem, Horizon, Reference, TubeMPCProblem
@@ -74,7 +74,7 @@ def test_injected_solver_failure_is_survived(two_mass):
         u = ctrl.step(x, k * H_TM)
         statuses.append(ctrl.status)
         if k == 6:
-            ctrl.engine.backend.set_max_iter(ctrl.settings.osqp.max_iter)
+            ctrl.engine.backend.set_max_iter(ctrl.settings.solver.osqp.max_iter)
             expected = ctrl.tr.node_values(ctrl.plan, "u")[0]
             assert ctrl.status is RTIStatus.FAILED
             np.testing.assert_allclose(u, expected)  # the shifted previous plan
@@ -160,7 +160,7 @@ def test_more_sqp_iterations_reduce_the_lag(two_mass):
     lags = {}
     for iters in (1, 3):
         prob = two_mass_p3(two_mass.design, N=16)
-        ctrl = RTIController(prob, RTISettings(sqp_iterations=iters))
+        ctrl = RTIController(prob, RTISettings(iteration=IterationSettings(sqp_iterations=iters)))
         tr_ref = transcribe(prob)
         plant = rt.Plant(two_mass.plant_model)
         x = plant.reset(X0_TM)
@@ -204,7 +204,7 @@ def test_invalid_settings_raise_before_any_solve(two_mass):
     with pytest.raises(ValueError, match="fixed_alpha"):
         TubeMPCProblem(design=two_mass.design, reference=ref, horizon=Horizon(N=5, h=H_TM), fixed_alpha=1e-5)
     with pytest.raises(ValueError, match="sqp_iterations"):
-        RTISettings(sqp_iterations=0)
+        IterationSettings(sqp_iterations=0)
 
 
 def test_failed_qp_reinitializes_a_consistent_plan(two_mass):
@@ -216,7 +216,7 @@ def test_failed_qp_reinitializes_a_consistent_plan(two_mass):
     ctrl.prepare(H_TM)
     ctrl.engine.backend.set_max_iter(1)
     ctrl.feedback(x_meas, H_TM)
-    ctrl.engine.backend.set_max_iter(ctrl.settings.osqp.max_iter)
+    ctrl.engine.backend.set_max_iter(ctrl.settings.solver.osqp.max_iter)
     assert ctrl.status is RTIStatus.FAILED
     tr = ctrl.tr
     viol = tr.nlp.violation(ctrl.plan)

@@ -18,7 +18,7 @@ import scipy.linalg
 import rti_tube as rt
 from engine_problems import (H_IWP, H_TM, X0_IWP, X0_TM, iwp_reference, tm_scaling, two_mass_feedforward, two_mass_p2,
                              two_mass_p3, two_mass_reference)
-from rti_tube.control.rti import RTIController, RTISettings
+from rti_tube.control.rti import RTIController, RTISettings, SolverSettings
 from rti_tube.control.sqp import solve_sqp
 from rti_tube.control.supervisor import Supervisor, SupervisorSettings
 from rti_tube.qp.assembly import QPAssembler
@@ -42,7 +42,7 @@ def test_one_rti_step_on_the_linear_quadratic_p2_is_its_solution(two_mass) -> No
     tr = transcribe(prob)
     tr.set_state(X_OFF)
     u_exact = tr.node_values(solve_sqp(tr, tr.guess(X_OFF, np.full((40, 1), 7.0))).x, "u")[:, 0]
-    for settings, close in ((RTISettings(), True), (RTISettings(reg=1e-4, exact_kkt=False), False)):
+    for settings, close in ((RTISettings(), True), (RTISettings(solver=SolverSettings(reg=1e-4, exact_kkt=False)), False)):
         ctrl = RTIController(prob, settings)
         ctrl.reset(X_OFF, 0.0, U=np.full((40, 1), 7.0))
         ctrl.feedback(X_OFF, 0.0)

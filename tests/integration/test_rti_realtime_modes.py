@@ -11,13 +11,15 @@ converged RTI does (bound measured, see the test).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 import rti_tube as rt
-from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
+from rti_tube.control.rti import (BudgetSettings, FrozenJacobian, IterationSettings, PresolveSettings, RowSettings,
+                                  RTIController, RTISettings, RTIStatus, SolverSettings, StableRows)
 from rti_tube.control.sqp import solve_sqp
 from rti_tube.errors import SettingsError
 from rti_tube.qp.osqp_backend import OSQPBackend, OSQPSettings
@@ -26,6 +28,12 @@ from rti_tube.transcription.transcribe import transcribe
 from engine_problems import H_TM, X0_TM, heap_growth_over_ticks, rti_at_a_frozen_state, two_mass_p3
 
 FIXED = OSQPSettings(adaptive_rho=False, rho=3.0)
+
+
+def _tiny_budget(st: RTISettings) -> RTISettings:
+    """``st`` with a tick budget of 1 ns: every solve runs exactly the floor of iterations, on any machine."""
+    assert st.budget is not None
+    return dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=1e-9))
 
 
 def _loop(ctrl: RTIController, plant_model, ticks: int, x0=X0_TM):  # type: ignore[no-untyped-def]
@@ -42,7 +50,7 @@ def _loop(ctrl: RTIController, plant_model, ticks: int, x0=X0_TM):  # type: igno
 
 
 def test_frozen_matrix_frozen_hessian_fixed_rho_never_refactorizes(two_mass):
-    st = RTISettings(jacobian="frozen", hessian="frozen", refresh_tol=1e30, osqp=FIXED)
+    st = RTISettings(iteration=IterationSettings(frozen_jacobian=FrozenJacobian(hessian="frozen", refresh_tol=1e30)), solver=SolverSettings(osqp=FIXED))
     ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
     _loop(ctrl, two_mass.plant_model, 40)
     b = ctrl.engine.backend
@@ -56,13 +64,13 @@ def test_frozen_matrix_frozen_hessian_fixed_rho_never_refactorizes(two_mass):
 
 def test_exact_jacobian_pushes_the_matrix_every_tick(two_mass):
     """The counter works: the default mode updates the matrix (a refactorization) once per prepare."""
-    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(osqp=FIXED))
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(solver=SolverSettings(osqp=FIXED)))
     _loop(ctrl, two_mass.plant_model, 12)
     assert ctrl.engine.backend.matrix_updates == 11   # tick 0 runs feedback only (after reset)
 
 
 def test_frozen_hessian_refresh_schedule(two_mass):
-    st = RTISettings(jacobian="frozen", hessian="frozen", refresh_tol=1e30, refresh_every=4, osqp=FIXED)
+    st = RTISettings(iteration=IterationSettings(frozen_jacobian=FrozenJacobian(hessian="frozen", refresh_tol=1e30, refresh_every=4)), solver=SolverSettings(osqp=FIXED))
     ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
     _loop(ctrl, two_mass.plant_model, 21)
     refreshed = ctrl.log.refreshed
@@ -72,27 +80,31 @@ def test_frozen_hessian_refresh_schedule(two_mass):
 
 def test_settings_validation():
     with pytest.raises(SettingsError, match="hessian"):
-        RTISettings(hessian="frozen")            # needs jacobian="frozen"
-    with pytest.raises(SettingsError, match="time_budget"):
-        RTISettings(time_budget=0.0)
-    with pytest.raises(SettingsError, match="budget_min_iter"):
-        RTISettings(budget_min_iter=0)
+        FrozenJacobian(hessian="fixed")
+    with pytest.raises(TypeError):
+        RTISettings(hessian="frozen")            # an option without effect cannot be set: it lives in FrozenJacobian
+    with pytest.raises(TypeError):
+        RTISettings(time_budget=1e-3)            # ... and a budget in BudgetSettings
+    with pytest.raises(SettingsError, match="tick"):
+        BudgetSettings(tick=0.0)
+    with pytest.raises(SettingsError, match="min_iter"):
+        BudgetSettings(tick=1e-3, min_iter=0)
     with pytest.raises(SettingsError, match="eq_band"):
-        RTISettings(eq_band=1e-5)
+        StableRows(eq_band=1e-5)
     with pytest.raises(SettingsError, match="refresh_every"):
-        RTISettings(refresh_every=-1)
+        FrozenJacobian(refresh_every=-1)
+    with pytest.raises(SettingsError, match="budget"):
+        RTISettings(budget=1e-3)                 # type: ignore[arg-type]
     with pytest.raises(SettingsError, match="period"):
         RTISettings.realtime(0.0)
     st = RTISettings.realtime(1.25e-3)
-    assert st.time_budget == pytest.approx(0.6 * 1.25e-3) and st.feedback_budget == pytest.approx(0.2 * 1.25e-3)
-    assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.equilibrate == 10
-    assert st.rho_from_estimate and st.iterations_per_factorization == 2.0 and st.budget_min_iter == 3
-    with pytest.raises(SettingsError, match="feedback_budget"):
-        RTISettings(feedback_budget=1e-3)                 # caps the time-budgeted solve only
-    with pytest.raises(SettingsError, match="iterations_per_factorization"):
-        RTISettings(iterations_per_factorization=2.0)
+    assert st.budget is not None
+    assert st.budget.tick == pytest.approx(0.6 * 1.25e-3) and st.budget.feedback == pytest.approx(0.2 * 1.25e-3)
+    assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
+    assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
+    assert st.presolve is None and st.iteration.frozen_jacobian is None and not st.solver.exact_kkt
     with pytest.raises(SettingsError, match="rho_from_estimate"):
-        RTISettings(rho_from_estimate=True)               # needs a fixed rho
+        SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
         RTISettings.realtime(1e-3, feedback_share=0.7)    # more than the tick's share
 
@@ -100,7 +112,7 @@ def test_settings_validation():
 def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two_mass):
     # three ADMM iterations per tick do not keep up here: the capped steps grow to 1e10 typical
     # magnitudes, which the default `max_step` (1e6) refuses as failed QPs (checked below)
-    st = RTISettings(feedback_max_iter=3, osqp=FIXED, max_step=math.inf)
+    st = RTISettings(iteration=IterationSettings(feedback_max_iter=3), solver=SolverSettings(osqp=FIXED, max_step=math.inf))
     ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
     plant = rt.Plant(two_mass.plant_model)
     x = plant.reset(X0_TM)
@@ -117,7 +129,7 @@ def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two
         x = plant.step(u, H_TM)
     assert ctrl.engine.backend._max_iter == 3   # kept between ticks (no OSQP settings update per tick)
     # with the default max_step the same loop refuses the wild steps: failed QPs, finite inputs
-    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(feedback_max_iter=3, osqp=FIXED))
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=20), RTISettings(iteration=IterationSettings(feedback_max_iter=3), solver=SolverSettings(osqp=FIXED)))
     x = plant.reset(X0_TM)
     ctrl.reset(x, 0.0, U=np.full((20, 1), 7.0))
     statuses = []
@@ -132,12 +144,12 @@ def test_feedback_iteration_cap_is_respected_and_inexact_plans_are_projected(two
 def test_time_budget_floor_and_ceiling(two_mass):
     """A spent budget runs exactly the floor of iterations; a generous one is bounded by feedback_max_iter."""
     spent = RTIController(two_mass_p3(two_mass.design, N=20),
-                          RTISettings(time_budget=1e-9, budget_min_iter=4, osqp=FIXED))
+                          RTISettings(budget=BudgetSettings(tick=1e-9, min_iter=4), solver=SolverSettings(osqp=FIXED)))
     _loop(spent, two_mass.plant_model, 10)
     assert np.all(spent.log.qp_iter <= 4) and spent.log.qp_iter.max() == 4
     assert spent.iteration_time > 0.0
     roomy = RTIController(two_mass_p3(two_mass.design, N=20),
-                          RTISettings(time_budget=10.0, feedback_max_iter=7, osqp=FIXED))
+                          RTISettings(budget=BudgetSettings(tick=10.0), iteration=IterationSettings(feedback_max_iter=7), solver=SolverSettings(osqp=FIXED)))
     _loop(roomy, two_mass.plant_model, 10)
     assert np.all(roomy.log.qp_iter <= 7)
 
@@ -149,7 +161,7 @@ def test_equilibration_keeps_the_fixed_point(two_mass):
     tr_ref.set_state(X0_TM)
     from test_engine_correctness import start
     x_ref = solve_sqp(tr_ref, start(tr_ref, X0_TM, np.full((10, 1), 7.0))).x
-    st = RTISettings(equilibrate=10, osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=3.0))
+    st = RTISettings(rows=RowSettings(equilibrate=10), solver=SolverSettings(osqp=OSQPSettings(scaling=0, adaptive_rho=False, rho=3.0)))
     ctrl = RTIController(prob, st)
     u_rti = rti_at_a_frozen_state(ctrl, X0_TM)
     a = ctrl.engine.asm
@@ -181,7 +193,7 @@ def test_presolve_correction_predicts_the_measurement_better(two_mass):
     errs = {}
     for corr in (False, True):
         ctrl = RTIController(two_mass_p3(two_mass.design, N=20),
-                             RTISettings(presolve=True, presolve_correction=corr, osqp=FIXED))
+                             RTISettings(presolve=PresolveSettings(correction=corr), solver=SolverSettings(osqp=FIXED)))
         plant = rt.Plant(two_mass.plant_model)
         x = plant.reset(X0_TM)
         ctrl.reset(x, 0.0, U=np.full((20, 1), 7.0))
@@ -235,8 +247,8 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
         assert res.stop_reason is None and res.summary.misses == 0
         return res.x[:, 1], sup
 
-    ref_q2, _ = run(RTISettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)))
-    q2, sup = run(RTISettings.realtime(sc.h, time_budget=1e-9))
+    ref_q2, _ = run(RTISettings(solver=SolverSettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000))))
+    q2, sup = run(_tiny_budget(RTISettings.realtime(sc.h)))
     yd = setup.reference.values[: q2.shape[0], 0]
     e_ref, e = np.max(np.abs(yd - ref_q2)), np.max(np.abs(yd - q2))
     assert abs(e - e_ref) <= 1.3e-3
@@ -306,14 +318,14 @@ def test_merged_rows_validation(rng):
     with pytest.raises(SettingsError, match="share a column"):
         b.setup(P, q, A, l, u)
     with pytest.raises(SettingsError, match="combined"):
-        RTISettings(merge_terminal_rows=True, stable_row_types=True)
-    assert RTISettings.realtime(1.25e-3).merge_terminal_rows
+        RowSettings(merge_terminal=True, stable_types=StableRows())
+    assert RTISettings.realtime(1.25e-3).rows.merge_terminal
 
 
 def test_realtime_preset_does_not_allocate_per_tick(two_mass):
     """The preset's hot path (budget, projection, merged rows, fixed rho) keeps memory flat over 90 ticks."""
     prob = two_mass_p3(two_mass.design, N=20)   # receding window
-    ctrl = RTIController(prob, RTISettings.realtime(H_TM, time_budget=1e-9))
+    ctrl = RTIController(prob, _tiny_budget(RTISettings.realtime(H_TM)))
     ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
     growth = heap_growth_over_ticks(ctrl, H_TM)
     assert growth < 2048, f"memory grew by {growth} bytes over 90 ticks"

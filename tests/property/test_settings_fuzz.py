@@ -138,23 +138,45 @@ def test_sqp_settings(two_mass, kw: dict) -> None:
     rt.solve_sqp(tr, x0, s, raise_on_failure=False)     # no exception (a failed solve is a status)
 
 
-RTI_FIELDS = {
-    "sqp_iterations": mixed(st.integers(0, 3)), "reg": mixed(NONNEG), "accept_inaccurate": mixed(BOOL),
-    "jacobian": mixed(st.sampled_from(["exact", "frozen"])), "refresh_tol": mixed(NONNEG), "presolve": mixed(BOOL),
-    "feedback_max_iter": mixed(st.one_of(st.none(), st.integers(0, 50))),
-    "hessian": mixed(st.sampled_from(["exact", "frozen"])), "refresh_every": mixed(SMALL_INT),
-    "time_budget": mixed(st.one_of(st.none(), st.floats(1e-9, 1.0))), "budget_min_iter": mixed(st.integers(0, 10)),
-    "presolve_max_iter": mixed(st.one_of(st.none(), st.integers(0, 50))), "presolve_correction": mixed(BOOL),
-    "equilibrate": mixed(st.integers(-1, 20)), "stable_row_types": mixed(BOOL), "eq_band": mixed(st.floats(1e-6, 1e-2)),
-    "merge_terminal_rows": mixed(BOOL), "max_step": mixed(st.floats(1e-3, 1e6)), "reinit_on_failure": mixed(BOOL),
-    "capacity": mixed(st.integers(-1, 8)),
-}
+SOLVER_FIELDS = {"reg": mixed(NONNEG), "accept_inaccurate": mixed(BOOL), "exact_kkt": mixed(BOOL),
+                 "max_step": mixed(st.floats(1e-3, 1e6)), "reinit_on_failure": mixed(BOOL),
+                 "rho_from_estimate": mixed(BOOL)}
+FROZEN_FIELDS = {"refresh_tol": mixed(NONNEG), "refresh_every": mixed(SMALL_INT),
+                 "hessian": mixed(st.sampled_from(["exact", "frozen"]))}
+ITER_FIELDS = {"sqp_iterations": mixed(st.integers(0, 3)), "feedback_max_iter": mixed(st.one_of(st.none(), st.integers(0, 50)))}
+PRESOLVE_FIELDS = {"max_iter": mixed(st.one_of(st.none(), st.integers(0, 50))), "correction": mixed(BOOL)}
+BUDGET_FIELDS = {"tick": mixed(st.floats(1e-9, 1.0)), "feedback": mixed(st.one_of(st.none(), st.floats(1e-9, 1.0))),
+                 "min_iter": mixed(st.integers(0, 10)),
+                 "iterations_per_factorization": mixed(st.one_of(st.none(), st.floats(0.1, 10.0)))}
+ROW_FIELDS = {"equilibrate": mixed(st.integers(-1, 20)), "merge_terminal": mixed(BOOL)}
+STABLE_FIELDS = {"eq_band": mixed(st.floats(1e-6, 1e-2))}
+
+
+@st.composite
+def rti_settings(draw):  # type: ignore[no-untyped-def]
+    """RTISettings from fuzzed groups (``None`` when a group refused its arguments, as it must, naming one)."""
+    fixed_rho = draw(BOOL)
+    solver = construct(rt.SolverSettings, {**draw(kwargs_of(SOLVER_FIELDS)),
+                                           "osqp": rt.OSQPSettings(adaptive_rho=not fixed_rho)})
+    fj = construct(rt.FrozenJacobian, draw(kwargs_of(FROZEN_FIELDS))) if draw(BOOL) else None
+    it = construct(rt.IterationSettings, {**draw(kwargs_of(ITER_FIELDS)), "frozen_jacobian": fj})
+    pre = construct(rt.PresolveSettings, draw(kwargs_of(PRESOLVE_FIELDS))) if draw(BOOL) else None
+    bud = None
+    if draw(BOOL):
+        kw = draw(kwargs_of(BUDGET_FIELDS))
+        kw.setdefault("tick", 1e-3)
+        bud = construct(rt.BudgetSettings, kw)
+    stable = construct(rt.StableRows, draw(kwargs_of(STABLE_FIELDS))) if draw(BOOL) else None
+    rows = construct(rt.RowSettings, {**draw(kwargs_of(ROW_FIELDS)), "stable_types": stable})
+    if solver is None or it is None or rows is None:
+        return None
+    return construct(rt.RTISettings, {"solver": solver, "iteration": it, "presolve": pre, "budget": bud, "rows": rows,
+                                      "capacity": draw(st.integers(1, 8))})
 
 
 @FUZZ
-@given(kwargs_of(RTI_FIELDS), st.sampled_from(["p2", "p3"]))
-def test_rti_settings(two_mass, kw: dict, kind: str) -> None:
-    s = construct(rt.RTISettings, kw)
+@given(rti_settings(), st.sampled_from(["p2", "p3"]))
+def test_rti_settings(two_mass, s, kind: str) -> None:
     if s is None:
         return
     prob = two_mass_p3(two_mass.design, N=6) if kind == "p3" else two_mass_p2(two_mass.model, N=6)

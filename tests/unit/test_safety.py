@@ -46,9 +46,9 @@ def run(sup, plant, n, *, sample=None, time=None):  # type: ignore[no-untyped-de
 
 # ------------------------------------------------------------------------------------------ the settings
 @pytest.mark.parametrize("make, name", [
-    (lambda: rt.RTISettings(sqp_iterations=math.nan), "sqp_iterations"),
-    (lambda: rt.RTISettings(reg=math.nan), "reg"),
-    (lambda: rt.RTISettings(equilibrate=10**9), "equilibrate"),
+    (lambda: rt.IterationSettings(sqp_iterations=math.nan), "sqp_iterations"),
+    (lambda: rt.SolverSettings(reg=math.nan), "reg"),
+    (lambda: rt.RowSettings(equilibrate=10**9), "equilibrate"),
     (lambda: rt.RTISettings(capacity=True), "capacity"),
     (lambda: rt.OSQPSettings(max_iter=math.inf), "max_iter"),
     (lambda: rt.OSQPSettings(polishing=0.5), "polishing"),

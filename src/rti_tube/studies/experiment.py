@@ -21,7 +21,7 @@ from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.gate import GateSettings
-from ..control.rti import RTIController, RTISettings, RTIStatus
+from ..control.rti import RTIController, RTISettings, RTIStatus, SolverSettings
 from ..control.supervisor import Supervisor, SupervisorSettings
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
@@ -188,7 +188,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         # the exact KKT refinement (T5) factorizes ~10 KKT matrices per tick on the sampled tube's
         # degenerate |dq| rows (two-mass: 50 s against 6 s per run, the same closed loop and tube
         # checks; docs/decisions.md F3); the sampled tube has no alpha for ADMM's error to bias
-        settings = RTISettings(exact_kkt=False)
+        settings = RTISettings(solver=SolverSettings(exact_kkt=False))
     return RTIController(prob, settings or RTISettings())
 
 
