@@ -132,6 +132,8 @@ BAD = [
     ["realtime", "two_mass", "--hist", "ticks.txt"],
     ["realtime", "two_mass", "--hist", "{reg}/ticks.png"],
     ["realtime", "unknown_scenario"],
+    ["realtime", "two_mass", "--set", "no_such_field=1"],
+    ["realtime", "two_mass", "--set", "N_receding"],
     # reproduce
     ["reproduce", "--jobs", "0"],
     ["reproduce", "--docs", "missing.md"],

@@ -469,3 +469,29 @@ def test_tick_histogram_is_written(tmp_path) -> None:
     res = runner.run([0.0, 0.0], 4)
     out = plot_tick_histogram(res, tmp_path / "sub" / "ticks.png", title="fake")
     assert out.is_file() and out.stat().st_size > 10_000
+
+
+def test_realtime_command_runs_the_preset_with_set_and_a_sparse_progress(capsys) -> None:
+    """``rti-tube realtime``: the real-time preset of the scenario's period, ``--set`` as ``run``, the split line,
+    and a sparse progress on a stream that is not a terminal."""
+    from rti_tube.studies.cli import main
+
+    rc = main(["realtime", "two_mass", "--ticks", "12", "--rate-scale", "0.004", "--mpc-always", "--k-m", "1",
+               "--k-a", "0", "--set", "N_receding=10", "--set", 'horizon="receding"'])
+    out, err = capsys.readouterr()
+    assert rc == 0
+    assert "RTISettings.realtime(0.25)" in out and "receding N = 10" in out and "two_mass / p3 " in out
+    assert "deadline misses" in out and "compute [ms]" in out and "feedback [ms]" in out
+    assert "OSQP factorization" in out and "our code" in out
+    progress = [ln for ln in err.splitlines() if "realtime [" in ln]
+    assert 1 <= len(progress) <= 11                  # about one line per tenth of the run, not one per tick
+    assert progress[-1].split("]")[1].split()[0] == "12/12"
+
+
+def test_realtime_command_picks_the_scenarios_controller() -> None:
+    from rti_tube.studies.realtime import default_controller
+    from rti_tube.studies.scenarios import get_scenario
+
+    assert default_controller(get_scenario("inertia_wheel")) == "p3_tube"   # the working tuning bounds its forces (F4)
+    assert default_controller(get_scenario("inertia_wheel_printed")) == "p3"
+    assert default_controller(get_scenario("two_mass")) == "p3"

@@ -32,9 +32,9 @@ def realtime_settings(sc: Scenario) -> RTISettings:
 
 def default_controller(sc: Scenario) -> str:
     """The controller a scenario recommends: the sampled-tube P3 (``"p3_tube"``, F3) where the scenario
-    bounds the tube's forces (``tube_force``, the working tunings with the law in the loop, F4), the
-    literal P3 (``"p3"``) otherwise."""
-    return "p3_tube" if sc.tube_force else "p3"
+    bounds the tube's forces (a ``tube_force`` > 0: the inertia wheel's working tunings with the law in
+    the loop, F4; the literal P3 does not track there), the literal P3 (``"p3"``) otherwise."""
+    return "p3_tube" if any(float(v) > 0.0 for v in sc.tube_force) else "p3"
 
 
 class _ScenarioPlant:

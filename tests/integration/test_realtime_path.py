@@ -1,0 +1,253 @@
+"""The real-time path: fused kernels against the reference path, factorization counters, iteration caps,
+rho from OSQP's estimate, the RTI's two phases (prepare_next), shadow activation, the runner's split.
+
+No wall-clock assert: the runner runs on a virtual clock, and every cap is checked through the
+iteration counts it produces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import rti_tube as rt
+from engine_problems import H_TM, X0_TM, two_mass_feedforward, two_mass_p3, two_mass_reference
+from rti_tube.ancillary.sampled_tube import TubeBounds
+from rti_tube.control.fastlaw import TickLaw
+from rti_tube.qp.osqp_backend import OSQPBackend
+from rti_tube.transcription.problems import Horizon, TubeMPCProblem
+
+
+def _p3s(design, model, N: int = 6, **kw):  # type: ignore[no-untyped-def]
+    base = dict(design=design, reference=two_mass_reference(), horizon=Horizon(N=N, h=H_TM), R=0.5, tube="sampled",
+                prediction="policy", k_m=2.0, k_a=1.0, tracking_Q=100.0, terminal="soft",
+                tube_bounds=TubeBounds(force=(0.2, 0.1)), tube_plants=(model.with_params(b=11.0),))
+    base.update(kw)
+    return TubeMPCProblem(**base)
+
+
+class _Clock:
+    """A virtual clock: every reading advances 1 us; sleeping advances by the time asked."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def clock(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def sleep(self, d: float) -> None:
+        self.t += max(d, 0.0)
+
+
+# ------------------------------------------------------------------ fused kernels vs the reference path
+def test_tick_law_equals_the_design_and_the_transcription(two_mass, rng) -> None:
+    """u_ida, H_d, the tube terms, the output error, the measured width and the promised width (with a damper
+    mismatch, F3.4) equal the validated reference methods."""
+    d, m = two_mass.design, two_mass.model
+    ctrl = rt.RTIController(_p3s(d, m))
+    ctrl.reset(X0_TM, 0.0, U=np.full((6, 1), 7.0))
+    ctrl.feedback(X0_TM, 0.0)
+    tr = ctrl.tr
+    law = TickLaw(m, d, tr)
+    for _ in range(5):
+        x = X0_TM + 0.1 * rng.normal(size=4)
+        r, dt = np.array([1.0 + 0.1 * rng.normal()]), 0.1 * rng.normal(size=2)
+        a, c = abs(rng.normal()), abs(rng.normal())
+        np.testing.assert_allclose(law.u_ida(x, a, c, r, dt), d.u_ida(x, alpha=a, c=c, r=r, dtil=dt), rtol=1e-14)
+        assert law.H_d(x, r, dt) == pytest.approx(d.H_d(x, r=r, dtil=dt), rel=1e-14)
+        ref_terms = d.kernels.tube_terms.value(d.point(x, r=r, dtil=dt), d.theta)
+        np.testing.assert_allclose(law.tube_terms(x, r, dt), ref_terms, rtol=1e-14)
+        assert law.output_error(x, r) == pytest.approx(float(np.max(np.abs(r - m.output(x[:2])))), rel=1e-14)
+        assert law.measured_width(x, r, dt) == pytest.approx(tr.measured_width(x, r, dt), rel=1e-12)
+    assert tr.sampled.mismatch_cols.size     # the zeta term of the promise is exercised
+    dt = 0.05 * rng.normal(size=2)
+    ref = tr.planned_widths(ctrl.plan, dt)[1]
+    assert law.promised_width(ctrl.plan, tr.reference_window[1], dt) == pytest.approx(ref, rel=1e-12)
+
+
+def test_supervisor_logs_the_same_widths_as_the_reference_path(two_mass) -> None:
+    ff = two_mass_feedforward(two_mass.model)
+    ctrl = rt.RTIController(_p3s(two_mass.design, two_mass.model, N=8))
+    sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=0.05, k_m=2.0, k_a=1.0, mpc_always=True))
+    plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
+    x = plant.reset(X0_TM)
+    sup.reset(x)
+    for k in range(4):
+        u = sup.step(x, k * H_TM)
+        lg = sup.log
+        i = lg.n - 1
+        assert lg.c[i] == pytest.approx(ctrl.tr.measured_width(lg.x[i], sup.y_ref(k * H_TM),
+                                                               lg.dtil[i]) ** 2, rel=1e-12)
+        assert lg.c_plan[i] == pytest.approx(ctrl.tr.planned_widths(ctrl.plan, lg.dtil[i])[1] ** 2, rel=1e-12)
+        x = plant.step(u, H_TM)
+
+
+# ------------------------------------------------------------------ factorizations
+def test_factorizations_are_counted_per_tick_and_a_class_change_counts(two_mass) -> None:
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=8))
+    ctrl.reset(X0_TM, 0.0, U=np.full((8, 1), 7.0))
+    for k in range(5):
+        ctrl.step(X0_TM, k * H_TM)
+    lg = ctrl.log
+    assert lg.factorizations[0] >= 1                  # the setup
+    assert np.all(lg.factorizations[1:] >= 1)         # one matrix push per tick, plus the adaptive rho updates
+    assert np.all(lg.factorizations[1:] == 1 + lg.rho_updates[1:])
+    assert np.all(lg.t_factor[1:] > 0.0) and np.all(lg.t_solve[1:] > 0.0)
+    # a bounds update that moves a row between free, inequality and equality refactorizes in OSQP: counted
+    b = ctrl.engine.backend
+    assert isinstance(b, OSQPBackend)
+    a = ctrl.engine.asm
+    n0 = b.factorizations
+    lo, hi = a.l.copy(), a.u.copy()
+    i = int(np.flatnonzero((hi - lo) > 1.0)[0])
+    lo[i] = hi[i]
+    b.update(l=lo, u=hi)
+    assert b.class_changes == 1 and b.factorizations == n0 + 1
+    b.update(l=lo, u=hi)                              # the same classes: no refactorization
+    assert b.factorizations == n0 + 1
+
+
+def test_the_preset_factorizes_once_per_tick_on_a_shrinking_horizon(two_mass) -> None:
+    """The merged terminal rows: the moving terminal equality never changes a row's class (one factorization)."""
+    prob = dataclasses.replace(two_mass_p3(two_mass.design, N=12), horizon=Horizon(N=12, h=H_TM, mode="shrinking"),
+                               reference=rt.Reference(two_mass_reference().values[:12], h=H_TM))
+    ctrl = rt.RTIController(prob, rt.RTISettings.realtime(H_TM))
+    ctrl.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
+    for k in range(1, 8):
+        ctrl.step(X0_TM, k * H_TM)
+    assert np.all(ctrl.log.factorizations[1:] == 1)
+    assert ctrl.engine.backend.class_changes == 0
+
+
+# ------------------------------------------------------------------ caps and rho
+def test_iterations_are_capped_by_the_measured_factorization_time(two_mass) -> None:
+    """A budget that never binds: the cap is ``f t_factorization / t_iteration`` (at least min_iter), not max_iter."""
+    st = rt.RTISettings.realtime(H_TM)
+    st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=10.0, feedback=None))
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=20), st)
+    ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    for k in range(1, 12):
+        ctrl.step(X0_TM, k * H_TM)
+    it = ctrl.log.qp_iter[1:]
+    cap = max(3, int(2.0 * ctrl._t_fact / ctrl.iteration_time))
+    assert np.all(it >= 3) and it.max() <= max(cap + 10, 3 * cap)   # the running averages move a little
+    assert it.max() < st.osqp.max_iter
+    uncapped = dataclasses.replace(st, budget=dataclasses.replace(st.budget, iterations_per_factorization=None))
+    c2 = rt.RTIController(two_mass_p3(two_mass.design, N=20), uncapped)
+    c2.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    for k in range(1, 12):
+        c2.step(X0_TM, k * H_TM)
+    assert c2.log.qp_iter[1:].sum() > it.sum()
+
+
+def test_a_feedback_budget_of_nothing_runs_the_floor(two_mass) -> None:
+    st = rt.RTISettings.realtime(H_TM)
+    st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=10.0, feedback=1e-12, min_iter=2))
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=10), st)
+    ctrl.reset(X0_TM, 0.0, U=np.full((10, 1), 7.0))
+    for k in range(1, 6):
+        ctrl.step(X0_TM, k * H_TM)
+    assert np.all(ctrl.log.qp_iter[1:] == 2)
+
+
+def test_rho_from_estimate_lowers_rho_for_the_two_mass_and_only_lowers(two_mass) -> None:
+    st = rt.RTISettings.realtime(H_TM)
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=20), st)
+    ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    assert ctrl.rho < st.osqp.rho                      # the two-mass QP wants a far smaller step than 10
+    n = ctrl.engine.backend.rho_updates
+    ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))    # a later reset does not calibrate again
+    assert ctrl.engine.backend.rho_updates == n
+    low = dataclasses.replace(st, solver=dataclasses.replace(st.solver, osqp=dataclasses.replace(st.osqp, rho=1e-3)))
+    c2 = rt.RTIController(two_mass_p3(two_mass.design, N=20), low)
+    c2.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    assert c2.rho <= 1e-3                              # osqp.rho bounds the estimate from above
+
+
+# ------------------------------------------------------------------ two phases, shadow activation, runner
+def _loop(two_mass, shadow: bool, mpc_always: bool = False, tol: float = 0.05):  # type: ignore[no-untyped-def]
+    ff = two_mass_feedforward(two_mass.model)
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=8))
+    sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=tol, k_m=1.0, k_a=0.0, mpc_always=mpc_always,
+                                                        shadow=shadow))
+    return sup, rt.Plant(two_mass.plant_model, integrator="DOP853")
+
+
+def test_prepare_next_gives_the_same_loop_as_one_phase_ticks(two_mass) -> None:
+    """Without an observer the two phases compute the same ticks: prepare_next only moves work before the sample."""
+    xs = {}
+    for two in (False, True):
+        sup, plant = _loop(two_mass, shadow=True, mpc_always=True)
+        x = plant.reset(X0_TM)
+        sup.reset(x)
+        X = []
+        for k in range(8):
+            u = sup.step(x, k * H_TM)
+            if two:
+                sup.prepare_next()
+            x = plant.step(u, H_TM)
+            X.append(x)
+        xs[two] = np.array(X)
+        if two:
+            assert sup.gate.predicted_ahead >= 6          # the gate's prediction was made ahead of the sample
+            assert sup.ctrl.log.t_prepare[1:].min() > 0.0  # the prepare time is kept with the tick it served
+    np.testing.assert_allclose(xs[True], xs[False], rtol=0, atol=1e-9)
+
+
+def test_shadow_ticks_make_the_switch_on_a_warm_tick(two_mass) -> None:
+    """With shadow ticks (run after the input, in prepare_next) the MPC is never reset inside the loop."""
+    sup, plant = _loop(two_mass, shadow=True, tol=0.02)
+    x = plant.reset(X0_TM)
+    sup.reset(x)
+    sup.prime(x, 0.0)
+    resets = []
+    real = sup.ctrl.reset
+
+    def counted(*a, **k):  # type: ignore[no-untyped-def]
+        resets.append(1)
+        return real(*a, **k)
+
+    sup.ctrl.reset = counted  # type: ignore[method-assign]
+    for k in range(30):
+        u = sup.step(x, k * H_TM)
+        sup.prepare_next()
+        x = plant.step(u, H_TM)
+    used = sup.log.used_mpc[: sup.log.n]
+    assert used.any() and not used.all()              # Algorithm 1 switched
+    assert not resets and sup.deferred_shadows > 0
+    assert sup.ctrl.engine.backend.setups == 1
+
+
+def test_a_deferred_shadow_tick_that_never_runs_is_dropped(two_mass) -> None:
+    sup, plant = _loop(two_mass, shadow=True, tol=10.0)   # the MPC stays off: every tick is a shadow tick
+    x = plant.reset(X0_TM)
+    sup.reset(x)
+    u = sup.step(x, 0.0)
+    sup.prepare_next()                                    # tick 0's shadow ran inline; from now on deferred
+    x = plant.step(u, H_TM)
+    u = sup.step(x, H_TM)
+    assert sup._pending_shadow
+    x = plant.step(u, H_TM)
+    u = sup.step(x, 2 * H_TM)                             # no prepare_next in between: dropped, inline again
+    assert not sup._pending_shadow and np.all(np.isfinite(u))
+
+
+def test_runner_two_phases_split_the_tick(two_mass) -> None:
+    sup, plant = _loop(two_mass, shadow=False, mpc_always=True)
+    x = plant.reset(X0_TM)
+    sup.reset(x)
+    sup.prime(x, 0.0)
+    c = _Clock()
+    st = rt.FixedRateSettings(period=H_TM, prepare_ahead=True)
+    res = rt.FixedRateRunner(sup, plant, st, clock=c.clock, sleep=c.sleep).run(x, 6, t0=0.0, u0=np.zeros(1))
+    lg = res.log
+    assert res.summary.misses == 0
+    np.testing.assert_allclose(lg.compute[:6], lg.t_feedback[:6] + lg.t_prepare[:6], rtol=1e-12)
+    assert np.all(lg.factorizations[1:6] >= 1) and np.all(np.isfinite(lg.t_factor[:6]))
+    s = str(res.summary)
+    assert "OSQP factorization" in s and "our code" in s and "factorizations" in s
+    assert math.isfinite(res.summary.ours_p50)
