@@ -90,10 +90,11 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # type: igno
         digits = "".join(ch for ch in tag.split("N-")[-1] if ch.isdigit())
         return int(digits) if digits else 0
 
-    sc = sorted(((_n_of(b), _median(b)) for k, b in by.items() if k[0] == "scaling"), key=lambda p: p[0])
-    if len(sc) >= 3:
-        N = np.array([p[0] for p in sc], dtype=float)
-        T = np.array([p[1] for p in sc])
-        slope = float(np.polyfit(np.log(N), np.log(T), 1)[0])
-        tr.write_line("scaling (inertia wheel, receding): " + ", ".join(f"N={int(n)}: {1e3 * t:.3f} ms" for n, t in sc)
-                      + f"; growth exponent {slope:.2f}")
+    for group, what in (("scaling", "defaults"), ("scaling-realtime", "RTISettings.realtime(h)")):
+        sc = sorted(((_n_of(b), _median(b)) for k, b in by.items() if k[0] == group), key=lambda p: p[0])
+        if len(sc) >= 3:
+            N = np.array([p[0] for p in sc], dtype=float)
+            T = np.array([p[1] for p in sc])
+            slope = float(np.polyfit(np.log(N), np.log(T), 1)[0])
+            tr.write_line(f"scaling (inertia wheel, receding, {what}): "
+                          + ", ".join(f"N={int(n)}: {1e3 * t:.3f} ms" for n, t in sc) + f"; growth exponent {slope:.2f}")

@@ -3,6 +3,7 @@
 Per case (paper example and receding horizon ``N``), benchmark group ``peer-<example>-N<N>``:
 
 * ``rti``   -- our RTI tick, ``RTIController.step`` (prepare + feedback), default settings;
+* ``rti_rt`` -- the same with the real-time preset ``RTISettings.realtime(h)`` of the scenario's period;
 * ``sqp``   -- our SQP (:func:`rti_tube.control.sqp.solve_sqp`) to convergence per tick, warm-started
   from the previous solution shifted by one node;
 * ``ipopt`` -- CasADi + IPOPT on the same NLP (``bench/casadi_p3.py``), exact Hessian, primal and
@@ -55,7 +56,7 @@ def _results() -> dict[str, dict[str, Any]]:
 #: (example, scenario, N): receding horizons of N nodes.
 CASES = [("two_mass", "two_mass", 40), ("inertia_wheel", "inertia_wheel_printed", 40),
          ("two_mass", "two_mass", 120), ("inertia_wheel", "inertia_wheel_printed", 120)]
-CONTROLLERS = ("rti", "sqp", "ipopt")
+CONTROLLERS = ("rti", "rti_rt", "sqp", "ipopt")
 POLICY = (1.0, 0.0)  # k_m, k_a
 WARMUP = 1           # tick 1 (after the untimed tick 0)
 
@@ -94,6 +95,8 @@ def _controller(kind: str, case: Case) -> Any:
     prob = peer.make_problem(case.setup, case.N)
     if kind == "rti":
         return peer.rti_controller(prob)
+    if kind == "rti_rt":
+        return rt.RTIController(prob, rt.RTISettings.realtime(case.setup.scenario.h))
     if kind == "sqp":
         return peer.SQPTickController(prob)
     return peer.IpoptTickController(prob)
@@ -128,7 +131,7 @@ def test_peer_tick(benchmark: Any, case_args: tuple[str, str, int], kind: str) -
     if stats is not None and getattr(stats, "rounds", 0):
         data = sorted(stats.sorted_data)
         out.update({"median": float(stats.median), "p90": float(np.percentile(data, 90)), "rounds": int(stats.rounds)})
-    if kind != "rti":
+    if kind in ("sqp", "ipopt"):
         it = ctrl.iterations[1:] or ctrl.iterations  # --benchmark-disable: one tick only
         out.update({"iter_median": f"{np.median(it):g}", "iter_max": f"{max(it)}", "failures": ctrl.failures})
         benchmark.extra_info.update({"iter_median": float(np.median(it)), "failures": ctrl.failures})

@@ -187,6 +187,7 @@ class RTIController:
         self._t_prepare = 0.0
         self._c0 = 0.0
         self._mark = (0, 0.0, 0.0)
+        self._lin_cost = math.nan
         #: the ADMM step size in use (``osqp.rho``, or OSQP's estimate with ``rho_from_estimate``)
         self.rho = float(self.settings.solver.osqp.rho)
         self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
@@ -218,25 +219,8 @@ class RTIController:
         own tolerance is kept, a "solved" plan with ``alpha < 0`` is not.
         """
         nlp = self.tr.nlp
-        lo, hi, a, b, xb = self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x
-        K.take_into(nlp.lo, self._bnd_rows, lo)
-        K.take_into(nlp.hi, self._bnd_rows, hi)
-        np.divide(lo, self._bnd_coef, out=a)
-        np.divide(hi, self._bnd_coef, out=b)
-        np.minimum(a, b, out=lo)
-        np.maximum(a, b, out=hi)
-        K.take_into(self._x, self._bnd_cols, xb)
-        if tol is not None:
-            np.copyto(a, xb)
-        np.clip(xb, lo, hi, out=xb)
-        if tol is not None and xb.shape[0]:
-            np.subtract(a, xb, out=a)
-            np.abs(a, out=a)
-            K.take_into(self.engine.asm.D, self._bnd_cols, b)
-            np.divide(a, b, out=a)
-            if max_abs(a) <= tol:
-                return
-        self._x[self._bnd_cols] = xb
+        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, self.engine.asm.D,
+                         -1.0 if tol is None else float(tol))
 
     # ------------------------------------------------------------- start
     @property
@@ -283,6 +267,7 @@ class RTIController:
         self._ybar[:] = 0.0
         first = not self.engine.ready
         self.engine.setup(self._xbar)
+        self._lin_cost = self.engine.asm.cost()
         if first and self.settings.solver.rho_from_estimate:
             self._calibrate_rho()
         self._pred_valid = False
@@ -334,6 +319,7 @@ class RTIController:
             self._t_fact = dtf if self._t_fact <= 0.0 else self._t_fact + 0.3 * (dtf - self._t_fact)
         if self._refreshed:
             self._since_refresh = 0
+        self._lin_cost = self.engine.asm.cost()   # at the linearization point (logged with the tick)
         if self._carry:
             tr.carry_pseudo_acceleration(self.engine.asm.g)
         self._presolved = False
@@ -413,6 +399,7 @@ class RTIController:
                 np.copyto(self._xbar, self._x)
                 np.copyto(self._ybar, self._y)
                 eng.linearize(self._xbar)
+                self._lin_cost = eng.asm.cost()
             if bud is not None:
                 el = time.perf_counter() - t_start
                 left = bud.tick - self._t_prepare - el
@@ -464,7 +451,7 @@ class RTIController:
         K.take_into(self._x, self._u_idx, self._u)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, int(status), solve_t, upd_t,
-                        eng.asm.cost(), self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
+                        self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
         self._presolve_iter = 0

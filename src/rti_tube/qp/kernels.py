@@ -104,3 +104,37 @@ def relative_drift(A_exact, A_ref):  # pragma: no cover - numba
         if a > den:
             den = a
     return num / den if den > 0.0 else num
+
+
+@njit(cache=True, nogil=True)
+def project_bounds(x, lo, hi, rows, cols, coef, D, tol):  # pragma: no cover - numba
+    """Clip ``x[cols]`` to the single-variable bound rows ``lo[rows] <= coef x[cols] <= hi[rows]``, in place.
+
+    With ``tol >= 0``, nothing changes unless some entry violates its bound by more than ``tol``
+    typical magnitudes (``|x - clip(x)| / D > tol``); ``tol < 0`` always clips. Returns whether ``x``
+    was changed.
+    """
+    worst = 0.0
+    if tol >= 0.0:
+        for k in range(rows.shape[0]):
+            a = lo[rows[k]] / coef[k]
+            b = hi[rows[k]] / coef[k]
+            if a > b:
+                a, b = b, a
+            v = x[cols[k]]
+            w = v if v <= b else b
+            w = w if w >= a else a
+            d = abs(v - w) / D[cols[k]]
+            if d > worst:
+                worst = d
+        if worst <= tol:
+            return False
+    for k in range(rows.shape[0]):
+        a = lo[rows[k]] / coef[k]
+        b = hi[rows[k]] / coef[k]
+        if a > b:
+            a, b = b, a
+        v = x[cols[k]]
+        w = v if v <= b else b
+        x[cols[k]] = w if w >= a else a
+    return True

@@ -49,6 +49,16 @@ def _check_data(name: str, x: FloatArray | None, allow_inf: bool = False) -> Non
 
 
 @njit(cache=True, nogil=True)
+def _clip_into(l, u, big, lo, hi):  # pragma: no cover - numba
+    """``lo = max(l, -big)``, ``hi = min(u, big)`` (what OSQP's Python ``update`` does, without allocating)."""
+    for i in range(l.shape[0]):
+        a = l[i]
+        b = u[i]
+        lo[i] = a if a > -big else -big
+        hi[i] = b if b < big else big
+
+
+@njit(cache=True, nogil=True)
 def _class_changes(l, u, cls):  # pragma: no cover - numba
     """Rows whose OSQP constraint class (0 free, 1 inequality, 2 equality) changes with ``l, u``; updates ``cls``.
 
@@ -223,6 +233,10 @@ class OSQPBackend:
         #: Internal rho updates summed over all solves (each refactorizes too, with ``adaptive_rho``).
         self.rho_updates = 0
         self._solver: osqp.OSQP | None = None
+        self._ext = None
+        self._infty = 1e30
+        self._lclip = np.zeros(0)
+        self._uclip = np.zeros(0)
         self._x = np.zeros(0)
         self._y = np.zeros(0)
         self._max_iter = self.settings.max_iter
@@ -311,6 +325,12 @@ class OSQPBackend:
         except Exception as exc:  # OSQP raises ValueError/OSQPException for bad data
             raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
         self._solver = solver
+        # OSQP's compiled solver: updates and solves go to it directly (the Python wrapper copies the
+        # bounds, builds a namespace of every info field and keeps a derivative cache at each call)
+        self._ext = getattr(solver, "_solver", None)
+        self._infty = float(solver.constant("OSQP_INFTY"))
+        self._lclip = np.zeros(l.shape[0])
+        self._uclip = np.zeros(l.shape[0])
         self.setups += 1
         self._cls = np.full(l.shape[0], -1, dtype=np.int64)
         _class_changes(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64), self._cls)
@@ -371,7 +391,20 @@ class OSQPBackend:
             self.matrix_updates += 1
         if kw:
             t0 = time.perf_counter()
-            s.update(**kw)
+            ext = self._ext
+            if ext is None:
+                s.update(**kw)
+            else:
+                lc = uc = None
+                if l is not None and u is not None:
+                    _clip_into(l, u, self._infty, self._lclip, self._uclip)
+                    lc, uc = self._lclip, self._uclip
+                elif l is not None or u is not None:
+                    s.update(**{k: v for k, v in kw.items() if k in ("l", "u")})
+                if q is not None or lc is not None:
+                    ext.update_data_vec(q=q, l=lc, u=uc)
+                if matrix:
+                    ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             if matrix:
                 self.t_factor += time.perf_counter() - t0
 
@@ -380,7 +413,11 @@ class OSQPBackend:
         if ex is not None:
             _reduce_dual(y, ex.keep, ex.active, ex.y_red)
             y = ex.y_red
-        self._need().warm_start(x=x, y=y)
+        s = self._need()
+        if self._ext is not None:
+            self._ext.warm_start(x, y)
+        else:
+            s.warm_start(x=x, y=y)
 
     def set_rho(self, rho: float) -> None:
         """Set the ADMM step size (OSQP ``update_rho``: one KKT refactorization, counted in :attr:`rho_updates`)."""
@@ -400,26 +437,31 @@ class OSQPBackend:
 
     def solve(self) -> QPResult:
         s = self._need()
+        ext = self._ext
         t0 = time.perf_counter()
         try:
-            res = s.solve(raise_error=False)
+            if ext is not None:
+                ext.solve()
+                info = ext.info
+                sol = ext.solution
+                x, y = sol.x, sol.y
+            else:
+                res = s.solve(raise_error=False)
+                info, x, y = res.info, res.x, res.y
         except Exception:  # never let a solver failure escape into a control loop
             self.t_solve += time.perf_counter() - t0
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
         self.t_solve += time.perf_counter() - t0
-        info = res.info
         self.last_info = info
         status = _STATUS.get(int(info.status_val), QPStatus.ERROR)
-        x = res.x
-        y = res.y
-        if x is not None and x.shape == self._x.shape and np.all(np.isfinite(x)):
+        if x is not None and x.shape == self._x.shape and _bad_entry(x, False) < 0:
             np.copyto(self._x, x)
         elif status.ok:
             status = QPStatus.ERROR
         ex = self._ex
-        if ex is not None and y is not None and y.shape == (ex.m_red,) and np.all(np.isfinite(y)):
+        if ex is not None and y is not None and y.shape == (ex.m_red,) and _bad_entry(y, False) < 0:
             _expand_dual(y, ex.keep, ex.ex, ex.active, self._y)
-        elif y is not None and y.shape == self._y.shape and np.all(np.isfinite(y)):
+        elif y is not None and y.shape == self._y.shape and _bad_entry(y, False) < 0:
             np.copyto(self._y, y)
         nrho = int(getattr(info, "rho_updates", 0))
         self.rho_updates += nrho

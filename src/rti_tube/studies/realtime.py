@@ -141,7 +141,10 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     sup.reset(x)
     for k in range(min(warmup_ticks, K)):
         try:
-            x = wrapped.step(sup.step(x, k * sc.h), sc.h)
+            u = sup.step(x, k * sc.h)
+            if st.prepare_ahead:
+                sup.prepare_next()   # the two phases' own paths compile here too, not in the paced loop
+            x = wrapped.step(u, sc.h)
         except SolveError:
             break
         if diverged(x, setup):
