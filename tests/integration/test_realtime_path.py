@@ -251,3 +251,23 @@ def test_runner_two_phases_split_the_tick(two_mass) -> None:
     s = str(res.summary)
     assert "OSQP factorization" in s and "our code" in s and "factorizations" in s
     assert math.isfinite(res.summary.ours_p50)
+
+
+def test_the_observers_half_update_ahead_is_the_same_update(two_mass) -> None:
+    """With an observer, prepare_next computes the half of its next update that needs no sample: same estimates."""
+    d = {}
+    for two in (False, True):
+        ff = two_mass_feedforward(two_mass.model)
+        obs = rt.DisturbanceObserver(two_mass.model, rt.observer_gain(two_mass.model, 1.0))
+        sup = rt.Supervisor(ff, None, rt.SupervisorSettings(tolerance=0.05), observer=obs)
+        plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
+        x = plant.reset(X0_TM)
+        sup.reset(x)
+        for k in range(6):
+            u = sup.step(x, k * H_TM)
+            if two:
+                sup.prepare_next()
+                assert obs._ahead
+            x = plant.step(u, H_TM)
+        d[two] = sup.log.dtil[: sup.log.n].copy()
+    np.testing.assert_array_equal(d[True], d[False])

@@ -80,6 +80,11 @@ class DisturbanceObserver:
         self._dtil = np.zeros(n)
         self._h = -1.0
         self._lhs_inv = np.eye(n)
+        # the first half of the next update, computed ahead (prepare_update)
+        self._ahead = False
+        self._ahead_x = np.zeros(2 * n)
+        self._ahead_u = np.zeros(model.m)
+        self._ahead_F = np.zeros(n)
 
     # ---------------------------------------------------------------- pieces
     def _force(self, x: FloatArray, u: FloatArray, out: FloatArray) -> None:
@@ -128,6 +133,21 @@ class DisturbanceObserver:
         dtil = delta_hat - self.Gamma @ self._p
         return self.Gamma @ (self._F0 - dtil)
 
+    def prepare_update(self, x_prev: FloatArray, u_applied: FloatArray) -> None:
+        """Compute the part of the next :meth:`update` that does not need the next sample, ahead of it.
+
+        ``F(x_prev, u) + Gamma p(x_prev)`` depends on the last state and the held input only; an
+        :meth:`update` with the same ``x_prev`` and ``u_applied`` reuses it (any other recomputes).
+        """
+        xv = np.asarray(x_prev, dtype=np.float64)
+        uv = np.asarray(u_applied, dtype=np.float64)
+        self._force(xv, uv, self._ahead_F)
+        self._momentum(xv, self._p)
+        self._ahead_F += self.Gamma @ self._p
+        np.copyto(self._ahead_x, xv)
+        np.copyto(self._ahead_u, uv)
+        self._ahead = True
+
     def update(self, x_prev: FloatArray, u_applied: FloatArray, x_next: FloatArray, h: float) -> FloatArray:
         """Advance ``dhat`` over one period ``h`` [s] in which ``u_applied`` was held; returns ``dtil(x_next)``.
 
@@ -141,9 +161,13 @@ class DisturbanceObserver:
             self._lhs_inv = np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma)
             self._rhs_mat = np.eye(self.model.n) - 0.5 * h * self.Gamma
         G = self.Gamma
-        self._force(x_prev, u_applied, self._F0)
-        self._momentum(x_prev, self._p)
-        self._F0 += G @ self._p
+        if self._ahead and np.array_equal(x_prev, self._ahead_x) and np.array_equal(u_applied, self._ahead_u):
+            np.copyto(self._F0, self._ahead_F)
+        else:
+            self._force(x_prev, u_applied, self._F0)
+            self._momentum(x_prev, self._p)
+            self._F0 += G @ self._p
+        self._ahead = False
         self._force(x_next, u_applied, self._F1)
         self._momentum(x_next, self._p)
         self._F1 += G @ self._p

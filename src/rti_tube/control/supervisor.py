@@ -1022,7 +1022,10 @@ class Supervisor:
         t_now = float(self.ff.t[0]) + self._k_state * self.ff.h
         try:
             self.gate.predict_ahead(self._u_prev, self._dtil if self.observer is not None else None, t_now)
-        except Exception as exc:  # noqa: BLE001 - the check at the sample predicts again
+            if self.observer is not None and self._x_prev is not None and self.hold == "zoh":
+                # the observer's half of the next update that needs no sample (the input held now)
+                self.observer.prepare_update(self._x_prev, self._u_prev)
+        except Exception as exc:  # noqa: BLE001 - the check at the sample predicts (and updates) again
             self.last_fault = f"{type(exc).__name__}: {exc}"
         ctrl = self.ctrl
         if ctrl is None:
