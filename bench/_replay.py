@@ -58,13 +58,17 @@ class Replay:
 
 
 def make_replay(example: str, *, N: int = 120, mode: str = "receding", settings: RTISettings | None = None,
-                n_ticks: int = 60, k_m: float = 1.0, k_a: float = 0.0) -> Replay:
+                n_ticks: int = 60, k_m: float = 1.0, k_a: float = 0.0, scenario_over: dict | None = None) -> Replay:
     """Build the example's P3 controller and record ``n_ticks`` measured states in closed loop.
 
     The policy is ``pi = k_m u + k_a u_aux`` (default the pure MPC input, which stays bounded for
     the inertia wheel; the printed ``(20, -4)`` diverges under a zero-order hold, erratum E18).
+    ``scenario_over``: scenario fields to change (e.g. a longer ``tf`` for horizons longer than the
+    reference).
     """
     sc = get_scenario(EXAMPLES[example])
+    if scenario_over:
+        sc = sc.with_(**scenario_over)
     setup = build(sc)
     Nn = sc.n_intervals + 1 if mode == "shrinking" else N
     prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=Horizon(N=Nn, h=sc.h, mode=mode),

@@ -15,11 +15,13 @@ from conftest import WARMUP
 import rti_tube as rt
 
 NS = (30, 60, 120, 240, 480)
+#: the inertia wheel's reference held to 0.75 s (600 intervals of 1.25 ms): room for the longest window
+LONG = dict(tf=0.75, n_intervals=600)
 
 
 @pytest.fixture(scope="module")
 def scaling_replays():
-    return {N: make_replay("inertia_wheel", N=N, mode="receding", n_ticks=30) for N in NS}
+    return {N: make_replay("inertia_wheel", N=N, mode="receding", n_ticks=30, scenario_over=LONG) for N in NS}
 
 
 @pytest.mark.parametrize("N", NS, ids=[f"N-{N}" for N in NS])
@@ -32,7 +34,8 @@ def test_step_vs_N(benchmark, scaling_replays, N):
 @pytest.fixture(scope="module")
 def scaling_replays_realtime():
     h = rt.studies.get_scenario("inertia_wheel_printed").h
-    return {N: make_replay("inertia_wheel", N=N, mode="receding", n_ticks=30, settings=rt.RTISettings.realtime(h))
+    return {N: make_replay("inertia_wheel", N=N, mode="receding", n_ticks=30, settings=rt.RTISettings.realtime(h),
+                           scenario_over=LONG)
             for N in NS}
 
 
