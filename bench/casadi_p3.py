@@ -229,6 +229,7 @@ def kernel_expressions(tr: Transcription) -> dict[str, KernelExpr]:
     mp = tuple(model.param_symbols)  # type: ignore[attr-defined]
     out = {
         "c_mot": KernelExpr(list(res), mp),
+        "c_mot_left": KernelExpr(list(res), mp),   # the held input's left-limit rows (T1): the same residual
         "terminal": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
         "track": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
         "terminal_soft": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
@@ -240,7 +241,7 @@ def kernel_expressions(tr: Transcription) -> dict[str, KernelExpr]:
         tau, eta, bound = ps["tube_tau"], ps["tube_eta"], ps["tube_bound"]
         s = d.s_sym
         Hd = d.H_d_sym
-        sig = smooth_switch(Hd - S.c, tau)
+        sig = smooth_switch(Hd, S.c, tau)
         u_ida = d.u_es_sym + d.u_adpt_sym + d.u_di_sym + sig * d.u0_sym
         w2 = (s.T * s)[0, 0]
         if d.tube.kind == "matched":
@@ -678,8 +679,12 @@ def closed_loop(setup: Setup, ctrl: Any, ticks: int, *, k_m: float, k_a: float) 
     obs = None
     if sc.observer_gamma > 0:
         obs = DisturbanceObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
-    sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=k_m, k_a=k_a,
-                                                                 mpc_always=True), observer=obs, capacity=ticks + 1)
+    # the Supervisor accepts an RTIController only (it validates its controller): it is built around one for the
+    # same problem and then drives `ctrl` (the tick controllers share the transcription's layout and interface)
+    proto = ctrl if isinstance(ctrl, RTIController) else RTIController(ctrl.tr.problem)
+    sup = Supervisor(setup.feedforward, proto, SupervisorSettings(tolerance=sc.tolerance, k_m=k_m, k_a=k_a,
+                                                                  mpc_always=True), observer=obs, capacity=ticks + 1)
+    sup.ctrl = ctrl
     plant = Plant(setup.plant_model, delta=setup.delta)
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
     sup.reset(x)
