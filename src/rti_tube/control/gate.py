@@ -42,6 +42,7 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
+from ..qp.kernels import same_values
 
 __all__ = ["GateSettings", "GateStatus", "MeasurementGate", "default_gate_bounds", "default_substeps", "all_finite", "max_abs"]
 
@@ -502,9 +503,9 @@ class MeasurementGate:
     def _ahead_matches(self, u: FloatArray, dtil: FloatArray | None, t: float, J: int) -> bool:
         if not (self._ahead and J == 1 and t == self._ahead_t and (dtil is not None) == self._ahead_has_d):
             return False
-        if not np.array_equal(u, self._ahead_u):
+        if not same_values(np.asarray(u, dtype=np.float64), self._ahead_u):
             return False
-        return dtil is None or bool(np.array_equal(dtil, self._ahead_d))
+        return dtil is None or bool(same_values(np.asarray(dtil, dtype=np.float64), self._ahead_d))
 
     # ------------------------------------------------------------------ check
     def _ratio(self, x: FloatArray, ref: FloatArray, T: float) -> float:

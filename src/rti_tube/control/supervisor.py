@@ -125,6 +125,10 @@ class TickEvent(enum.IntFlag):
         return cls.SAMPLE_NONFINITE | cls.SAMPLE_OUTSIDE_ENVELOPE | cls.SAMPLE_INCONSISTENT
 
 
+#: the time events of R2 and the fault flags, as plain ints (TickEvent's ``|`` costs a call per tick)
+_TIME_EVENTS = int(TickEvent.TIME_OFF_GRID | TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED | TickEvent.TIME_RESYNC)
+_FAULT_FALLBACK = int(TickEvent.FAULT | TickEvent.FALLBACK)
+
 _GATE_EVENT = {GateStatus.ACCEPTED: 0, GateStatus.NONFINITE: int(TickEvent.SAMPLE_NONFINITE),
                GateStatus.OUTSIDE_ENVELOPE: int(TickEvent.SAMPLE_OUTSIDE_ENVELOPE),
                GateStatus.INCONSISTENT: int(TickEvent.SAMPLE_INCONSISTENT)}
@@ -634,7 +638,7 @@ class Supervisor:
             u = self.fallback_input(tk, xs)
         except Exception:  # noqa: BLE001 - the last resort is the feed-forward
             u = np.array(self.ff.input_at(tk), dtype=np.float64)
-        ev = int(TickEvent.FAULT | TickEvent.FALLBACK)
+        ev = _FAULT_FALLBACK
         if self._saturate(u):
             ev |= int(TickEvent.SATURATED)
             self.saturations += 1
@@ -703,7 +707,7 @@ class Supervisor:
         ff = self.ff
         k, J, ev = self._serve_tick(t_in)
         J = max(J, 1)
-        if ev & int(TickEvent.TIME_OFF_GRID | TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED | TickEvent.TIME_RESYNC):
+        if ev & _TIME_EVENTS:
             self.time_faults += 1
         t = float(ff.t[0]) + k * ff.h
         first = self._x_prev is None

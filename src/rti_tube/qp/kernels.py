@@ -138,3 +138,14 @@ def project_bounds(x, lo, hi, rows, cols, coef, D, tol):  # pragma: no cover - n
         w = v if v <= b else b
         x[cols[k]] = w if w >= a else a
     return True
+
+
+@njit(cache=True, nogil=True)
+def same_values(a, b):  # pragma: no cover - numba
+    """Whether two float vectors of equal length hold the same values (no allocation)."""
+    if a.shape[0] != b.shape[0]:
+        return False
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return False
+    return True
