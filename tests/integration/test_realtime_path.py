@@ -271,3 +271,29 @@ def test_the_observers_half_update_ahead_is_the_same_update(two_mass) -> None:
             x = plant.step(u, H_TM)
         d[two] = sup.log.dtil[: sup.log.n].copy()
     np.testing.assert_array_equal(d[True], d[False])
+
+
+def test_the_runner_pauses_the_garbage_collector_and_restores_it() -> None:
+    import gc
+
+    seen = []
+
+    class Ctrl:
+        def step(self, x, t):  # type: ignore[no-untyped-def]
+            seen.append(gc.isenabled())
+            return np.zeros(1)
+
+    class Plant:
+        class model:
+            m = 1
+
+        def step(self, u, h):  # type: ignore[no-untyped-def]
+            return np.zeros(2)
+
+    c = _Clock()
+    for pause in (True, False):
+        seen.clear()
+        assert gc.isenabled()
+        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c.clock,
+                           sleep=c.sleep).run(np.zeros(2), 3)
+        assert seen == [not pause] * 3 and gc.isenabled()

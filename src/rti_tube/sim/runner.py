@@ -80,6 +80,7 @@ controller that can jump ticks (``RTIController.prepare`` shifts by one node onl
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -128,6 +129,11 @@ class FixedRateSettings:
         sample to the input (the measurement-to-input latency), ``t_prepare`` the preparation that
         followed, and the deadline applies to the input. ``False``: ``step`` does both phases after
         the sample, ``t_prepare`` / ``t_feedback`` are the controller's own phase timers.
+    pause_gc : bool
+        Keep Python's cyclic garbage collector from running during :meth:`FixedRateRunner.run`
+        (``gc.freeze`` of everything built before the loop, ``gc.disable``; restored after): its
+        pauses grow with the number of live objects (the models' SymPy expressions) and are not
+        the controller's; reference counting still frees what a tick allocates.
     """
 
     period: float
@@ -137,10 +143,12 @@ class FixedRateSettings:
     plant_time: Literal["excluded", "included"] = "excluded"
     u_max: float | None = None
     prepare_ahead: bool = False
+    pause_gc: bool = True
 
     def __post_init__(self) -> None:
         real(self.period, "period", lo=0.0, lo_open=True, hi=1e6, unit="s")
         boolean(self.prepare_ahead, "prepare_ahead")
+        boolean(self.pause_gc, "pause_gc")
         real(self.rate_scale, "rate_scale", lo=0.0, lo_open=True, hi=1e6)
         real(self.spin, "spin", lo=0.0, hi=1.0, unit="s")
         one_of(self.miss_policy, "miss_policy", MISS_POLICIES)
@@ -452,8 +460,25 @@ class FixedRateRunner:
             ``progress(k, n_ticks)`` after each tick.
 
         ``on_applied``, ``stop``, ``progress`` and the plant step form the simulator section of a
-        tick: with ``plant_time="excluded"`` the loop clock is paused over it.
+        tick: with ``plant_time="excluded"`` the loop clock is paused over it. With
+        ``settings.pause_gc`` Python's cyclic garbage collector does not run during the loop.
         """
+        if not self.settings.pause_gc:
+            return self._run(x0, n_ticks, t0=t0, u0=u0, on_applied=on_applied, stop=stop, progress=progress)
+        was = gc.isenabled()
+        gc.collect()
+        gc.freeze()      # what exists now (models, kernels, the problem) is never traced again
+        gc.disable()
+        try:
+            return self._run(x0, n_ticks, t0=t0, u0=u0, on_applied=on_applied, stop=stop, progress=progress)
+        finally:
+            gc.unfreeze()
+            if was:
+                gc.enable()
+
+    def _run(self, x0: ArrayLike, n_ticks: int, *, t0: float, u0: ArrayLike | None,
+             on_applied: Callable[[int, FloatArray, bool], None] | None, stop: Callable[[FloatArray], str | None] | None,
+             progress: Callable[[int, int], None] | None) -> RealtimeResult:
         K = integer(n_ticks, "n_ticks", lo=1, hi=10**8)
         t0 = finite_scalar(t0, "t0")
         try:
