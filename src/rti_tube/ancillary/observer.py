@@ -37,6 +37,39 @@ from ..models.base import MechanicalModel
 
 
 @njit(cache=True, nogil=True)
+def _advance(F0, F1, G, rhs_mat, lhs_inv, dhat, hh, p, dtil, rhs):  # pragma: no cover - numba
+    """The trapezoidal step of :meth:`DisturbanceObserver.update` from the two half forces, in place.
+
+    ``F1 += G p``; ``F0 += F1``; ``dhat = lhs_inv (rhs_mat dhat + hh G F0)``; ``dtil = dhat - G p``.
+    """
+    n = dhat.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += G[i, j] * p[j]
+        F1[i] += acc
+    for i in range(n):
+        F0[i] += F1[i]
+    for i in range(n):
+        a = 0.0
+        b = 0.0
+        for j in range(n):
+            a += rhs_mat[i, j] * dhat[j]
+            b += G[i, j] * F0[j]
+        rhs[i] = a + hh * b
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += lhs_inv[i, j] * rhs[j]
+        dhat[i] = acc
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += G[i, j] * p[j]
+        dtil[i] = dhat[i] - acc
+
+
+@njit(cache=True, nogil=True)
 def _same(a, b):  # pragma: no cover - numba
     """Whether two float vectors of equal length hold the same values (no allocation)."""
     if a.shape[0] != b.shape[0]:
@@ -170,8 +203,8 @@ class DisturbanceObserver:
         if h != self._h:
             positive(h, "h", unit="s")
             self._h = float(h)
-            self._lhs_inv = np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma)
-            self._rhs_mat = np.eye(self.model.n) - 0.5 * h * self.Gamma
+            self._lhs_inv = np.ascontiguousarray(np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma))
+            self._rhs_mat = np.ascontiguousarray(np.eye(self.model.n) - 0.5 * h * self.Gamma)
         G = self.Gamma
         if self._ahead and _same(np.asarray(x_prev, dtype=np.float64), self._ahead_x) and \
                 _same(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
@@ -181,10 +214,9 @@ class DisturbanceObserver:
             self._momentum(x_prev, self._p)
             self._F0 += G @ self._p
         self._ahead = False
-        self._force(x_next, u_applied, self._F1)
-        self._momentum(x_next, self._p)
-        self._F1 += G @ self._p
-        self._F0 += self._F1
-        rhs = self._rhs_mat @ self.delta_hat + (0.5 * h) * (G @ self._F0)
-        np.dot(self._lhs_inv, rhs, out=self.delta_hat)
-        return self.estimate(x_next)
+        xn = np.asarray(x_next, dtype=np.float64)
+        self._force(xn, u_applied, self._F1)
+        self._momentum(xn, self._p)
+        _advance(self._F0, self._F1, G, self._rhs_mat, self._lhs_inv, self.delta_hat, 0.5 * h, self._p, self._dtil,
+                 self._tmp)
+        return self._dtil.copy()

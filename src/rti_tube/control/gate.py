@@ -65,6 +65,32 @@ def _max_abs(x):  # pragma: no cover - numba
     return m
 
 
+@njit(cache=True, nogil=True)
+def _inside(x, q_max, dq_max, n, on):  # pragma: no cover - numba
+    """``x`` finite and, with ``on``, ``|q_i| <= q_max_i`` and ``|dq_i| <= dq_max_i``."""
+    for i in range(n):
+        a = x[i]
+        b = x[n + i]
+        if not (np.isfinite(a) and np.isfinite(b)):
+            return False
+        if on and (abs(a) > q_max[i] or abs(b) > dq_max[i]):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _innovation_ratio(x, ref, accel, noise, T, n):  # pragma: no cover - numba
+    """``max_i |x_i - ref_i| / (threshold_i(T))``: positions ``accel T^2 / 2 + noise``, velocities ``accel T + noise``."""
+    r = 0.0
+    for i in range(2 * n):
+        a = accel[i if i < n else i - n]
+        thr = (0.5 * T * T * a if i < n else T * a) + noise[i]
+        v = abs(x[i] - ref[i]) / thr
+        if not v <= r:
+            r = v
+    return r
+
+
 def max_abs(x: FloatArray) -> float:
     """``max |x_i|`` of a float vector (NaN if an entry is NaN), without allocation."""
     return float(_max_abs(x))
@@ -416,15 +442,10 @@ class MeasurementGate:
 
     def inside_envelope(self, x: FloatArray) -> bool:
         """Whether ``x`` is finite and (with the gate enabled) inside the envelope; allocation-free."""
-        n = self.n
-        on = self.settings.enabled
-        for i in range(n):
-            a, b = float(x[i]), float(x[n + i])
-            if not (math.isfinite(a) and math.isfinite(b)):
-                return False
-            if on and (abs(a) > self.q_max[i] or abs(b) > self.dq_max[i]):
-                return False
-        return True
+        xv = np.asarray(x, dtype=np.float64)
+        if xv.shape != (2 * self.n,):
+            return False
+        return bool(_inside(xv, self.q_max, self.dq_max, self.n, self.settings.enabled))
 
     # ------------------------------------------------------------- prediction
     def _deriv(self, x: FloatArray, u: FloatArray, dtil: FloatArray | None, t: float, out: FloatArray) -> bool:
@@ -510,15 +531,7 @@ class MeasurementGate:
     # ------------------------------------------------------------------ check
     def _ratio(self, x: FloatArray, ref: FloatArray, T: float) -> float:
         """``max_i |x_i - ref_i| / threshold_i(T)``, the threshold after ``T`` seconds of prediction."""
-        n = self.n
-        thr = self._thr
-        np.multiply(self.accel, 0.5 * T * T, out=thr[:n])
-        np.multiply(self.accel, T, out=thr[n:])
-        thr += self.noise
-        np.subtract(x, ref, out=self._err)
-        np.abs(self._err, out=self._err)
-        self._err /= thr
-        return float(np.max(self._err))
+        return float(_innovation_ratio(x, ref, self.accel, self.noise, float(T), self.n))
 
     def check(self, x: FloatArray, u_prev: FloatArray, dtil: FloatArray | None, t_prev: float, J: int) -> GateStatus:
         """Check the sample ``x`` taken ``J`` periods after the last one; :attr:`x` is then the state to use.
