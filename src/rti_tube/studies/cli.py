@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -246,12 +245,13 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
               f"{sup.ancillary_radius:.4g} at h = {sc.h:g} s)")
     lg = sup.log
     on = lg.used_mpc[: lg.n]
-    sw = [k for k in range(1, on.shape[0]) if on[k] and not on[k - 1]]
-    if sw and res.log.n:
-        comp = res.log.compute[: res.log.n]
-        worst = max(float(comp[k]) for k in sw if k < comp.shape[0]) if any(k < comp.shape[0] for k in sw) else math.nan
-        print(f"  activations      {len(sw)} MPC switch-ons, compute of the slowest {1e3 * worst:.3f} ms "
-              f"(period {1e3 * sc.h:.4g} ms)")
+    comp = res.log.compute[: res.log.n]
+    # the MPC's switch-ons: tick 0 when it starts on, and every tick where Algorithm 1 turns it on
+    sw = [k for k in range(min(on.shape[0], comp.shape[0])) if on[k] and (k == 0 or not on[k - 1])]
+    if sw:
+        worst = max(float(comp[k]) for k in sw)
+        print(f"  activations      {len(sw)} MPC switch-ons (tick 0 included), compute of the slowest "
+              f"{1e3 * worst:.3f} ms (period {1e3 * sc.h:.4g} ms)")
     e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
     e = e[np.all(np.isfinite(e), axis=1)]
     if e.size:
