@@ -470,9 +470,9 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
     cols = np.array(sorted({int(k) for d_ in dA for k in np.flatnonzero(np.max(np.abs(d_), axis=0) > 0.0)}), dtype=np.int64)
     G = np.zeros((N, ny, cols.size))
     b_mis = np.zeros(cols.size)
-    for pl, d_ in zip((None, *plants), [np.zeros_like(A_m), *dA]):
-        F, _, _, A, _ = sampled_loop(design, pl, h, 1, k_a=k_a, r=r, dtil=dtil)
-        Minv = np.linalg.inv((model if pl is None else pl).mass_matrix(qs))
+    for plant_or_model, d_ in zip((None, *plants), [np.zeros_like(A_m), *dA]):
+        F, _, _, A, _ = sampled_loop(design, plant_or_model, h, 1, k_a=k_a, r=r, dtil=dtil)
+        Minv = np.linalg.inv((model if plant_or_model is None else plant_or_model).mass_matrix(qs))
         E = np.vstack([np.zeros((n, n)), Minv])                       # force on each coordinate
         resp = np.stack([scipy.linalg.expm(A * s) @ E for s in s_nodes])   # (S, 2n, n)
         for c in range(n):
@@ -489,7 +489,7 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
             Fj = F @ Fj
         cum = np.concatenate([np.zeros((1, ny)), np.cumsum(g[:-1], axis=0)])   # beta_i uses g_0..g_{i-1}
         beta = np.maximum(beta, b + cum)
-        if cols.size and pl is not None:
+        if cols.size and plant_or_model is not None:
             rm = np.stack([scipy.linalg.expm(A * s) @ d_[:, cols] for s in s_nodes])   # (S, 2n, nc)
             b_mis = np.maximum(b_mis, np.einsum("s,sc->c", s_wts, np.linalg.norm(np.einsum("ak,skc->sac", R, rm), axis=1)))
             Fj = np.eye(2 * n)
