@@ -119,8 +119,14 @@ def test_the_preset_factorizes_once_per_tick_on_a_shrinking_horizon(two_mass) ->
     ctrl.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
     for k in range(1, 8):
         ctrl.step(X0_TM, k * H_TM)
-    assert np.all(ctrl.log.factorizations[1:] == 1)
+    assert np.all(ctrl.log.factorizations[1:] <= 1)     # a refresh of the (frozen) matrix, or none
     assert ctrl.engine.backend.class_changes == 0
+    exact = dataclasses.replace(rt.RTISettings.realtime(H_TM), iteration=rt.IterationSettings())
+    c2 = rt.RTIController(prob, exact)
+    c2.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
+    for k in range(1, 8):
+        c2.step(X0_TM, k * H_TM)
+    assert np.all(c2.log.factorizations[1:] == 1)       # the exact Jacobian: exactly one per tick, never two
 
 
 # ------------------------------------------------------------------ caps and rho

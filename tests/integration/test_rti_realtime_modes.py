@@ -102,7 +102,8 @@ def test_settings_validation():
     assert st.budget.tick == pytest.approx(0.6 * 1.25e-3) and st.budget.feedback == pytest.approx(0.2 * 1.25e-3)
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
-    assert st.presolve is None and st.iteration.frozen_jacobian is None and not st.solver.exact_kkt
+    assert st.presolve is None and not st.solver.exact_kkt
+    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.02
     with pytest.raises(SettingsError, match="rho_from_estimate"):
         SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
@@ -256,7 +257,7 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     lg = sup.ctrl.log
     assert np.all(lg.qp_iter[-sc.n_intervals:] == 3)
     assert sup.ctrl.rho == 10.0 and np.all(lg.rho_updates == 0)   # no rho update inside the loop
-    assert np.all(lg.factorizations[-sc.n_intervals:] == 1)        # one KKT factorization per tick
+    assert np.all(lg.factorizations[-sc.n_intervals:] <= 1)        # at most one KKT factorization per tick
 
 
 def _small_qp(rng):  # type: ignore[no-untyped-def]

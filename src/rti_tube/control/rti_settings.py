@@ -318,7 +318,7 @@ class RTISettings:
     @classmethod
     def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
                  rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4,
-                 iterations_per_factorization: float = 2.0) -> RTISettings:
+                 iterations_per_factorization: float = 2.0, refresh_tol: float = 0.02) -> RTISettings:
         """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
         * No OSQP equilibration at every matrix update: ``rows.equilibrate = 10`` Ruiz passes once
@@ -340,9 +340,16 @@ class RTISettings:
           jitter. In a slow loop the period does not bind and the last cap does; a solve that
           converges first stops at OSQP's tolerance ``eps`` (``eps_abs = eps_rel``).
 
-        The exact Jacobian is kept (the frozen Jacobian drifts on the literal P3's tube rows and
-        diverged with capped solves, T5), and the exact KKT refinement is off (``exact_kkt=False``:
-        a factorization per tick outside the budget; a capped ADMM iterate is inexact anyway).
+        * Refactorize only when the linearization moved: the inexact-Jacobian RTI
+          (:class:`FrozenJacobian`) with a small ``refresh_tol``: the backend keeps its matrix (and
+          factorization) while the exact Jacobian stays within ``refresh_tol`` (relative) of it; the
+          gradient correction keeps the fixed point exact. The literal P3's tube rows move by more
+          than that nearly every tick (it refreshes as the exact Jacobian would); the sampled-tube
+          P3 of the inertia wheel does not move by that much over a run (no refactorization in the
+          loop). A larger tolerance with capped solves diverged on the literal P3 (T5).
+
+        The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
+        budget; a capped ADMM iterate is inexact anyway).
         Change a group with ``dataclasses.replace``.
         """
         period = real(period, "period", lo=0.0, lo_open=True, unit="s")
@@ -351,8 +358,10 @@ class RTISettings:
         real(rho, "rho", lo=0.0, lo_open=True)
         real(alpha, "alpha", lo=0.0, lo_open=True, hi=2.0, hi_open=True)
         real(eps, "eps", lo=0.0, lo_open=True, hi=1.0)
+        real(refresh_tol, "refresh_tol", lo=0.0)
         osqp = OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha, eps_abs=eps, eps_rel=eps)
         return cls(solver=SolverSettings(osqp=osqp, exact_kkt=False, rho_from_estimate=True),
+                   iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol)),
                    budget=BudgetSettings(tick=tick_share * period, feedback=feedback_share * period, min_iter=min_iter,
                                          iterations_per_factorization=iterations_per_factorization),
                    rows=RowSettings(equilibrate=10, merge_terminal=True))

@@ -592,18 +592,7 @@ class FixedRateRunner:
             if told is not None:
                 told(u_apply)
             if ahead is not None:
-                # the preparation of tick k + 1, after the input of tick k is out (RTI's two phases)
-                p0 = clock()
-                try:
-                    ahead()
-                except UsageError:
-                    raise
-                except Exception:  # noqa: BLE001 - R5: the next tick prepares again
-                    pass
-                t_ahead = clock() - p0
                 log.t_feedback[k] = finish - start    # measurement to input
-                log.t_prepare[k] = t_ahead
-                log.compute[k] += t_ahead
             # ---- simulator section (the loop clock is paused over it with plant_time="excluded")
             p0 = clock()
             if on_applied is not None:
@@ -625,6 +614,20 @@ class FixedRateRunner:
                 paused += dt_sim
             if stop_reason:
                 break
+            if ahead is not None:
+                # the preparation of tick k + 1 (RTI's two phases), on the loop clock after the input of tick
+                # k is out; the simulated plant's period was integrated first (paused clock), so that the
+                # next sample's feedback, not the preparation, runs right after the plant's own computation
+                p0 = clock()
+                try:
+                    ahead()
+                except UsageError:
+                    raise
+                except Exception:  # noqa: BLE001 - R5: the next tick prepares again
+                    pass
+                t_ahead = clock() - p0
+                log.t_prepare[k] = t_ahead
+                log.compute[k] += t_ahead
         return RealtimeResult(log, summarize(log, s, stop_reason), s, xs, stop_reason)
 
     def _fallback(self, t: float, x: FloatArray, n_done: int, out: FloatArray) -> bool:
