@@ -618,6 +618,7 @@ class FixedRateRunner:
                 # the preparation of tick k + 1 (RTI's two phases), on the loop clock after the input of tick
                 # k is out; the simulated plant's period was integrated first (paused clock), so that the
                 # next sample's feedback, not the preparation, runs right after the plant's own computation
+                n_mid = rlog.n if rlog is not None else 0
                 p0 = clock()
                 try:
                     ahead()
@@ -628,6 +629,18 @@ class FixedRateRunner:
                 t_ahead = clock() - p0
                 log.t_prepare[k] = t_ahead
                 log.compute[k] += t_ahead
+                if rlog is not None and rlog.n > n_mid:
+                    # a QP solved after the input (a shadow tick): its record belongs to this tick
+                    j = rlog.n - 1
+                    if log.qp_iter[k] < 0:
+                        log.qp_iter[k] = rlog.qp_iter[j]
+                        log.status[k] = rlog.status[j]
+                    for f in ("t_factor", "t_solve", "factorizations"):
+                        if hasattr(rlog, f):
+                            arr = getattr(log, f)
+                            v = getattr(rlog, f)[j]
+                            arr[k] = v if (f != "factorizations" and not math.isfinite(arr[k])) or \
+                                (f == "factorizations" and arr[k] < 0) else arr[k] + v
         return RealtimeResult(log, summarize(log, s, stop_reason), s, xs, stop_reason)
 
     def _fallback(self, t: float, x: FloatArray, n_done: int, out: FloatArray) -> bool:
