@@ -792,7 +792,7 @@ def optimum_equality(setup: Setup, N: int = 10) -> dict[str, Any]:
     peer = CasadiP3(tr, warm=False)
     peer.calibrate(xg)
     x, _, _, st = peer.solve(xg)
-    ref = solve_sqp(tr, xg)
+    ref = solve_sqp(tr, xg, raise_on_failure=False)   # its status is reported (the test checks CONVERGED)
     ui, ai = tr.var.index("u").ravel(), tr.var.index("alpha").ravel()
     return {"N": N, "ipopt_status": st["status"], "ipopt_iter": st["iter"], "sqp_status": ref.status.name,
             "sqp_iter": ref.iterations, "cost_ipopt": tr.nlp.cost(x), "cost_sqp": ref.cost,
