@@ -136,6 +136,7 @@ def test_iterations_are_capped_by_the_measured_factorization_time(two_mass) -> N
     st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=10.0, feedback=None))
     ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=20), st)
     ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
+    assert ctrl._t_fact > 0.0          # timed at setup (a frozen Jacobian may never refactorize in the loop)
     for k in range(1, 12):
         ctrl.step(X0_TM, k * H_TM)
     it = ctrl.log.qp_iter[1:]

@@ -270,6 +270,16 @@ class RTIController:
         self._lin_cost = self.engine.asm.cost()
         if first and self.settings.solver.rho_from_estimate:
             self._calibrate_rho()
+        bud = self.settings.budget
+        if first and bud is not None and bud.iterations_per_factorization is not None:
+            # time one matrix push (the KKT refactorization) now, for the iteration cap: with a frozen
+            # Jacobian that never drifts the loop itself may never refactorize
+            b = self.engine.backend
+            tf0 = float(getattr(b, "t_factor", 0.0))
+            self.engine.linearize(self._xbar)
+            dtf = float(getattr(b, "t_factor", 0.0)) - tf0
+            if dtf > 0.0 and math.isfinite(dtf):
+                self._t_fact = dtf
         self._pred_valid = False
         self._k = k
         self._prepared_k = k
