@@ -304,3 +304,25 @@ def test_the_runner_pauses_the_garbage_collector_and_restores_it() -> None:
         rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c.clock,
                            sleep=c.sleep).run(np.zeros(2), 3)
         assert seen == [not pause] * 3 and gc.isenabled()
+
+
+def test_two_phase_bookkeeping_after_the_input_logs_the_same(two_mass) -> None:
+    """The plan's fallback inputs and the promised width are written after the input in two phases: same log."""
+    logs = {}
+    for two in (False, True):
+        ff = two_mass_feedforward(two_mass.model)
+        ctrl = rt.RTIController(_p3s(two_mass.design, two_mass.model, N=8))
+        sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=0.05, k_m=2.0, k_a=1.0, mpc_always=True))
+        plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
+        x = plant.reset(X0_TM)
+        sup.reset(x)
+        for k in range(6):
+            u = sup.step(x, k * H_TM)
+            if two:
+                sup.prepare_next()
+            x = plant.step(u, H_TM)
+        lg = sup.log
+        logs[two] = (lg.c_plan[: lg.n].copy(), lg.u_plan[: lg.n].copy(), lg.plan_len[: lg.n].copy())
+    for a, b in zip(logs[True], logs[False]):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0.0)
+    assert np.all(np.isfinite(logs[True][0]))

@@ -469,6 +469,8 @@ class Supervisor:
         self._pending_t = 0.0
         #: shadow ticks run after the input (in :meth:`prepare_next`) instead of before it
         self.deferred_shadows = 0
+        self._pending_row = -1             # an MPC tick whose plan bookkeeping runs after the input
+        self._pending_row_t = 0.0
 
     def _ancillary_radius(self) -> float:
         """ZOH spectral radius of ``u = u_ida`` alone (no tube action) at h, worst over three reference samples."""
@@ -569,6 +571,7 @@ class Supervisor:
             raise UsageError("call reset(x0) before step().")
         if u_applied_prev is not None:
             self.input_applied(u_applied_prev)
+        self._flush_row()                  # the last MPC tick's plan bookkeeping, if prepare_next did not run it
         self._defer = self._two_phase      # prepare_next() followed the last tick: it will follow this one
         self._two_phase = False
         if self._pending_shadow:           # a deferred shadow tick that never ran: the controller is as it was
@@ -600,6 +603,7 @@ class Supervisor:
         self.gate.save()
 
     def _restore(self) -> None:
+        self._pending_row = -1      # the tick's row is given back
         (self._active, self._shadow_warm, self._c, self._alpha, had_prev, self._k_last, self._k_state, self._t_cand,
          self._t_streak, self._restart, self._fail_streak, self._obs_ok, self.log.n, self.faults, self.saturations,
          self.fallbacks, self.time_faults) = self._saved
@@ -780,8 +784,10 @@ class Supervisor:
             if self.design is not None:
                 if self._sampled:   # the sampled tube (F3) applies the law without its tube action (alpha = 0)
                     a = 0.0
-                    # promised for the next tick (Transcription.planned_widths(plan)[1], fused)
-                    c_plan = self._law.promised_width(ctrl.plan, self.y_ref(t + ff.h), self._dtil) ** 2
+                    # promised for the next tick (Transcription.planned_widths(plan)[1], fused); a log
+                    # entry only, so in two phases it is computed after the input (prepare_next)
+                    c_plan = math.nan if self._defer else \
+                        self._law.promised_width(ctrl.plan, self.y_ref(t + ff.h), self._dtil) ** 2
                 else:
                     a = float(ctrl.first("alpha")[0])
                     c_plan = float(ctrl.first("c")[0])
@@ -798,7 +804,11 @@ class Supervisor:
             else:
                 self._u[:] = self._u1
             lg.u_mpc[i] = self._u1
-            self._keep_plan(i)
+            if self._defer:             # the plan's inputs for the fallback of later ticks: after the input
+                self._pending_row = i
+                self._pending_row_t = t
+            else:
+                self._keep_plan(i)
             self._fail_streak = self._fail_streak + 1 if status_rti is RTIStatus.FAILED else 0
         else:
             self._u[:] = u_ff
@@ -1021,6 +1031,7 @@ class Supervisor:
         """
         if self._k_last is None or not self._reset_done:
             return
+        self._flush_row()
         self._two_phase = True
         # the gate's prediction of the next sample: the last state and the input the plant holds now
         t_now = float(self.ff.t[0]) + self._k_state * self.ff.h
@@ -1054,6 +1065,23 @@ class Supervisor:
         try:
             ctrl.prepare(t, dtil=self._dtil if self.design is not None else None)
         except Exception as exc:  # noqa: BLE001 - R6: the tick itself prepares again
+            self.last_fault = f"{type(exc).__name__}: {exc}"
+
+    def _flush_row(self) -> None:
+        """The bookkeeping of the last MPC tick that does not shape its input: the plan's inputs kept for the
+        ``"plan"`` fallback and, with the sampled tube, the width the plan promises (log only)."""
+        i = self._pending_row
+        if i < 0:
+            return
+        self._pending_row = -1
+        try:
+            self._keep_plan(i)
+            if self._sampled and self.ctrl is not None and self.design is not None:
+                w = self._law.promised_width(self.ctrl.plan, self.y_ref(self._pending_row_t + self.ff.h),
+                                              self.log.dtil[i])
+                self.log.c_plan[i] = w * w
+        except Exception as exc:  # noqa: BLE001 - bookkeeping: the row keeps no plan (plan_len 0)
+            self.log.plan_len[i] = 0
             self.last_fault = f"{type(exc).__name__}: {exc}"
 
     def prime(self, x: ArrayLike, t: float = 0.0) -> None:
