@@ -45,18 +45,29 @@ import numpy as np
 import scipy.sparse as sps
 import sympy as sp
 
-from rti_tube.ancillary.observer import DisturbanceObserver, observer_gain
-from rti_tube.ancillary.tube import smooth_norm, smooth_switch
-from rti_tube.control.rti import RTIController, RTISettings, RTIStatus
-from rti_tube.control.sqp import SQPSettings, SQPStatus, solve_sqp
-from rti_tube.control.qp_iteration import QPIteration
-from rti_tube.control.supervisor import Supervisor, SupervisorSettings
-from rti_tube.qp.assembly import QPAssembler
-from rti_tube.studies.experiment import Setup
-from rti_tube.sim.plant import Plant
-from rti_tube.transcription.nlp import INF, KernelBlock
-from rti_tube.transcription.problems import Horizon, TubeMPCProblem
-from rti_tube.transcription.transcribe import Transcription, transcribe
+import rti_tube as rt
+DisturbanceObserver = rt.DisturbanceObserver
+observer_gain = rt.observer_gain
+smooth_norm = rt.ancillary.tube.smooth_norm
+smooth_switch = rt.ancillary.tube.smooth_switch
+RTIController = rt.RTIController
+RTISettings = rt.RTISettings
+RTIStatus = rt.RTIStatus
+SQPSettings = rt.SQPSettings
+SQPStatus = rt.SQPStatus
+solve_sqp = rt.solve_sqp
+QPIteration = rt.control.qp_iteration.QPIteration
+Supervisor = rt.Supervisor
+SupervisorSettings = rt.SupervisorSettings
+QPAssembler = rt.qp.assembly.QPAssembler
+Setup = rt.studies.Setup
+Plant = rt.Plant
+INF = rt.transcription.nlp.INF
+KernelBlock = rt.transcription.nlp.KernelBlock
+Horizon = rt.Horizon
+TubeMPCProblem = rt.TubeMPCProblem
+Transcription = rt.transcription.transcribe.Transcription
+transcribe = rt.transcription.transcribe.transcribe
 
 __all__ = ["IPOPT_TOL", "sympy_to_casadi", "kernel_expressions", "CasadiP3", "IpoptTickController",
            "SQPTickController", "make_problem", "ClosedLoop", "closed_loop", "replay_inputs", "start", "rti_controller",
@@ -218,6 +229,7 @@ def kernel_expressions(tr: Transcription) -> dict[str, KernelExpr]:
     mp = tuple(model.param_symbols)  # type: ignore[attr-defined]
     out = {
         "c_mot": KernelExpr(list(res), mp),
+        "c_mot_left": KernelExpr(list(res), mp),   # the held input's left-limit rows (T1): the same residual
         "terminal": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
         "track": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
         "terminal_soft": KernelExpr(list(model.h_sym), mp),  # type: ignore[attr-defined]
@@ -229,7 +241,7 @@ def kernel_expressions(tr: Transcription) -> dict[str, KernelExpr]:
         tau, eta, bound = ps["tube_tau"], ps["tube_eta"], ps["tube_bound"]
         s = d.s_sym
         Hd = d.H_d_sym
-        sig = smooth_switch(Hd - S.c, tau)
+        sig = smooth_switch(Hd, S.c, tau)
         u_ida = d.u_es_sym + d.u_adpt_sym + d.u_di_sym + sig * d.u0_sym
         w2 = (s.T * s)[0, 0]
         if d.tube.kind == "matched":
@@ -667,8 +679,12 @@ def closed_loop(setup: Setup, ctrl: Any, ticks: int, *, k_m: float, k_a: float) 
     obs = None
     if sc.observer_gamma > 0:
         obs = DisturbanceObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
-    sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=k_m, k_a=k_a,
-                                                                 mpc_always=True), observer=obs, capacity=ticks + 1)
+    # the Supervisor accepts an RTIController only (it validates its controller): it is built around one for the
+    # same problem and then drives `ctrl` (the tick controllers share the transcription's layout and interface)
+    proto = ctrl if isinstance(ctrl, RTIController) else RTIController(ctrl.tr.problem)
+    sup = Supervisor(setup.feedforward, proto, SupervisorSettings(tolerance=sc.tolerance, k_m=k_m, k_a=k_a,
+                                                                  mpc_always=True), observer=obs, capacity=ticks + 1)
+    sup.ctrl = ctrl
     plant = Plant(setup.plant_model, delta=setup.delta)
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
     sup.reset(x)
@@ -776,7 +792,7 @@ def optimum_equality(setup: Setup, N: int = 10) -> dict[str, Any]:
     peer = CasadiP3(tr, warm=False)
     peer.calibrate(xg)
     x, _, _, st = peer.solve(xg)
-    ref = solve_sqp(tr, xg)
+    ref = solve_sqp(tr, xg, raise_on_failure=False)   # its status is reported (the test checks CONVERGED)
     ui, ai = tr.var.index("u").ravel(), tr.var.index("alpha").ravel()
     return {"N": N, "ipopt_status": st["status"], "ipopt_iter": st["iter"], "sqp_status": ref.status.name,
             "sqp_iter": ref.iterations, "cost_ipopt": tr.nlp.cost(x), "cost_sqp": ref.cost,
@@ -787,8 +803,8 @@ def optimum_equality(setup: Setup, N: int = 10) -> dict[str, Any]:
 
 
 if __name__ == "__main__":  # pragma: no cover - manual check
-    from rti_tube.studies.experiment import build
-    from rti_tube.studies.scenarios import get_scenario
+    build = rt.studies.build
+    get_scenario = rt.studies.get_scenario
 
     for name in ("two_mass", "inertia_wheel_printed"):
         st = build(get_scenario(name))

@@ -17,7 +17,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _replay import make_replay  # noqa: E402
 
-from rti_tube.control.rti import RTISettings  # noqa: E402
+import rti_tube as rt  # noqa: E402
+RTISettings = rt.RTISettings
 
 ROUNDS = 40
 WARMUP = 5
@@ -38,14 +39,14 @@ def replays_shrinking():
 @pytest.fixture(scope="session")
 def replays_frozen():
     """Inexact-Jacobian RTI (frozen constraint matrix, refreshed on drift)."""
-    st = RTISettings(jacobian="frozen", refresh_tol=1.0)
+    st = RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0)))
     return {ex: make_replay(ex, N=120, mode="receding", settings=st, n_ticks=60) for ex in ("two_mass", "inertia_wheel")}
 
 
 @pytest.fixture(scope="session")
 def replays_realtime():
     """The issue-5 preset ``RTISettings.realtime(h)``, shrinking horizon (121 nodes)."""
-    from rti_tube.studies.scenarios import get_scenario
+    get_scenario = rt.studies.get_scenario
 
     out = {}
     for ex in ("two_mass", "inertia_wheel"):
@@ -89,10 +90,11 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # type: igno
         digits = "".join(ch for ch in tag.split("N-")[-1] if ch.isdigit())
         return int(digits) if digits else 0
 
-    sc = sorted(((_n_of(b), _median(b)) for k, b in by.items() if k[0] == "scaling"), key=lambda p: p[0])
-    if len(sc) >= 3:
-        N = np.array([p[0] for p in sc], dtype=float)
-        T = np.array([p[1] for p in sc])
-        slope = float(np.polyfit(np.log(N), np.log(T), 1)[0])
-        tr.write_line("scaling (inertia wheel, receding): " + ", ".join(f"N={int(n)}: {1e3 * t:.3f} ms" for n, t in sc)
-                      + f"; growth exponent {slope:.2f}")
+    for group, what in (("scaling", "defaults"), ("scaling-realtime", "RTISettings.realtime(h)")):
+        sc = sorted(((_n_of(b), _median(b)) for k, b in by.items() if k[0] == group), key=lambda p: p[0])
+        if len(sc) >= 3:
+            N = np.array([p[0] for p in sc], dtype=float)
+            T = np.array([p[1] for p in sc])
+            slope = float(np.polyfit(np.log(N), np.log(T), 1)[0])
+            tr.write_line(f"scaling (inertia wheel, receding, {what}): "
+                          + ", ".join(f"N={int(n)}: {1e3 * t:.3f} ms" for n, t in sc) + f"; growth exponent {slope:.2f}")

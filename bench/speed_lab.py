@@ -27,12 +27,13 @@ import time
 
 import numpy as np
 
-from rti_tube.control.rti import RTISettings
-from rti_tube.studies.experiment import build
-from rti_tube.qp.osqp_backend import OSQPSettings
-from rti_tube.sim.runner import FixedRateSettings
-from rti_tube.studies.realtime import run_realtime
-from rti_tube.studies.scenarios import get_scenario
+import rti_tube as rt
+RTISettings = rt.RTISettings
+build = rt.studies.build
+OSQPSettings = rt.OSQPSettings
+FixedRateSettings = rt.FixedRateSettings
+run_realtime = rt.studies.run_realtime
+get_scenario = rt.studies.get_scenario
 
 SC = get_scenario("inertia_wheel_printed")
 _SETUP = None
@@ -147,14 +148,14 @@ def fixed(rho: float, **kw) -> OSQPSettings:  # type: ignore[no-untyped-def]
 
 
 CONFIGS: dict[str, RTISettings | None] = {
-    "ref": RTISettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)),
+    "ref": RTISettings(solver=rt.SolverSettings(osqp=OSQPSettings(eps_abs=1e-6, eps_rel=1e-6, max_iter=20000))),
     "default": None,
-    "frozen": RTISettings(jacobian="frozen", refresh_tol=1.0),
-    "frozen_inf": RTISettings(jacobian="frozen", refresh_tol=1e30),
+    "frozen": RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1.0))),
+    "frozen_inf": RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1e30))),
 }
 for _r in (0.01, 0.03, 0.1, 0.3, 1.0, 2.0, 3.0, 5.0, 10.0, 30.0):
-    CONFIGS[f"fixrho{_r}"] = RTISettings(osqp=fixed(_r))
-    CONFIGS[f"frozen_fixrho{_r}"] = RTISettings(jacobian="frozen", refresh_tol=1e30, osqp=fixed(_r))
+    CONFIGS[f"fixrho{_r}"] = RTISettings(solver=rt.SolverSettings(osqp=fixed(_r)))
+    CONFIGS[f"frozen_fixrho{_r}"] = RTISettings(iteration=rt.IterationSettings(frozen_jacobian=rt.FrozenJacobian(refresh_tol=1e30)), solver=rt.SolverSettings(osqp=fixed(_r)))
 
 
 if __name__ == "__main__":

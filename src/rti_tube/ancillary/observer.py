@@ -28,11 +28,56 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_matrix, as_vector, boolean, one_of, positive, real
 from ..errors import ModelError
 from ..models.base import MechanicalModel
+
+
+@njit(cache=True, nogil=True)
+def _advance(F0, F1, G, rhs_mat, lhs_inv, dhat, hh, p, dtil, rhs):  # pragma: no cover - numba
+    """The trapezoidal step of :meth:`DisturbanceObserver.update` from the two half forces, in place.
+
+    ``F1 += G p``; ``F0 += F1``; ``dhat = lhs_inv (rhs_mat dhat + hh G F0)``; ``dtil = dhat - G p``.
+    """
+    n = dhat.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += G[i, j] * p[j]
+        F1[i] += acc
+    for i in range(n):
+        F0[i] += F1[i]
+    for i in range(n):
+        a = 0.0
+        b = 0.0
+        for j in range(n):
+            a += rhs_mat[i, j] * dhat[j]
+            b += G[i, j] * F0[j]
+        rhs[i] = a + hh * b
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += lhs_inv[i, j] * rhs[j]
+        dhat[i] = acc
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += G[i, j] * p[j]
+        dtil[i] = dhat[i] - acc
+
+
+@njit(cache=True, nogil=True)
+def _same(a, b):  # pragma: no cover - numba
+    """Whether two float vectors of equal length hold the same values (no allocation)."""
+    if a.shape[0] != b.shape[0]:
+        return False
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return False
+    return True
 
 __all__ = ["DisturbanceObserver", "observer_gain"]
 
@@ -80,6 +125,11 @@ class DisturbanceObserver:
         self._dtil = np.zeros(n)
         self._h = -1.0
         self._lhs_inv = np.eye(n)
+        # the first half of the next update, computed ahead (prepare_update)
+        self._ahead = False
+        self._ahead_x = np.zeros(2 * n)
+        self._ahead_u = np.zeros(model.m)
+        self._ahead_F = np.zeros(n)
 
     # ---------------------------------------------------------------- pieces
     def _force(self, x: FloatArray, u: FloatArray, out: FloatArray) -> None:
@@ -128,6 +178,21 @@ class DisturbanceObserver:
         dtil = delta_hat - self.Gamma @ self._p
         return self.Gamma @ (self._F0 - dtil)
 
+    def prepare_update(self, x_prev: FloatArray, u_applied: FloatArray) -> None:
+        """Compute the part of the next :meth:`update` that does not need the next sample, ahead of it.
+
+        ``F(x_prev, u) + Gamma p(x_prev)`` depends on the last state and the held input only; an
+        :meth:`update` with the same ``x_prev`` and ``u_applied`` reuses it (any other recomputes).
+        """
+        xv = np.asarray(x_prev, dtype=np.float64)
+        uv = np.asarray(u_applied, dtype=np.float64)
+        self._force(xv, uv, self._ahead_F)
+        self._momentum(xv, self._p)
+        self._ahead_F += self.Gamma @ self._p
+        np.copyto(self._ahead_x, xv)
+        np.copyto(self._ahead_u, uv)
+        self._ahead = True
+
     def update(self, x_prev: FloatArray, u_applied: FloatArray, x_next: FloatArray, h: float) -> FloatArray:
         """Advance ``dhat`` over one period ``h`` [s] in which ``u_applied`` was held; returns ``dtil(x_next)``.
 
@@ -138,16 +203,20 @@ class DisturbanceObserver:
         if h != self._h:
             positive(h, "h", unit="s")
             self._h = float(h)
-            self._lhs_inv = np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma)
-            self._rhs_mat = np.eye(self.model.n) - 0.5 * h * self.Gamma
+            self._lhs_inv = np.ascontiguousarray(np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma))
+            self._rhs_mat = np.ascontiguousarray(np.eye(self.model.n) - 0.5 * h * self.Gamma)
         G = self.Gamma
-        self._force(x_prev, u_applied, self._F0)
-        self._momentum(x_prev, self._p)
-        self._F0 += G @ self._p
-        self._force(x_next, u_applied, self._F1)
-        self._momentum(x_next, self._p)
-        self._F1 += G @ self._p
-        self._F0 += self._F1
-        rhs = self._rhs_mat @ self.delta_hat + (0.5 * h) * (G @ self._F0)
-        np.dot(self._lhs_inv, rhs, out=self.delta_hat)
-        return self.estimate(x_next)
+        if self._ahead and _same(np.asarray(x_prev, dtype=np.float64), self._ahead_x) and \
+                _same(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
+            np.copyto(self._F0, self._ahead_F)
+        else:
+            self._force(x_prev, u_applied, self._F0)
+            self._momentum(x_prev, self._p)
+            self._F0 += G @ self._p
+        self._ahead = False
+        xn = np.asarray(x_next, dtype=np.float64)
+        self._force(xn, u_applied, self._F1)
+        self._momentum(xn, self._p)
+        _advance(self._F0, self._F1, G, self._rhs_mat, self._lhs_inv, self.delta_hat, 0.5 * h, self._p, self._dtil,
+                 self._tmp)
+        return self._dtil.copy()

@@ -42,6 +42,7 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
+from ..qp.kernels import same_values
 
 __all__ = ["GateSettings", "GateStatus", "MeasurementGate", "default_gate_bounds", "default_substeps", "all_finite", "max_abs"]
 
@@ -62,6 +63,32 @@ def _max_abs(x):  # pragma: no cover - numba
         if not v <= m:
             m = v
     return m
+
+
+@njit(cache=True, nogil=True)
+def _inside(x, q_max, dq_max, n, on):  # pragma: no cover - numba
+    """``x`` finite and, with ``on``, ``|q_i| <= q_max_i`` and ``|dq_i| <= dq_max_i``."""
+    for i in range(n):
+        a = x[i]
+        b = x[n + i]
+        if not (np.isfinite(a) and np.isfinite(b)):
+            return False
+        if on and (abs(a) > q_max[i] or abs(b) > dq_max[i]):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _innovation_ratio(x, ref, accel, noise, T, n):  # pragma: no cover - numba
+    """``max_i |x_i - ref_i| / (threshold_i(T))``: positions ``accel T^2 / 2 + noise``, velocities ``accel T + noise``."""
+    r = 0.0
+    for i in range(2 * n):
+        a = accel[i if i < n else i - n]
+        thr = (0.5 * T * T * a if i < n else T * a) + noise[i]
+        v = abs(x[i] - ref[i]) / thr
+        if not v <= r:
+            r = v
+    return r
 
 
 def max_abs(x: FloatArray) -> float:
@@ -333,6 +360,16 @@ class MeasurementGate:
         self._raw_ok = False
         self._first = True
         self._saved: tuple = (True, 0, 0, 0.0, 0, 0, 0, False)
+        # the prediction of the next sample made ahead of it (predict_ahead): its inputs and result
+        self._ahead = False
+        self._ahead_ok = False
+        self._ahead_x = np.zeros(2 * n)
+        self._ahead_u = np.zeros(model.m)
+        self._ahead_d = np.zeros(n)
+        self._ahead_has_d = False
+        self._ahead_t = 0.0
+        #: checks whose prediction was made ahead of the sample (:meth:`predict_ahead`)
+        self.predicted_ahead = 0
         #: innovation ratio of the last sample (max over components of |x - xhat| / threshold; > 1 rejects)
         self.ratio = 0.0
         #: ticks since the last accepted sample
@@ -345,7 +382,9 @@ class MeasurementGate:
         self.status = GateStatus.ACCEPTED
 
     @staticmethod
-    def _resolve(given: tuple[float, ...] | None, default: ArrayLike, size: int, name: str) -> FloatArray:
+    def _resolve(given: float | tuple[float, ...] | None, default: ArrayLike, size: int, name: str) -> FloatArray:
+        if isinstance(given, (int, float)):
+            given = (float(given),)
         if given is None:
             v = np.asarray(default, dtype=np.float64).reshape(-1)
             if v.shape[0] == 1:
@@ -375,6 +414,7 @@ class MeasurementGate:
         self.streak = 0
         self.ratio = 0.0
         self.status = GateStatus.ACCEPTED
+        self._ahead = False
 
     def save(self) -> None:
         """Remember the state (for :meth:`restore`: a tick that fails leaves the gate as it was)."""
@@ -391,6 +431,7 @@ class MeasurementGate:
         self._first = bool(f)
         self._raw_ok = bool(raw_ok)
         self.status = GateStatus(status)
+        self._ahead = False
 
     @property
     def last(self) -> FloatArray:
@@ -401,15 +442,10 @@ class MeasurementGate:
 
     def inside_envelope(self, x: FloatArray) -> bool:
         """Whether ``x`` is finite and (with the gate enabled) inside the envelope; allocation-free."""
-        n = self.n
-        on = self.settings.enabled
-        for i in range(n):
-            a, b = float(x[i]), float(x[n + i])
-            if not (math.isfinite(a) and math.isfinite(b)):
-                return False
-            if on and (abs(a) > self.q_max[i] or abs(b) > self.dq_max[i]):
-                return False
-        return True
+        xv = np.asarray(x, dtype=np.float64)
+        if xv.shape != (2 * self.n,):
+            return False
+        return bool(_inside(xv, self.q_max, self.dq_max, self.n, self.settings.enabled))
 
     # ------------------------------------------------------------- prediction
     def _deriv(self, x: FloatArray, u: FloatArray, dtil: FloatArray | None, t: float, out: FloatArray) -> bool:
@@ -465,18 +501,37 @@ class MeasurementGate:
             t += dt
         return all_finite(out)
 
+    def predict_ahead(self, u: FloatArray, dtil: FloatArray | None, t: float) -> None:
+        """Predict the next sample (one period from the last state, ``u`` held from ``t``) before it arrives.
+
+        The prediction :meth:`check` makes for a sample one period after the last one depends only
+        on the last state and the input since; made ahead (after the input is out), it is reused by
+        the next :meth:`check` with the same ``u``, ``dtil`` and ``t`` and ``J = 1``, so the check at
+        the sample only compares. Any other check predicts as usual.
+        """
+        self._ahead = False
+        if self._first:
+            return
+        self._ahead_ok = self.predict_into(self._last, u, dtil, t, self.h, self._ahead_x) and \
+            self.inside_envelope(self._ahead_x)
+        np.copyto(self._ahead_u, u)
+        self._ahead_has_d = dtil is not None
+        if dtil is not None:
+            np.copyto(self._ahead_d, dtil)
+        self._ahead_t = float(t)
+        self._ahead = True
+
+    def _ahead_matches(self, u: FloatArray, dtil: FloatArray | None, t: float, J: int) -> bool:
+        if not (self._ahead and J == 1 and t == self._ahead_t and (dtil is not None) == self._ahead_has_d):
+            return False
+        if not same_values(np.asarray(u, dtype=np.float64), self._ahead_u):
+            return False
+        return dtil is None or bool(same_values(np.asarray(dtil, dtype=np.float64), self._ahead_d))
+
     # ------------------------------------------------------------------ check
     def _ratio(self, x: FloatArray, ref: FloatArray, T: float) -> float:
         """``max_i |x_i - ref_i| / threshold_i(T)``, the threshold after ``T`` seconds of prediction."""
-        n = self.n
-        thr = self._thr
-        np.multiply(self.accel, 0.5 * T * T, out=thr[:n])
-        np.multiply(self.accel, T, out=thr[n:])
-        thr += self.noise
-        np.subtract(x, ref, out=self._err)
-        np.abs(self._err, out=self._err)
-        self._err /= thr
-        return float(np.max(self._err))
+        return float(_innovation_ratio(x, ref, self.accel, self.noise, float(T), self.n))
 
     def check(self, x: FloatArray, u_prev: FloatArray, dtil: FloatArray | None, t_prev: float, J: int) -> GateStatus:
         """Check the sample ``x`` taken ``J`` periods after the last one; :attr:`x` is then the state to use.
@@ -492,9 +547,13 @@ class MeasurementGate:
         first = self._first
         if first:
             np.copyto(self.x_pred, self._last)
+        elif self._ahead_matches(u_prev, dtil, t_prev, J):
+            np.copyto(self.x_pred, self._ahead_x if self._ahead_ok else self._last)
+            self.predicted_ahead += 1
         elif not (self.predict_into(self._last, u_prev, dtil, t_prev, J * self.h, self.x_pred)
                   and self.inside_envelope(self.x_pred)):
             np.copyto(self.x_pred, self._last)   # a prediction that fails or leaves the envelope holds the last state
+        self._ahead = False
         status = GateStatus.ACCEPTED
         self.ratio = 0.0
         if not all_finite(x):

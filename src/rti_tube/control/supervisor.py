@@ -64,12 +64,14 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real, one_of, optional_real, real
 from ..ancillary.observer import DisturbanceObserver
 from ..errors import ModelError, SettingsError, UsageError
 from ..qp import kernels as K
+from .fastlaw import TickLaw
 from .feedforward import Feedforward
 from .gate import GateSettings, GateStatus, MeasurementGate, all_finite, default_gate_bounds, default_substeps
 from .rti import RTIController, RTIStatus
@@ -122,6 +124,10 @@ class TickEvent(enum.IntFlag):
         """The flags of a rejected sample."""
         return cls.SAMPLE_NONFINITE | cls.SAMPLE_OUTSIDE_ENVELOPE | cls.SAMPLE_INCONSISTENT
 
+
+#: the time events of R2 and the fault flags, as plain ints (TickEvent's ``|`` costs a call per tick)
+_TIME_EVENTS = int(TickEvent.TIME_OFF_GRID | TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED | TickEvent.TIME_RESYNC)
+_FAULT_FALLBACK = int(TickEvent.FAULT | TickEvent.FALLBACK)
 
 _GATE_EVENT = {GateStatus.ACCEPTED: 0, GateStatus.NONFINITE: int(TickEvent.SAMPLE_NONFINITE),
                GateStatus.OUTSIDE_ENVELOPE: int(TickEvent.SAMPLE_OUTSIDE_ENVELOPE),
@@ -230,6 +236,27 @@ class SupervisorLog:
 
     NAMES = ("t", "e", "used_mpc", "u_applied", "u_ff", "u_mpc", "u_aux", "alpha", "c", "c_plan", "dtil", "status",
              "events", "x", "gate_ratio", "k")
+
+    # the records, set by _alloc (annotations for type checkers, as TickLog does)
+    t: FloatArray
+    e: FloatArray
+    used_mpc: npt.NDArray[np.bool_]
+    u_applied: FloatArray
+    u_ff: FloatArray
+    u_mpc: FloatArray
+    u_aux: FloatArray
+    alpha: FloatArray
+    c: FloatArray
+    c_plan: FloatArray
+    dtil: FloatArray
+    status: npt.NDArray[np.int64]
+    events: npt.NDArray[np.int64]
+    x: FloatArray
+    gate_ratio: FloatArray
+    k: npt.NDArray[np.int64]
+    u_plan: FloatArray
+    plan_len: npt.NDArray[np.int64]
+    capacity: int
 
     def __init__(self, capacity: int, m: int, n: int) -> None:
         self.n = 0
@@ -381,6 +408,8 @@ class Supervisor:
             self._c_cap = (kv - prob.kv_margin) / a_low if not self._sampled else np.inf  # type: ignore[union-attr]
             if prob.c_max is not None:  # type: ignore[union-attr]
                 self._c_cap = min(self._c_cap, prob.c_max)  # type: ignore[union-attr]
+        #: the law, energy, width and error evaluations of a tick, allocation-free (fused kernels)
+        self._law = TickLaw(self.model, self.design, controller.tr if controller is not None else None)
         # the actuator limit (R5)
         limits = [v for v in (settings.u_max, getattr(prob, "u_max", None)) if v is not None]
         self.u_max: float | None = float(min(limits)) if limits else None
@@ -431,6 +460,17 @@ class Supervisor:
         self.time_faults = 0
         self.last_fault: str | None = None
         self._reset_done = False
+        # the two phases of a tick (prepare_next): a shadow tick deferred until after the input
+        self._two_phase = False
+        self._defer = False
+        self._pending_shadow = False
+        self._pending_warm = False
+        self._pending_x = np.zeros(2 * n)
+        self._pending_t = 0.0
+        #: shadow ticks run after the input (in :meth:`prepare_next`) instead of before it
+        self.deferred_shadows = 0
+        self._pending_row = -1             # an MPC tick whose plan bookkeeping runs after the input
+        self._pending_row_t = 0.0
 
     def _ancillary_radius(self) -> float:
         """ZOH spectral radius of ``u = u_ida`` alone (no tube action) at h, worst over three reference samples."""
@@ -531,6 +571,12 @@ class Supervisor:
             raise UsageError("call reset(x0) before step().")
         if u_applied_prev is not None:
             self.input_applied(u_applied_prev)
+        self._flush_row()                  # the last MPC tick's plan bookkeeping, if prepare_next did not run it
+        self._defer = self._two_phase      # prepare_next() followed the last tick: it will follow this one
+        self._two_phase = False
+        if self._pending_shadow:           # a deferred shadow tick that never ran: the controller is as it was
+            self._pending_shadow = False
+            self._shadow_warm = self._pending_warm
         self._save()
         try:
             return self._step(xv, float(t))
@@ -557,6 +603,7 @@ class Supervisor:
         self.gate.save()
 
     def _restore(self) -> None:
+        self._pending_row = -1      # the tick's row is given back
         (self._active, self._shadow_warm, self._c, self._alpha, had_prev, self._k_last, self._k_state, self._t_cand,
          self._t_streak, self._restart, self._fail_streak, self._obs_ok, self.log.n, self.faults, self.saturations,
          self.fallbacks, self.time_faults) = self._saved
@@ -579,6 +626,7 @@ class Supervisor:
         """The tick failed and the state was restored: log it, apply the fallback (R4, R6)."""
         self.faults += 1
         self.fallbacks += 1
+        self._pending_shadow = False
         msg = f"{type(exc).__name__}: {exc}"
         if self.last_fault is None or self.faults % 1000 == 1:
             _LOG.warning("Supervisor.step caught %s; the state was restored and the fallback applied", msg)
@@ -594,7 +642,7 @@ class Supervisor:
             u = self.fallback_input(tk, xs)
         except Exception:  # noqa: BLE001 - the last resort is the feed-forward
             u = np.array(self.ff.input_at(tk), dtype=np.float64)
-        ev = int(TickEvent.FAULT | TickEvent.FALLBACK)
+        ev = _FAULT_FALLBACK
         if self._saturate(u):
             ev |= int(TickEvent.SATURATED)
             self.saturations += 1
@@ -663,7 +711,7 @@ class Supervisor:
         ff = self.ff
         k, J, ev = self._serve_tick(t_in)
         J = max(J, 1)
-        if ev & int(TickEvent.TIME_OFF_GRID | TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED | TickEvent.TIME_RESYNC):
+        if ev & _TIME_EVENTS:
             self.time_faults += 1
         t = float(ff.t[0]) + k * ff.h
         first = self._x_prev is None
@@ -697,11 +745,10 @@ class Supervisor:
                     self._dtil[:] = self.observer.reset(xg)
                 self._obs_ok = accepted
             if self._active and self.design is not None and not self._sampled:
-                terms = self.design.kernels.tube_terms.value(
-                    self.design.point(xg, r=self.y_ref(t), dtil=self._dtil), self.design.theta)
+                terms = self._law.tube_terms(xg, self.y_ref(t), self._dtil)
                 self._c = tube_width_step(self._c, J * ff.h, float(terms[0]), self._alpha, float(terms[2]), self._c_cap)
         yd = self.y_ref(t)
-        e = float(np.max(np.abs(yd - self.model.output(xg[:n]))))
+        e = self._law.output_error(xg, yd)
         u_ff = ff.input_at(t)
         ctrl = self.ctrl
         if self._restart:
@@ -717,13 +764,13 @@ class Supervisor:
             assert ctrl is not None
             kk = ctrl.tick_index(t)
             if self._sampled:   # the measured width r_0 about this tick's target (F3), nothing propagated
-                self._c = ctrl.tr.measured_width(xg, yd, self._dtil) ** 2
+                self._c = self._law.measured_width(xg, yd, self._dtil) ** 2
             elif not self._active:
                 if self.design is not None:
                     # the tube starts at the state's energy; it cannot exceed what alpha c <= k_v
                     # (and c <= c_max) allows, in which case the state starts outside the tube
                     # and the outside-tube part of Proposition 1 (u0 on) applies
-                    c_start = self.design.H_d(xg, r=yd, dtil=self._dtil)
+                    c_start = self._law.H_d(xg, yd, self._dtil)
                     self._c = min(max(c_start if math.isfinite(c_start) else s.c_min, s.c_min), self._c_cap)
             if not self._active and not self._shadow_warm:
                 ctrl.reset(xg, t, U=ff.window(kk, ctrl.tr.N), c0=self._c if self.design is not None else None,
@@ -737,7 +784,10 @@ class Supervisor:
             if self.design is not None:
                 if self._sampled:   # the sampled tube (F3) applies the law without its tube action (alpha = 0)
                     a = 0.0
-                    c_plan = float(ctrl.tr.planned_widths(ctrl.plan, self._dtil)[1]) ** 2   # promised for the next tick
+                    # promised for the next tick (Transcription.planned_widths(plan)[1], fused); a log
+                    # entry only, so in two phases it is computed after the input (prepare_next)
+                    c_plan = math.nan if self._defer else \
+                        self._law.promised_width(ctrl.plan, self.y_ref(t + ff.h), self._dtil) ** 2
                 else:
                     a = float(ctrl.first("alpha")[0])
                     c_plan = float(ctrl.first("c")[0])
@@ -745,23 +795,32 @@ class Supervisor:
                         ev |= int(TickEvent.ITERATE_CLAMPED)
                         a = self._a_low
                 self._alpha = a
-                u_ida = self.design.u_ida(xg, alpha=self._alpha, c=self._c, r=yd, dtil=self._dtil)
-                u_aux = u_ida - self._u1
-                self._u[:] = s.k_m * self._u1 + s.k_a * u_aux
-                lg.u_aux[i] = u_aux
+                u_ida = self._law.u_ida(xg, self._alpha, self._c, yd, self._dtil)
+                lg.u_aux[i] = u_ida - self._u1
+                self._u[:] = s.k_m * self._u1 + s.k_a * lg.u_aux[i]
                 lg.alpha[i] = self._alpha
                 lg.c[i] = self._c
                 lg.c_plan[i] = c_plan
             else:
                 self._u[:] = self._u1
             lg.u_mpc[i] = self._u1
-            self._keep_plan(i)
+            if self._defer:             # the plan's inputs for the fallback of later ticks: after the input
+                self._pending_row = i
+                self._pending_row_t = t
+            else:
+                self._keep_plan(i)
             self._fail_streak = self._fail_streak + 1 if status_rti is RTIStatus.FAILED else 0
         else:
             self._u[:] = u_ff
             self._fail_streak = 0
             if s.shadow and ctrl is not None and ctrl.can_run(t):
-                self._shadow_tick(xg, t, yd)
+                if self._defer:            # after the input, in prepare_next (it is not applied)
+                    self._pending_shadow = True
+                    self._pending_warm = self._shadow_warm
+                    np.copyto(self._pending_x, xg)
+                    self._pending_t = t
+                else:
+                    self._shadow_tick(xg, t, yd)
         self._shadow_warm = bool(s.shadow and ctrl is not None and (use_mpc or self._shadow_warm))
         self._active = bool(use_mpc)
         # ---- the fallback (R4) and the actuator limit (R5)
@@ -895,7 +954,7 @@ class Supervisor:
                 cand = self.design.u_ida(xv, alpha=max(float(lg.alpha[j]), self._a_low), c=max(c, 0.0),  # type: ignore[union-attr]
                                          r=self.y_ref(tt), dtil=lg.dtil[j])
                 if all_finite(cand):
-                    u = cand
+                    u = np.asarray(cand, dtype=np.float64)
             elif in_plan:
                 u = lg.u_plan[j, d].copy()
         self._saturate(u)
@@ -941,8 +1000,8 @@ class Supervisor:
         ctrl = self.ctrl
         assert ctrl is not None
         c0 = None
-        if self.design is not None:
-            c0 = min(max(self.design.H_d(x, r=yd, dtil=self._dtil), self.settings.c_min), self._c_cap)
+        if self.design is not None and not self._sampled:   # the sampled tube has no width variable (F3)
+            c0 = min(max(self._law.H_d(x, yd, self._dtil), self.settings.c_min), self._c_cap)
         if not self._shadow_warm:
             ctrl.reset(x, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0,
                        dtil=self._dtil if self.design is not None else None)
@@ -950,6 +1009,80 @@ class Supervisor:
         else:
             ctrl.step(x, t, c0=c0, dtil=self._dtil if self.design is not None else None)
         self._shadow_warm = True
+
+    def prepare_next(self) -> None:
+        """The preparation phase of the next tick, before its sample arrives (RTI's two phases, Diehl).
+
+        After :meth:`step` of tick ``k`` has returned its input, shift and linearize the QP of
+        tick ``k + 1`` (:meth:`RTIController.prepare`) if the controller is warm (the MPC was on,
+        or runs as a shadow); the next :meth:`step` then only embeds the measurement and solves
+        (:meth:`RTIController.step` skips a prepared tick). The linearization uses the
+        disturbance estimate of tick ``k`` (the estimate of ``k + 1`` needs its sample). Nothing
+        happens when the controller is cold (its next MPC tick re-initializes it anyway), at
+        the end of a shrinking horizon, or before the first tick. Never raises for a fault of
+        the controller: the next tick prepares again.
+
+        Two more parts of the next tick move here, out of the time from its sample to its input:
+        the measurement gate's prediction of the next sample (:meth:`MeasurementGate.predict_ahead`,
+        from the input the plant now holds), and, with ``shadow=True`` and the MPC off, the shadow
+        tick of the tick just served (its input is ``u_ff`` and its QP result is not applied, so it
+        runs after the input). A supervisor whose :meth:`step` is not followed by ``prepare_next``
+        runs the shadow tick inside :meth:`step`, as without it.
+        """
+        if self._k_last is None or not self._reset_done:
+            return
+        self._flush_row()
+        self._two_phase = True
+        # the gate's prediction of the next sample: the last state and the input the plant holds now
+        t_now = float(self.ff.t[0]) + self._k_state * self.ff.h
+        try:
+            self.gate.predict_ahead(self._u_prev, self._dtil if self.observer is not None else None, t_now)
+            if self.observer is not None and self._x_prev is not None and self.hold == "zoh":
+                # the observer's half of the next update that needs no sample (the input held now)
+                self.observer.prepare_update(self._x_prev, self._u_prev)
+        except Exception as exc:  # noqa: BLE001 - the check at the sample predicts (and updates) again
+            self.last_fault = f"{type(exc).__name__}: {exc}"
+        ctrl = self.ctrl
+        if ctrl is None:
+            return
+        if self._pending_shadow:
+            self._pending_shadow = False
+            warm = self._shadow_warm
+            self._shadow_warm = self._pending_warm
+            try:
+                self._shadow_tick(self._pending_x, self._pending_t, self.y_ref(self._pending_t))
+                self.deferred_shadows += 1
+            except Exception as exc:  # noqa: BLE001 - R6: a failed shadow leaves the controller cold
+                self.last_fault = f"{type(exc).__name__}: {exc}"
+                self._shadow_warm = False
+                return
+            self._shadow_warm = warm or self._shadow_warm
+        if self._restart or not (self._active or self._shadow_warm):
+            return
+        t = float(self.ff.t[0]) + (self._k_last + 1) * self.ff.h
+        if not ctrl.can_run(t) or ctrl.tick_index(t) <= ctrl.tick:
+            return
+        try:
+            ctrl.prepare(t, dtil=self._dtil if self.design is not None else None)
+        except Exception as exc:  # noqa: BLE001 - R6: the tick itself prepares again
+            self.last_fault = f"{type(exc).__name__}: {exc}"
+
+    def _flush_row(self) -> None:
+        """The bookkeeping of the last MPC tick that does not shape its input: the plan's inputs kept for the
+        ``"plan"`` fallback and, with the sampled tube, the width the plan promises (log only)."""
+        i = self._pending_row
+        if i < 0:
+            return
+        self._pending_row = -1
+        try:
+            self._keep_plan(i)
+            if self._sampled and self.ctrl is not None and self.design is not None:
+                w = self._law.promised_width(self.ctrl.plan, self.y_ref(self._pending_row_t + self.ff.h),
+                                              self.log.dtil[i])
+                self.log.c_plan[i] = w * w
+        except Exception as exc:  # noqa: BLE001 - bookkeeping: the row keeps no plan (plan_len 0)
+            self.log.plan_len[i] = 0
+            self.last_fault = f"{type(exc).__name__}: {exc}"
 
     def prime(self, x: ArrayLike, t: float = 0.0) -> None:
         """Activate the controller at ``(x, t)`` as this supervisor's first MPC tick would (reset,

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import math
+import time
+
 import numpy as np
 import osqp
 import scipy.sparse as sps
@@ -43,6 +46,39 @@ def _check_data(name: str, x: FloatArray | None, allow_inf: bool = False) -> Non
     if i >= 0:
         raise SolveError(f"QP data `{name}` has a {'NaN' if v[i] != v[i] else 'non-finite'} entry at index {i}; "
                          "not passed to OSQP.")
+
+
+@njit(cache=True, nogil=True)
+def _clip_into(l, u, big, lo, hi):  # pragma: no cover - numba
+    """``lo = max(l, -big)``, ``hi = min(u, big)`` (what OSQP's Python ``update`` does, without allocating)."""
+    for i in range(l.shape[0]):
+        a = l[i]
+        b = u[i]
+        lo[i] = a if a > -big else -big
+        hi[i] = b if b < big else big
+
+
+@njit(cache=True, nogil=True)
+def _class_changes(l, u, cls):  # pragma: no cover - numba
+    """Rows whose OSQP constraint class (0 free, 1 inequality, 2 equality) changes with ``l, u``; updates ``cls``.
+
+    OSQP (``rho_is_vec``) gives each class its own step size and refactorizes the KKT matrix when
+    a bounds update moves any row to another class: a nonzero count is one refactorization.
+    """
+    n = 0
+    for i in range(l.shape[0]):
+        a = l[i]
+        b = u[i]
+        if a <= -_INF and b >= _INF:
+            c = 0
+        elif b - a < 1e-4:
+            c = 2
+        else:
+            c = 1
+        if c != cls[i]:
+            cls[i] = c
+            n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)
@@ -197,6 +233,10 @@ class OSQPBackend:
         #: Internal rho updates summed over all solves (each refactorizes too, with ``adaptive_rho``).
         self.rho_updates = 0
         self._solver: osqp.OSQP | None = None
+        self._ext = None
+        self._infty = 1e30
+        self._lclip = np.zeros(0)
+        self._uclip = np.zeros(0)
         self._x = np.zeros(0)
         self._y = np.zeros(0)
         self._max_iter = self.settings.max_iter
@@ -206,8 +246,20 @@ class OSQPBackend:
         self._hi = np.zeros(0)
         self._ex_rows: np.ndarray | None = None
         self._ex: _ExclusiveRows | None = None
+        #: Bounds updates that moved a row to another OSQP constraint class (each refactorizes, with
+        #: ``rho_is_vec``; OSQP's own test is ``u - l < 1e-4`` on its scaled bounds, mirrored here).
+        self.class_changes = 0
+        #: Wall time [s] spent in matrix updates (the KKT refactorization) and in ``solve`` calls, summed.
+        self.t_factor = 0.0
+        self.t_solve = 0.0
+        self._cls = np.zeros(0, dtype=np.int64)
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
+
+    @property
+    def factorizations(self) -> int:
+        """KKT factorizations so far: setups, matrix updates, rho updates and constraint-class changes."""
+        return self.setups + self.matrix_updates + self.rho_updates + self.class_changes
 
     def set_stable_rows(self, rows: np.ndarray, band: float) -> None:
         """Keep ``rows`` in one OSQP constraint class for good (call before :meth:`setup`).
@@ -272,7 +324,15 @@ class OSQPBackend:
         except Exception as exc:  # OSQP raises ValueError/OSQPException for bad data
             raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
         self._solver = solver
+        # OSQP's compiled solver: updates and solves go to it directly (the Python wrapper copies the
+        # bounds, builds a namespace of every info field and keeps a derivative cache at each call)
+        self._ext = getattr(solver, "_solver", None)
+        self._infty = float(solver.constant("OSQP_INFTY"))
+        self._lclip = np.zeros(l.shape[0])
+        self._uclip = np.zeros(l.shape[0])
         self.setups += 1
+        self._cls = np.full(l.shape[0], -1, dtype=np.int64)
+        _class_changes(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64), self._cls)
         self._x = np.zeros(A.shape[1])
         self._y = np.zeros(m_full)
 
@@ -320,17 +380,51 @@ class OSQPBackend:
             kw["Px"] = Px
         if Ax is not None:
             kw["Ax"] = Ax
-        if Px is not None or Ax is not None:
+        matrix = Px is not None or Ax is not None
+        if l is not None and u is not None and self.settings.rho_is_vec and not matrix:
+            if _class_changes(l, u, self._cls):
+                self.class_changes += 1
+        elif l is not None and u is not None:
+            _class_changes(l, u, self._cls)   # folded into the refactorization of the matrix update
+        if matrix:
             self.matrix_updates += 1
         if kw:
-            s.update(**kw)
+            t0 = time.perf_counter()
+            ext = self._ext
+            if ext is None:
+                s.update(**kw)
+            else:
+                lc = uc = None
+                if l is not None and u is not None:
+                    _clip_into(l, u, self._infty, self._lclip, self._uclip)
+                    lc, uc = self._lclip, self._uclip
+                elif l is not None or u is not None:
+                    s.update(**{k: v for k, v in kw.items() if k in ("l", "u")})
+                if q is not None or lc is not None:
+                    ext.update_data_vec(q=q, l=lc, u=uc)
+                if matrix:
+                    ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            if matrix:
+                self.t_factor += time.perf_counter() - t0
 
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
         ex = self._ex
         if ex is not None:
             _reduce_dual(y, ex.keep, ex.active, ex.y_red)
             y = ex.y_red
-        self._need().warm_start(x=x, y=y)
+        s = self._need()
+        if self._ext is not None:
+            self._ext.warm_start(x, y)
+        else:
+            s.warm_start(x=x, y=y)
+
+    def set_rho(self, rho: float) -> None:
+        """Set the ADMM step size (OSQP ``update_rho``: one KKT refactorization, counted in :attr:`rho_updates`)."""
+        r = float(rho)
+        if not (math.isfinite(r) and 1e-6 <= r <= 1e6):
+            raise SettingsError(f"`rho` must lie in [1e-6, 1e6], got {rho}.")
+        self._need().update_settings(rho=r)
+        self.rho_updates += 1
 
     def set_max_iter(self, max_iter: int) -> None:
         it = int(max_iter)
@@ -342,23 +436,31 @@ class OSQPBackend:
 
     def solve(self) -> QPResult:
         s = self._need()
+        ext = self._ext
+        t0 = time.perf_counter()
         try:
-            res = s.solve(raise_error=False)
+            if ext is not None:
+                ext.solve()
+                info = ext.info
+                sol = ext.solution
+                x, y = sol.x, sol.y
+            else:
+                res = s.solve(raise_error=False)
+                info, x, y = res.info, res.x, res.y
         except Exception:  # never let a solver failure escape into a control loop
+            self.t_solve += time.perf_counter() - t0
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
-        info = res.info
+        self.t_solve += time.perf_counter() - t0
         self.last_info = info
         status = _STATUS.get(int(info.status_val), QPStatus.ERROR)
-        x = res.x
-        y = res.y
-        if x is not None and x.shape == self._x.shape and np.all(np.isfinite(x)):
+        if x is not None and x.shape == self._x.shape and _bad_entry(x, False) < 0:
             np.copyto(self._x, x)
         elif status.ok:
             status = QPStatus.ERROR
         ex = self._ex
-        if ex is not None and y is not None and y.shape == (ex.m_red,) and np.all(np.isfinite(y)):
+        if ex is not None and y is not None and y.shape == (ex.m_red,) and _bad_entry(y, False) < 0:
             _expand_dual(y, ex.keep, ex.ex, ex.active, self._y)
-        elif y is not None and y.shape == self._y.shape and np.all(np.isfinite(y)):
+        elif y is not None and y.shape == self._y.shape and _bad_entry(y, False) < 0:
             np.copyto(self._y, y)
         nrho = int(getattr(info, "rho_updates", 0))
         self.rho_updates += nrho

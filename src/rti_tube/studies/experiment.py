@@ -21,7 +21,7 @@ from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.gate import GateSettings
-from ..control.rti import RTIController, RTISettings, RTIStatus
+from ..control.rti import RTIController, RTISettings, RTIStatus, SolverSettings
 from ..control.supervisor import Supervisor, SupervisorSettings
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
@@ -188,7 +188,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         # the exact KKT refinement (T5) re-factorizes many times per tick on the sampled tube's
         # degenerate |dq| rows at the same closed loop (docs/decisions.md F3 has the numbers);
         # the sampled tube has no alpha for ADMM's error to bias
-        settings = RTISettings(exact_kkt=False)
+        settings = RTISettings(solver=SolverSettings(exact_kkt=False))
     return RTIController(prob, settings or RTISettings())
 
 
@@ -205,14 +205,14 @@ class Loop:
 
 def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m: float | None = None,
          k_a: float | None = None, rti_settings: RTISettings | None = None, capacity: int | None = None,
-         gate: GateSettings | None = None, fallback: str = "auto") -> Loop:
+         gate: GateSettings | None = None, fallback: str = "auto", shadow: bool = False) -> Loop:
     """The supervisor (Algorithm 1 around the controller), the true plant and the observer of a scenario.
 
     The supervisor's measurement gate takes the system's :class:`~rti_tube.studies.system.Envelope`
     as its physical envelope, without the held-input consistency check when the scenario has an
     inner ancillary loop (``gate``, when given, replaces all of it); its actuator limit is the
-    scenario's ``u_max``, and ``fallback`` is :attr:`SupervisorSettings.fallback`
-    (docs/robustness.md).
+    scenario's ``u_max``, ``fallback`` is :attr:`SupervisorSettings.fallback`
+    (docs/robustness.md) and ``shadow`` :attr:`SupervisorSettings.shadow`.
     """
     sc = setup.scenario
     km = sc.k_m if k_m is None else float(k_m)
@@ -230,7 +230,7 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
         gate = GateSettings(q_max=env.q_max, dq_max=env.dq_max, consistency=sc.inner_substeps == 1)
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always, u_max=sc.u_max, gate=gate,
-                                                                 fallback=fallback),  # type: ignore[arg-type]
+                                                                 fallback=fallback, shadow=shadow),  # type: ignore[arg-type]
                      observer=obs, capacity=capacity or sc.n_intervals + 1)
     plant = Plant(setup.plant_model, delta=setup.delta, integrator=sc.plant_integrator)
     return Loop(setup, controller, sup, plant, obs)
