@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 
 from .._typing import ArrayLike, FloatArray
+from .._vector import same_values
 from .._validate import as_matrix, as_vector, boolean, one_of, positive, real
 from ..errors import ModelError
 from ..models.base import MechanicalModel
@@ -68,16 +69,6 @@ def _advance(F0, F1, G, rhs_mat, lhs_inv, dhat, hh, p, dtil, rhs):  # pragma: no
             acc += G[i, j] * p[j]
         dtil[i] = dhat[i] - acc
 
-
-@njit(cache=True, nogil=True)
-def _same(a, b):  # pragma: no cover - numba
-    """Whether two float vectors of equal length hold the same values (no allocation)."""
-    if a.shape[0] != b.shape[0]:
-        return False
-    for i in range(a.shape[0]):
-        if a[i] != b[i]:
-            return False
-    return True
 
 __all__ = ["DisturbanceObserver", "observer_gain"]
 
@@ -206,8 +197,8 @@ class DisturbanceObserver:
             self._lhs_inv = np.ascontiguousarray(np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma))
             self._rhs_mat = np.ascontiguousarray(np.eye(self.model.n) - 0.5 * h * self.Gamma)
         G = self.Gamma
-        if self._ahead and _same(np.asarray(x_prev, dtype=np.float64), self._ahead_x) and \
-                _same(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
+        if self._ahead and same_values(np.asarray(x_prev, dtype=np.float64), self._ahead_x) and \
+                same_values(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
             np.copyto(self._F0, self._ahead_F)
         else:
             self._force(x_prev, u_applied, self._F0)

@@ -42,7 +42,7 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
-from ..qp.kernels import same_values
+from .._vector import same_values
 
 __all__ = ["GateSettings", "GateStatus", "MeasurementGate", "default_gate_bounds", "default_substeps", "all_finite", "max_abs"]
 

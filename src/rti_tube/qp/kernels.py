@@ -107,6 +107,18 @@ def relative_drift(A_exact, A_ref):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def _clipped(x, lo, hi, rows, cols, coef, k):  # pragma: no cover - numba
+    """``x[cols[k]]`` clipped to its bound row ``lo <= coef x <= hi`` (either sign of ``coef``)."""
+    a = lo[rows[k]] / coef[k]
+    b = hi[rows[k]] / coef[k]
+    if a > b:
+        a, b = b, a
+    v = x[cols[k]]
+    w = v if v <= b else b
+    return w if w >= a else a
+
+
+@njit(cache=True, nogil=True)
 def project_bounds(x, lo, hi, rows, cols, coef, D, tol):  # pragma: no cover - numba
     """Clip ``x[cols]`` to the single-variable bound rows ``lo[rows] <= coef x[cols] <= hi[rows]``, in place.
 
@@ -114,38 +126,14 @@ def project_bounds(x, lo, hi, rows, cols, coef, D, tol):  # pragma: no cover - n
     typical magnitudes (``|x - clip(x)| / D > tol``); ``tol < 0`` always clips. Returns whether ``x``
     was changed.
     """
-    worst = 0.0
     if tol >= 0.0:
+        worst = 0.0
         for k in range(rows.shape[0]):
-            a = lo[rows[k]] / coef[k]
-            b = hi[rows[k]] / coef[k]
-            if a > b:
-                a, b = b, a
-            v = x[cols[k]]
-            w = v if v <= b else b
-            w = w if w >= a else a
-            d = abs(v - w) / D[cols[k]]
+            d = abs(x[cols[k]] - _clipped(x, lo, hi, rows, cols, coef, k)) / D[cols[k]]
             if d > worst:
                 worst = d
         if worst <= tol:
             return False
     for k in range(rows.shape[0]):
-        a = lo[rows[k]] / coef[k]
-        b = hi[rows[k]] / coef[k]
-        if a > b:
-            a, b = b, a
-        v = x[cols[k]]
-        w = v if v <= b else b
-        x[cols[k]] = w if w >= a else a
-    return True
-
-
-@njit(cache=True, nogil=True)
-def same_values(a, b):  # pragma: no cover - numba
-    """Whether two float vectors of equal length hold the same values (no allocation)."""
-    if a.shape[0] != b.shape[0]:
-        return False
-    for i in range(a.shape[0]):
-        if a[i] != b[i]:
-            return False
+        x[cols[k]] = _clipped(x, lo, hi, rows, cols, coef, k)
     return True
