@@ -46,20 +46,6 @@ def setup():  # type: ignore[no-untyped-def]
     return _SETUP
 
 
-class VirtualClock:
-    """Advances only in ``sleep`` and by a tiny step per read (so busy-waits end): no tick misses."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def clock(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def sleep(self, d: float) -> None:
-        self.t += max(d, 0.0)
-
-
 PRIME = False
 
 
@@ -68,8 +54,8 @@ def run_once(rti: RTISettings | None, *, virtual: bool):  # type: ignore[no-unty
     fr = FixedRateSettings(period=SC.h)
     kw = {}
     if virtual:
-        vc = VirtualClock()
-        kw = dict(clock=vc.clock, sleep=vc.sleep)
+        vc = rt.VirtualClock(step=1e-6)
+        kw = dict(clock=vc, sleep=vc.sleep)
     res, sup = run_realtime(SC, "p3", settings=fr, mpc_always=True, k_m=1.0, k_a=0.0, setup=st,
                             rti_settings=rti, prime=PRIME and not virtual, **kw)
     return res, sup

@@ -81,6 +81,7 @@ from .qp.settings import OSQPSettings as OSQPSettings
 from .sim.plant import Plant as Plant
 from .sim.runner import FixedRateRunner as FixedRateRunner
 from .sim.runner import FixedRateSettings as FixedRateSettings
+from .sim.runner import VirtualClock as VirtualClock
 from .sim.runner import RealtimeResult as RealtimeResult
 from .sim.runner import RealtimeSummary as RealtimeSummary
 from .sim.runner import TickLog as TickLog
@@ -117,7 +118,7 @@ __all__ = [
     # QP backend
     "QPBackend", "QPResult", "QPStatus", "OSQPSettings",
     # simulation
-    "Plant", "FixedRateRunner", "FixedRateSettings", "RealtimeResult", "RealtimeSummary", "TickLog",
+    "Plant", "FixedRateRunner", "VirtualClock", "FixedRateSettings", "RealtimeResult", "RealtimeSummary", "TickLog",
     # errors
     "RtiTubeError", "ModelError", "SettingsError", "SolveError", "UsageError",
     # the application layer (rti_tube.studies): a user's system, scenarios, closed-loop runs

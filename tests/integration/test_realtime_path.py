@@ -29,20 +29,6 @@ def _p3s(design, model, N: int = 6, **kw):  # type: ignore[no-untyped-def]
     return TubeMPCProblem(**base)
 
 
-class _Clock:
-    """A virtual clock: every reading advances 1 us; sleeping advances by the time asked."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def clock(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def sleep(self, d: float) -> None:
-        self.t += max(d, 0.0)
-
-
 # ------------------------------------------------------------------ fused kernels vs the reference path
 def test_tick_law_equals_the_design_and_the_transcription(two_mass, rng) -> None:
     """u_ida, H_d, the tube terms, the output error, the measured width and the promised width (with a damper
@@ -248,9 +234,9 @@ def test_runner_two_phases_split_the_tick(two_mass) -> None:
     x = plant.reset(X0_TM)
     sup.reset(x)
     sup.prime(x, 0.0)
-    c = _Clock()
+    c = rt.VirtualClock(step=1e-6)
     st = rt.FixedRateSettings(period=H_TM, prepare_ahead=True)
-    res = rt.FixedRateRunner(sup, plant, st, clock=c.clock, sleep=c.sleep).run(x, 6, t0=0.0, u0=np.zeros(1))
+    res = rt.FixedRateRunner(sup, plant, st, clock=c, sleep=c.sleep).run(x, 6, t0=0.0, u0=np.zeros(1))
     lg = res.log
     assert res.summary.misses == 0
     np.testing.assert_allclose(lg.compute[:6], lg.t_feedback[:6] + lg.t_prepare[:6], rtol=1e-12)
@@ -297,11 +283,11 @@ def test_the_runner_pauses_the_garbage_collector_and_restores_it() -> None:
         def step(self, u, h):  # type: ignore[no-untyped-def]
             return np.zeros(2)
 
-    c = _Clock()
+    c = rt.VirtualClock(step=1e-6)
     for pause in (True, False):
         seen.clear()
         assert gc.isenabled()
-        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c.clock,
+        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c,
                            sleep=c.sleep).run(np.zeros(2), 3)
         assert seen == [not pause] * 3 and gc.isenabled()
 

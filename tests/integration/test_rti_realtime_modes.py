@@ -231,20 +231,10 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     sc = get_scenario("inertia_wheel_printed")
     setup = build(sc)
 
-    class Clock:
-        t = 0.0
-
-        def clock(self) -> float:
-            self.t += 1e-6
-            return self.t
-
-        def sleep(self, d: float) -> None:
-            self.t += max(d, 0.0)
-
     def run(st: RTISettings):  # type: ignore[no-untyped-def]
-        c = Clock()
+        c = rt.VirtualClock(step=1e-6)
         res, sup = run_realtime(sc, "p3", settings=FixedRateSettings(period=sc.h), mpc_always=True, k_m=1.0,
-                                k_a=0.0, setup=setup, rti_settings=st, clock=c.clock, sleep=c.sleep)
+                                k_a=0.0, setup=setup, rti_settings=st, clock=c, sleep=c.sleep)
         assert res.stop_reason is None and res.summary.misses == 0
         return res.x[:, 1], sup
 

@@ -258,18 +258,6 @@ RUN_FIELDS = {"period": mixed(st.floats(1e-4, 1.0)), "miss_policy": mixed(st.sam
               "plant_time": mixed(st.sampled_from(["excluded", "included"])), "u_max": mixed(st.one_of(st.none(), POS))}
 
 
-class _Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        self.now += 1e-6
-        return self.now
-
-    def sleep(self, dt: float) -> None:
-        self.now += dt
-
-
 class _Ctrl:
     def step(self, x, t):  # type: ignore[no-untyped-def]
         return np.array([math.nan]) if t > 0 else np.array([3.0])
@@ -290,7 +278,7 @@ def test_fixed_rate_settings(kw: dict) -> None:
     s = construct(rt.FixedRateSettings, kw)
     if s is None:
         return
-    clock = _Clock()
+    clock = rt.VirtualClock(step=1e-6)
     law = (lambda t, x, n: np.array([1.0])) if s.miss_policy != "hold" else None
     res = FixedRateRunner(_Ctrl(), _Plant(), s, ancillary=law, clock=clock, sleep=clock.sleep).run([0.0, 0.0], 3)
     assert res.log.n == 3 and np.all(np.isfinite(res.log.u[:3]))

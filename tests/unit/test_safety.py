@@ -336,18 +336,6 @@ def test_the_log_grows_past_its_capacity(two_mass, ff) -> None:
 
 
 # ------------------------------------------------------------------------------------------ the runner (R5)
-class _Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        self.now += 1e-9
-        return self.now
-
-    def sleep(self, dt: float) -> None:
-        self.now += dt
-
-
 class _Plant:
     class model:  # noqa: N801
         m = 1
@@ -379,7 +367,7 @@ class _Ctrl:
 
 
 def test_the_runner_keeps_its_log_through_controller_faults() -> None:
-    clock = _Clock()
+    clock = rt.VirtualClock()
     ctrl = _Ctrl({2: RuntimeError("boom"), 4: "nan"})
     plant = _Plant()
     res = FixedRateRunner(ctrl, plant, FixedRateSettings(period=1e-3, spin=0.0, u_max=12.5), clock=clock,
@@ -394,7 +382,7 @@ def test_the_runner_keeps_its_log_through_controller_faults() -> None:
 
 
 def test_a_usage_error_leaves_the_runner_with_the_run_so_far() -> None:
-    clock = _Clock()
+    clock = rt.VirtualClock()
     runner = FixedRateRunner(_Ctrl({3: rt.UsageError("wrong order")}), _Plant(), FixedRateSettings(period=1e-3, spin=0.0),
                              clock=clock, sleep=clock.sleep)
     with pytest.raises(rt.UsageError) as info:
@@ -403,7 +391,7 @@ def test_a_usage_error_leaves_the_runner_with_the_run_so_far() -> None:
 
 
 def test_a_raising_fallback_law_holds_the_input() -> None:
-    clock = _Clock()
+    clock = rt.VirtualClock()
 
     def law(t, x, n):  # type: ignore[no-untyped-def]
         raise RuntimeError("the law failed too")

@@ -93,10 +93,30 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, finite_scalar, integer, one_of, optional_real, real
 from ..errors import SettingsError, SolveError, UsageError
 
-__all__ = ["MISS_POLICIES", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
+__all__ = ["MISS_POLICIES", "VirtualClock", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
            "summarize"]
 
 MISS_POLICIES = ("hold", "ancillary", "fallback")
+
+
+
+class VirtualClock:
+    """Simulated time for :class:`FixedRateRunner` (``clock=vc, sleep=vc.sleep``): deterministic paced runs.
+
+    Time advances only by what the runner sleeps, plus ``step`` [s] per reading (so that the
+    runner's spin-wait ends); no compute time is seen, so no tick misses its deadline.
+    """
+
+    def __init__(self, start: float = 0.0, step: float = 1e-9) -> None:
+        self.now = float(start)
+        self.step = float(step)
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        self.now += max(float(dt), 0.0)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -55,7 +55,7 @@ from .._typing import FloatArray
 from ..control.rti import RTISettings
 from ..qp.backend import QPResult, QPStatus
 from ..sim.plant import Plant
-from ..sim.runner import FixedRateRunner, FixedRateSettings
+from ..sim.runner import FixedRateRunner, FixedRateSettings, VirtualClock
 from .experiment import Loop, Setup, build, diverged, wire
 from .scenarios import get_scenario
 
@@ -403,20 +403,6 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
     return run
 
 
-class _FakeClock:
-    """A clock that advances only when told (plus 1 ns per read, so that the runner's spin loop ends)."""
-
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        self.now += 1e-9
-        return self.now
-
-    def sleep(self, dt: float) -> None:
-        self.now += dt
-
-
 def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: FaultRun, policy: str,
              options: dict[str, Any]) -> dict[str, Any]:
     """The fixed-rate runner on a fake clock: tick ``k_f`` computes for ``U(1.2, 6)`` periods."""
@@ -426,7 +412,7 @@ def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: F
     K = sc.n_intervals
     loop, _ = _loop(setup, mode, rng, options=options)
     sup, plant, obs = loop.supervisor, loop.plant, loop.observer
-    clock = _FakeClock()
+    clock = VirtualClock()
     factor = float(rng.uniform(1.2, 6.0))
     run.kind = f"one tick of {factor:.2g} periods"
     P = sc.h
