@@ -160,3 +160,23 @@ def test_sqp_settings_validate():
         SQPSettings(max_iter=0)
     with pytest.raises(ValueError, match="tol"):
         SQPSettings(tol=-1.0)
+
+
+def test_complementarity_counts_inequality_rows_only(two_mass):
+    """An equality row's multiplier times its round-off distance to the bound is not a KKT residual;
+    an inequality row's multiplier times its distance to the bound is."""
+    tr = transcribe(two_mass_p2(two_mass.model))
+    x = start(tr, X0_TM)
+    it = QPIteration(tr, osqp=SQPSettings().osqp)
+    it.setup(x)
+    a = it.asm
+    eq = np.flatnonzero(a.l == a.u)
+    ineq = np.flatnonzero(a.l < a.u)
+    assert eq.size and ineq.size
+    y = np.zeros(tr.nlp.n_con)
+    a.l[eq[0]] = a.u[eq[0]] = 3e-13   # a converged equality row: round-off off its bound
+    y[eq[0]] = -3.5e4                  # with a large multiplier
+    assert it.kkt_residuals(y)[2] == 0.0
+    a.l[ineq[0]], a.u[ineq[0]] = -1.0, 0.5   # an inequality row 0.5 off its upper bound
+    y[ineq[0]] = 2.0                           # with a multiplier that says it is active
+    assert it.kkt_residuals(y)[2] == pytest.approx(1.0)

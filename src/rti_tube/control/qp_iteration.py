@@ -132,11 +132,19 @@ class QPIteration:
 
     def kkt_residuals(self, y: FloatArray) -> tuple[float, float, float]:
         """Scaled KKT residuals at the current linearization with dual ``y``: stationarity, feasibility,
-        complementarity (the step being zero)."""
+        complementarity (the step being zero).
+
+        Complementarity is measured on the inequality rows only (``l < u``). An equality row has no
+        complementarity condition; its residual is already in the feasibility. Its multiplier times its
+        round-off distance to the bound (``|y| 3e4 * 3e-13`` on the inertia wheel's
+        generalized-alpha rows) is not a KKT residual, and counting it kept a converged SQP from
+        stopping.
+        """
         a = self.asm
         stat = a.q + a.A.T @ y
         feas = np.maximum(np.maximum(a.l, -a.u), 0.0)  # the zero step must satisfy l <= 0 <= u
         y_up, y_lo = np.maximum(y, 0.0), np.maximum(-y, 0.0)
         up_inf, lo_inf = a.u >= INF_THRESHOLD, a.l <= -INF_THRESHOLD
         comp = np.maximum(np.where(up_inf, y_up, y_up * np.abs(a.u)), np.where(lo_inf, y_lo, y_lo * np.abs(a.l)))
-        return float(np.max(np.abs(stat))), float(np.max(feas)), float(np.max(comp))
+        comp = np.where(a.l < a.u, comp, 0.0)
+        return float(np.max(np.abs(stat))), float(np.max(feas)), float(np.max(comp, initial=0.0))
