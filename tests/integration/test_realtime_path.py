@@ -312,3 +312,33 @@ def test_two_phase_bookkeeping_after_the_input_logs_the_same(two_mass) -> None:
     for a, b in zip(logs[True], logs[False]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=0.0)
     assert np.all(np.isfinite(logs[True][0]))
+
+
+def test_presolve_in_prepare_next_uses_the_gates_prediction(two_mass) -> None:
+    """In two phases the presolve of tick k + 1 solves for the gate's prediction of its sample (the last state
+    and the input the plant now holds), not for the shifted plan's first node; a controller stepped on its
+    own (no prediction given) keeps the plan's node."""
+    ff = two_mass_feedforward(two_mass.model)
+    st = rt.RTISettings(presolve=rt.PresolveSettings(max_iter=20))
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=8), st)
+    sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=0.05, k_m=1.0, k_a=0.0, mpc_always=True))
+    plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
+    x = plant.reset(X0_TM)
+    sup.reset(x)
+    rx = ctrl.tr.nlp.rows.index("x_init")[0]
+    used = 0
+    for k in range(6):
+        u = sup.step(x, k * H_TM)
+        sup.prepare_next()
+        pred = sup.gate.prediction
+        if pred is not None and ctrl._presolved:
+            used += 1
+            np.testing.assert_array_equal(ctrl._x_pred, pred)
+            np.testing.assert_array_equal(ctrl.tr.nlp.lo[rx], pred)   # the presolved QP's initial state
+            plan_node = ctrl._xbar[ctrl._x0_idx]
+            assert np.max(np.abs(plan_node - pred)) > 0.0               # a different point than the plan's node
+        x = plant.step(u, H_TM)
+    assert used >= 4
+    # the controller alone: prepare without a prediction presolves at the shifted plan's first node
+    ctrl.prepare(6 * H_TM)
+    np.testing.assert_array_equal(ctrl._x_pred, ctrl._xbar[ctrl._x0_idx])

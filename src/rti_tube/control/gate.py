@@ -364,6 +364,8 @@ class MeasurementGate:
         self._ahead = False
         self._ahead_ok = False
         self._ahead_x = np.zeros(2 * n)
+        self._ahead_x_view = self._ahead_x.view()
+        self._ahead_x_view.setflags(write=False)
         self._ahead_u = np.zeros(model.m)
         self._ahead_d = np.zeros(n)
         self._ahead_has_d = False
@@ -520,6 +522,12 @@ class MeasurementGate:
             np.copyto(self._ahead_d, dtil)
         self._ahead_t = float(t)
         self._ahead = True
+
+    @property
+    def prediction(self) -> FloatArray | None:
+        """The prediction of the next sample made by :meth:`predict_ahead` (read-only view); ``None``
+        when there is none (before the first sample, or a prediction outside the envelope)."""
+        return self._ahead_x_view if (self._ahead and self._ahead_ok) else None
 
     def _ahead_matches(self, u: FloatArray, dtil: FloatArray | None, t: float, J: int) -> bool:
         if not (self._ahead and J == 1 and t == self._ahead_t and (dtil is not None) == self._ahead_has_d):

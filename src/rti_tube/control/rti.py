@@ -287,11 +287,17 @@ class RTIController:
         self.status = RTIStatus.OK
 
     # ------------------------------------------------------------- phases
-    def prepare(self, t: float, *, dtil: ArrayLike | None = None) -> None:
+    def prepare(self, t: float, *, dtil: ArrayLike | None = None, x_pred: FloatArray | None = None) -> None:
         """Preparation phase for the tick at time ``t`` (shift, linearize, update the QP).
 
         The plan is shifted by one node per tick elapsed since the current plan (a controller
         that skipped ticks, e.g. after a missed deadline, continues from its stale plan).
+
+        ``x_pred``: a prediction of the state at ``t`` (shape ``(2 n,)``), used by the presolve
+        (:class:`PresolveSettings`) instead of the shifted plan's first node when the plan moves by
+        one tick. :meth:`Supervisor.prepare_next` passes the measurement gate's prediction of the
+        next sample (from the last state and the input the plant now holds), which the plan's node
+        misses by whatever the applied input, the policy and the disturbance changed.
         """
         if self.status is RTIStatus.NOT_STARTED:
             raise UsageError("call reset() before prepare().")
@@ -338,9 +344,12 @@ class RTIController:
         ps = st.presolve
         if ps is not None:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
-            K.take_into(self._xbar, self._x0_idx, self._x_pred)
-            if ps.correction and self._pred_valid and jump == 1:
-                self._x_pred += self._pred_err
+            if x_pred is not None and jump == 1:
+                np.copyto(self._x_pred, x_pred)
+            else:
+                K.take_into(self._xbar, self._x0_idx, self._x_pred)
+                if ps.correction and self._pred_valid and jump == 1:
+                    self._x_pred += self._pred_err
             tr.set_state(self._x_pred)
             if tr.has_tube_state:
                 c_pred = float(self._xbar[self._c0_idx])

@@ -152,10 +152,15 @@ class IterationSettings:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class PresolveSettings:
-    """In ``prepare``, also solve the QP for the *predicted* state (the shifted plan's first node).
+    """In ``prepare``, also solve the QP for the *predicted* state.
 
-    ``feedback`` then starts from that solution (the backend's own warm start) and needs few
-    iterations.
+    The prediction is the one ``prepare`` is given (``x_pred``: in two phases, the measurement gate's
+    prediction of the next sample, :meth:`Supervisor.prepare_next`), else the shifted plan's first
+    node. ``feedback`` then starts from that solution (the backend's own warm start) and needs few
+    iterations. The plan's node is a poor prediction where the applied input differs from the
+    plan's (the policy, Algorithm 1, a disturbance): the short feedback then starts far from the
+    measured QP (bench/README.md has the measurements). It is not in :meth:`RTISettings.realtime`:
+    the second solve's fixed cost lands on the tick's compute.
 
     Attributes
     ----------

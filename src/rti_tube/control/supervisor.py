@@ -1063,7 +1063,7 @@ class Supervisor:
         if not ctrl.can_run(t) or ctrl.tick_index(t) <= ctrl.tick:
             return
         try:
-            ctrl.prepare(t, dtil=self._dtil if self.design is not None else None)
+            ctrl.prepare(t, dtil=self._dtil if self.design is not None else None, x_pred=self.gate.prediction)
         except Exception as exc:  # noqa: BLE001 - R6: the tick itself prepares again
             self.last_fault = f"{type(exc).__name__}: {exc}"
 
