@@ -85,6 +85,16 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):  # type: igno
                 d = np.asarray(b.stats.data)
                 tr.write_line(f"{ex}: {key[1]:28s} median {1e3 * np.median(d):.3f} ms  p99 {1e3 * np.percentile(d, 99):.3f} ms"
                               f"  max {1e3 * d.max():.3f} ms")
+    for ex in ("two_mass", "inertia_wheel"):
+        pts = sorted((int(b.param.split("-")[-1]), _median(b)) for k, b in by.items()
+                     if k[0] == f"osqp-floor-{ex}" and b.param)
+        if len(pts) >= 3:
+            kk = np.array([p[0] for p in pts], dtype=float)
+            tt = np.array([p[1] for p in pts])
+            per, fixed = np.polyfit(kk, tt, 1)
+            tr.write_line(f"{ex}: OSQP capped solve (preset, 121 nodes): "
+                          + ", ".join(f"{int(k)} it {1e3 * t:.3f} ms" for k, t in pts)
+                          + f"; fit: fixed {1e3 * fixed:.3f} ms + {1e3 * per:.3f} ms per iteration")
     def _n_of(b) -> int:  # type: ignore[no-untyped-def]
         tag = b.param or b.name
         digits = "".join(ch for ch in tag.split("N-")[-1] if ch.isdigit())
