@@ -80,7 +80,7 @@ class QPIteration:
                 self._P_pending = True
             p_blocks = a.P_changed and not freeze_hessian
             if not (force_refresh or p_blocks) and a.drift() <= refresh_tol:
-                self.backend.update(q=a.adjoint_gradient(y_bar), l=a.l, u=a.u)
+                self._push_vectors(a.adjoint_gradient(y_bar), a.l, a.u)
                 return False
         push_P = a.P_changed or self._P_pending
         self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
@@ -93,7 +93,17 @@ class QPIteration:
         """Push bounds after a change of data (measured state, tube width) only."""
         a = self.asm
         a.update_bounds()
-        self.backend.update(l=a.l, u=a.u)
+        self._push_vectors(None, a.l, a.u)
+
+    def _push_vectors(self, q: FloatArray | None, l: FloatArray, u: FloatArray) -> None:
+        """The tick's vector update: one fused call where the backend has it (``update_vectors``)."""
+        fused = getattr(self.backend, "update_vectors", None)
+        if fused is not None:
+            fused(q, l, u)
+        elif q is None:
+            self.backend.update(l=l, u=u)
+        else:
+            self.backend.update(q=q, l=l, u=u)
 
     def solve(self, y_warm: FloatArray | None) -> QPResult:
         """Solve from ``dx = 0`` and the given dual warm start; the unscaled step lands in ``self.dx``."""

@@ -135,6 +135,58 @@ def _merge_bounds(l, u, keep, ex, lo, hi):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi):  # pragma: no cover - numba
+    """The bounds update of :meth:`OSQPBackend.update_vectors` in one pass; 0 when it may go straight to OSQP.
+
+    Writes the (merged, when ``keep``/``ex`` are given) bounds clipped to ``+-big`` into ``lo, hi``
+    and returns 0, or returns without a push: 1 for a NaN (or infinite ``q``) entry, 2 for a row
+    that changes its OSQP constraint class (``cls``, see :func:`_class_changes`) or a change of the
+    active exclusive row. Either case goes through the full :meth:`OSQPBackend.update`, which
+    reports and counts it.
+    """
+    for i in range(q.shape[0]):
+        v = q[i]
+        if v != v or v == np.inf or v == -np.inf:
+            return 1
+    merged = keep.shape[0] > 0
+    m = keep.shape[0] if merged else l.shape[0]
+    for i in range(m):
+        j = keep[i] if merged else i
+        a = l[j]
+        b = u[j]
+        if a != a or b != b:
+            return 1
+        if a <= -_INF and b >= _INF:
+            c = 0
+        elif b - a < 1e-4:
+            c = 2
+        else:
+            c = 1
+        if c != cls[i]:
+            return 2
+        lo[i] = a if a > -big else -big
+        hi[i] = b if b < big else big
+    if merged:
+        act = -1
+        for k in range(ex.shape[0]):
+            j = ex[k]
+            if l[j] != l[j] or u[j] != u[j]:
+                return 1
+            if act < 0 and (l[j] > -_INF or u[j] < _INF):
+                act = j
+        if act != active:
+            return 2
+        a = l[act] if act >= 0 else -_FREE
+        b = u[act] if act >= 0 else _FREE
+        c = 0 if (a <= -_INF and b >= _INF) else (2 if b - a < 1e-4 else 1)
+        if c != cls[m]:
+            return 2
+        lo[m] = a if a > -big else -big
+        hi[m] = b if b < big else big
+    return 0
+
+
+@njit(cache=True, nogil=True)
 def _expand_dual(yr, keep, ex, act, y):  # pragma: no cover - numba
     for k in range(ex.shape[0]):
         y[ex[k]] = 0.0
@@ -253,6 +305,10 @@ class OSQPBackend:
         self.t_factor = 0.0
         self.t_solve = 0.0
         self._cls = np.zeros(0, dtype=np.int64)
+        self._noq = np.zeros(0)
+        #: :meth:`update_vectors` calls that went to OSQP in the fused pass (the others went through ``update``).
+        self.fused_updates = 0
+        self._nokeep = np.zeros(0, dtype=np.int64)
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
 
@@ -406,6 +462,31 @@ class OSQPBackend:
                     ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             if matrix:
                 self.t_factor += time.perf_counter() - t0
+
+    def update_vectors(self, q: FloatArray | None, l: FloatArray, u: FloatArray) -> None:
+        """``update(q=q, l=l, u=u)`` in one compiled pass and one OSQP call (the tick's vector pushes).
+
+        The same values reach OSQP as through :meth:`update`. Whatever that path must count or refactorize
+        for (a NaN entry, a row that changes its constraint class, another active exclusive row),
+        and stable rows, go through :meth:`update` itself.
+        """
+        ext = self._ext
+        if ext is None or self._stable.shape[0] or l is None or u is None:
+            self.update(q=q, l=l, u=u)
+            return
+        ex = self._ex
+        qq = self._noq if q is None else q
+        if ex is None:
+            code = _fused_bounds(l, u, qq, self._nokeep, self._nokeep, -1, self._cls, self._infty,
+                                 self._lclip, self._uclip)
+        else:
+            code = _fused_bounds(l, u, qq, ex.keep, ex.ex, ex.active, self._cls, self._infty,
+                                 self._lclip, self._uclip)
+        if code != 0:
+            self.update(q=q, l=l, u=u)
+            return
+        ext.update_data_vec(q=q, l=self._lclip, u=self._uclip)
+        self.fused_updates += 1
 
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
         ex = self._ex
