@@ -180,3 +180,39 @@ def test_complementarity_counts_inequality_rows_only(two_mass):
     a.l[ineq[0]], a.u[ineq[0]] = -1.0, 0.5   # an inequality row 0.5 off its upper bound
     y[ineq[0]] = 2.0                           # with a multiplier that says it is active
     assert it.kkt_residuals(y)[2] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("case", ["p3_receding", "p2_limits_shrinking", "p3_soft_shrinking"])
+def test_window_update_equals_a_fresh_window(two_mass, case):
+    """``set_window`` rewrites only what moved since the last window (same terminal node: the values that
+    follow y_d); every bound, weight, offset and node point equals the full rewrite, tick after tick, across a
+    move of the terminal node and a change to a soft terminal."""
+    import dataclasses as dc
+
+    from engine_problems import two_mass_reference
+    from rti_tube.transcription.problems import Horizon, Reference
+
+    K = 14
+    short = Reference(two_mass_reference().values[:K], h=two_mass_reference().h)
+    if case == "p3_receding":
+        prob = two_mass_p3(two_mass.design, N=6)
+        windows = range(0, 10)
+    elif case == "p2_limits_shrinking":
+        prob = dc.replace(two_mass_p2(two_mass.model, N=8, y_limits=(0.5, 1.7)),
+                          horizon=Horizon(N=8, h=short.h, mode="shrinking"), reference=short)
+        windows = [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12, 11, 12]
+    else:
+        prob = dc.replace(two_mass_p3(two_mass.design, N=8), horizon=Horizon(N=8, h=short.h, mode="shrinking"),
+                          reference=short, min_hard_nodes=4)
+        windows = range(0, 12)
+    tr, fresh = transcribe(prob), transcribe(prob)
+    nlp, ref = tr.nlp, fresh.nlp
+    for k in windows:
+        tr.set_window(k)
+        fresh._window_pattern = None          # the full rewrite, as at the first window
+        fresh.set_window(k)
+        assert tr.terminal_node == fresh.terminal_node and tr.terminal_is_soft == fresh.terminal_is_soft
+        for name in ("lo", "hi", "res_weight", "res_offset"):
+            np.testing.assert_array_equal(getattr(nlp, name), getattr(ref, name), err_msg=f"{name} at window {k}")
+        for a, b in zip((*nlp.con_blocks, *nlp.res_blocks), (*ref.con_blocks, *ref.res_blocks)):
+            np.testing.assert_array_equal(a.zdata, b.zdata, err_msg=f"{a.name} at window {k}")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from numba import njit
 
-__all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add"]
+__all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add", "node_times_into", "window_rows_into"]
 
 
 @njit(cache=True, nogil=True)
@@ -55,3 +55,24 @@ def coo_matvec_add(rows, cols, vals, x, out):  # pragma: no cover - numba
     """``out[rows] += vals * x[cols]``."""
     for k in range(rows.shape[0]):
         out[rows[k]] += vals[k] * x[cols[k]]
+
+
+@njit(cache=True, nogil=True)
+def node_times_into(node_times, nodes, t_offset, zdata, col):  # pragma: no cover - numba
+    """``zdata[k, col] = node_times[nodes[k]] + t_offset`` (the time slot of a block's node points)."""
+    for k in range(nodes.shape[0]):
+        zdata[k, col] = node_times[nodes[k]] + t_offset
+
+
+@njit(cache=True, nogil=True)
+def window_rows_into(values, k0, out):  # pragma: no cover - numba
+    """``out[i] = values[clip(k0 + i, 0, K - 1)]`` (a window of samples, held beyond both ends)."""
+    K = values.shape[0]
+    for i in range(out.shape[0]):
+        j = k0 + i
+        if j > K - 1:
+            j = K - 1
+        if j < 0:
+            j = 0
+        for c in range(out.shape[1]):
+            out[i, c] = values[j, c]

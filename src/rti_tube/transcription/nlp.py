@@ -22,6 +22,7 @@ from .._typing import FloatArray, IntArray
 from ..codegen import Kernel
 from ..errors import SettingsError
 from ..point import PointLayout
+from .kernels import node_times_into
 from .layout import RowLayout, VariableLayout
 
 __all__ = ["KernelBlock", "LinearPart", "SparseNLP", "INF", "INF_THRESHOLD"]
@@ -85,7 +86,6 @@ class KernelBlock:
         self.name, self.kernel, self.theta, self.point = name, kernel, theta, point
         self.nodes = np.asarray(nodes, dtype=np.int64)
         self.t_offset = float(t_offset)
-        self._t = np.zeros(K)
         nz = point.size
         T = max([len(v) for v in sources.values()] + [1])
         self.zidx = np.full((K, nz, T), -1, dtype=np.int64)
@@ -98,6 +98,7 @@ class KernelBlock:
                 self.zidx[:, cols, t] = idx2
                 self.zcoef[:, cols, t] = coef
         self.zdata = np.zeros((K, nz))
+        self._t_col = int(point.t)
         self.rows = np.asarray(rows, dtype=np.int64).reshape(K, kernel.n_out)
         self.rcoef = np.asarray(rcoef, dtype=np.float64).reshape(K, kernel.n_out)
         self.Z = np.zeros((K, nz))
@@ -113,9 +114,7 @@ class KernelBlock:
 
     def set_times(self, node_times: FloatArray) -> None:
         """Write ``node_times[nodes] + t_offset`` into the time slot of every point (no allocation)."""
-        np.take(node_times, self.nodes, out=self._t)
-        self._t += self.t_offset
-        self.zdata[:, self.point.t] = self._t
+        node_times_into(node_times, self.nodes, self.t_offset, self.zdata, self._t_col)
 
     def set_slot(self, slot: str, values: FloatArray) -> None:
         """Write data into a slot of every node point (e.g. the reference ``"r"``), shape (K, size) or (size,)."""

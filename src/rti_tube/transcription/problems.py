@@ -23,6 +23,7 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, boolean, in_closed_interval, integer, one_of, real
 from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.sampled_tube import TubeBounds
+from .kernels import window_rows_into
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
 
@@ -133,9 +134,7 @@ class Reference:
 
     def window_into(self, k0: int, out: FloatArray) -> None:
         """``out[i] = y_d(t0 + (k0 + i) h)``, held beyond the end, shape (N, ny)."""
-        N = out.shape[0]
-        idx = np.minimum(np.arange(k0, k0 + N), self.K - 1)
-        np.take(self.values, np.maximum(idx, 0), axis=0, out=out)
+        window_rows_into(self.values, int(k0), out)
 
     def __call__(self, t: float | FloatArray) -> FloatArray:
         """Linear interpolation of the samples (held outside)."""

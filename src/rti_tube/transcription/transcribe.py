@@ -226,9 +226,12 @@ class Transcription:
         # per-tick data buffers
         self._yref = np.zeros((self.N, ny))
         self._times = np.zeros(self.N)
+        self._node_numbers = np.arange(self.N)
         self.k0 = -1
         self.terminal_node = self.N - 1
         self._terminal_soft = False
+        #: (terminal node, soft) of the last window: set_window rewrites the bound patterns only when it moves
+        self._window_pattern: tuple[int, bool] | None = None
         self.set_window(0)
 
     # ================================================================ building
@@ -585,7 +588,7 @@ class Transcription:
             raise SettingsError(f"window start must be >= 0, got {k0}.")
         ref = self.reference
         self.reference.window_into(k0, self._yref)
-        np.multiply(np.arange(self.N), self.h, out=self._times)
+        np.multiply(self._node_numbers, self.h, out=self._times)
         self._times += ref.t0 + k0 * self.h
         nlp = self.nlp
         for blk in (*nlp.con_blocks, *nlp.res_blocks):
@@ -608,11 +611,22 @@ class Transcription:
         soft = self.kind != "P1" and (prob.terminal == "soft" or iT + 1 < prob.min_hard_nodes)  # type: ignore[union-attr]
         self._terminal_soft = bool(soft)
         rt = nlp.rows.index("terminal")
-        nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
         yT = self._yref[iT]
+        rr = nlp.res_rows
+        if self._window_pattern == (iT, soft):
+            # the same terminal node and kind as the last window (every tick of a receding horizon): the
+            # bound and weight patterns below are unchanged; only the values that follow y_d are rewritten
+            if not soft:
+                nlp.lo[rt[iT]], nlp.hi[rt[iT]] = yT, yT
+            elif "terminal_soft" in rr:
+                nlp.res_offset[rr.index("terminal_soft")[iT]] = -yT
+            if "track" in rr:
+                nlp.res_offset[rr.index("track")] = -self._yref
+            return
+        self._window_pattern = (iT, bool(soft))
+        nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
         if not soft:
             nlp.lo[rt[iT]], nlp.hi[rt[iT]] = yT, yT
-        rr = nlp.res_rows
         if "terminal_soft" in rr:
             rs = rr.index("terminal_soft")
             nlp.res_weight[rs.ravel()] = 0.0
