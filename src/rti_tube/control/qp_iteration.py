@@ -79,8 +79,8 @@ class QPIteration:
             if freeze_hessian and a.P_changed:
                 self._P_pending = True
             p_blocks = a.P_changed and not freeze_hessian
-            if not (force_refresh or p_blocks) and a.drift() <= refresh_tol:
-                self._push_vectors(a.adjoint_gradient(y_bar), a.l, a.u)
+            if not (force_refresh or p_blocks) and a.drift_and_adjoint(y_bar) <= refresh_tol:
+                self._push_vectors(a.q_corrected, a.l, a.u)
                 return False
         push_P = a.P_changed or self._P_pending
         self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)

@@ -50,7 +50,7 @@ def _assign_positions(per_block: list[tuple[KernelBlock, IntArray, FloatArray]],
         pos = np.full(br.shape, -1, dtype=np.int64)
         pos[ok] = positions[offset:offset + cnt]
         offset += cnt
-        b.pos = pos
+        b.set_targets(pos=pos)
 
 
 def _block_coords(b: KernelBlock) -> tuple[IntArray, IntArray, FloatArray]:
@@ -109,7 +109,7 @@ class QPAssembler:
         np.add.at(self._J_const, rpos_all[: self._res_lin[0].shape[0]], self._res_lin[2])
         _assign_positions(per_block, rpos_all, self._res_lin[0].shape[0])
         for b, _, coef in per_block:
-            b.mult = coef  # residual weights and D are applied per tick / in the pair scales
+            b.set_targets(mult=coef)  # residual weights and D are applied per tick / in the pair scales
         self._res_blocks: list[KernelBlock] = [b for b, _, _ in per_block]
         self._J = np.zeros(ur.shape[0])
         # ---------------- Hessian pattern: pairs of residual-Jacobian entries in the same row
@@ -154,6 +154,7 @@ class QPAssembler:
         self.P = Ppat.matrix(self.P_data)
         #: The constraint matrix the backend holds (for the inexact-Jacobian RTI).
         self.A_ref = np.zeros(pat.nnz)
+        self._A_ref_max = 0.0
         self.q_corrected = np.zeros(nv)
 
     # ------------------------------------------------------------- scaling
@@ -165,7 +166,7 @@ class QPAssembler:
         for b, coef in self._con_blocks:
             br = np.where(b.pos >= 0, pat.rows[np.maximum(b.pos, 0)], 0)
             bc = np.where(b.pos >= 0, pat.cols[np.maximum(b.pos, 0)], 0)
-            b.mult = np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0)
+            b.set_targets(mult=np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0))
         self._pscale = self.obj_scale * self._pscale_unit
         self._qscale = self.obj_scale * self.D
 
@@ -260,12 +261,12 @@ class QPAssembler:
     def _evaluate(blocks: list[KernelBlock], xbar: FloatArray, values: FloatArray, data: FloatArray) -> None:
         """Gather, evaluate and scatter every block: values into ``values``, Jacobians into ``data``."""
         for b in blocks:
-            TK.gather_points(xbar, b.zidx, b.zcoef, b.zdata, b.Z)
+            TK.gather_points_compact(xbar, b.zdata, b.gk, b.ge, b.gj, b.gc, b.Z)
             b.kernel.value_nodes_into(b.Z, b.theta, b.OUT)
             TK.accumulate_rows(values, b.rows, b.rcoef, b.OUT)
             if b.kernel.nnz:
                 b.kernel.jac_nodes_into(b.Z, b.theta, b.JOUT)
-                TK.accumulate_entries(data, b.pos, b.mult, b.JOUT)
+                TK.accumulate_entries_compact(data, b.ek, b.ee, b.ep, b.em, b.JOUT)
 
     def linearize(self, xbar: FloatArray) -> None:
         """Evaluate all kernel blocks at ``xbar`` and write ``P, q, A, l, u`` in place."""
@@ -293,6 +294,14 @@ class QPAssembler:
     def freeze_matrix(self) -> None:
         """Record the current ``A`` as the matrix the backend holds."""
         np.copyto(self.A_ref, self.A_data)
+        self._A_ref_max = float(np.max(np.abs(self.A_ref))) if self.A_ref.size else 0.0
+
+    def drift_and_adjoint(self, y: FloatArray) -> float:
+        """:meth:`drift`, and :meth:`adjoint_gradient` into :attr:`q_corrected`, in one pass over ``A``."""
+        num = float(K.drift_and_adjoint(self.A_pattern.indptr, self.A_pattern.indices, self.A_data, self.A_ref, y,
+                                        self.q, self.q_corrected))
+        den = self._A_ref_max
+        return num / den if den > 0.0 else num
 
     def drift(self) -> float:
         """Relative difference between the exact ``A`` and the frozen one."""

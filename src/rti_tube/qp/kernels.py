@@ -92,6 +92,21 @@ def adjoint_correction(indptr, indices, A_exact, A_ref, y, q):  # pragma: no cov
 
 
 @njit(cache=True, nogil=True)
+def drift_and_adjoint(indptr, indices, A_exact, A_ref, y, q, out):  # pragma: no cover - numba
+    """``out = q + (A_exact - A_ref)^T y`` (as :func:`adjoint_correction`) and ``max |A_exact - A_ref|``, one pass."""
+    num = 0.0
+    for j in range(indptr.shape[0] - 1):
+        acc = 0.0
+        for p in range(indptr[j], indptr[j + 1]):
+            d = A_exact[p] - A_ref[p]
+            acc += d * y[indices[p]]
+            if abs(d) > num:
+                num = abs(d)
+        out[j] = q[j] + acc
+    return num
+
+
+@njit(cache=True, nogil=True)
 def relative_drift(A_exact, A_ref):  # pragma: no cover - numba
     """``max |A_exact - A_ref| / max |A_ref|``."""
     num = 0.0

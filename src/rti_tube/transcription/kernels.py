@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from numba import njit
 
-__all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add", "node_times_into", "window_rows_into"]
+__all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add", "node_times_into", "window_rows_into", "gather_points_compact", "accumulate_entries_compact"]
 
 
 @njit(cache=True, nogil=True)
@@ -76,3 +76,25 @@ def window_rows_into(values, k0, out):  # pragma: no cover - numba
             j = 0
         for c in range(out.shape[1]):
             out[i, c] = values[j, c]
+
+
+@njit(cache=True, nogil=True)
+def gather_points_compact(xbar, zdata, gk, ge, gj, gc, Z):  # pragma: no cover - numba
+    """:func:`gather_points` over the present terms only: ``Z = zdata``, then ``Z[gk, ge] += gc * xbar[gj]``.
+
+    The terms come in the order of :func:`gather_points` (node, slot, term), so every ``Z[k, e]`` is the
+    same sum, in the same order; the slots a kernel has no term for are only copied.
+    """
+    K, nz = Z.shape
+    for k in range(K):
+        for e in range(nz):
+            Z[k, e] = zdata[k, e]
+    for p in range(gk.shape[0]):
+        Z[gk[p], ge[p]] += gc[p] * xbar[gj[p]]
+
+
+@njit(cache=True, nogil=True)
+def accumulate_entries_compact(data, ek, ee, ep, em, JOUT):  # pragma: no cover - numba
+    """:func:`accumulate_entries` over the present targets only: ``data[ep] += em * JOUT[ek, ee]``, same order."""
+    for p in range(ep.shape[0]):
+        data[ep[p]] += em[p] * JOUT[ek[p], ee[p]]

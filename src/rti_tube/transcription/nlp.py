@@ -99,6 +99,12 @@ class KernelBlock:
                 self.zcoef[:, cols, t] = coef
         self.zdata = np.zeros((K, nz))
         self._t_col = int(point.t)
+        # the present terms of zidx, flat, in (node, slot, term) order (gather_points_compact)
+        k_, e_, t_ = np.nonzero(self.zidx >= 0)
+        self.gk = np.ascontiguousarray(k_, dtype=np.int64)
+        self.ge = np.ascontiguousarray(e_, dtype=np.int64)
+        self.gj = np.ascontiguousarray(self.zidx[k_, e_, t_], dtype=np.int64)
+        self.gc = np.ascontiguousarray(self.zcoef[k_, e_, t_], dtype=np.float64)
         self.rows = np.asarray(rows, dtype=np.int64).reshape(K, kernel.n_out)
         self.rcoef = np.asarray(rcoef, dtype=np.float64).reshape(K, kernel.n_out)
         self.Z = np.zeros((K, nz))
@@ -107,6 +113,21 @@ class KernelBlock:
         # Filled by the assembler: target positions of each Jacobian contribution.
         self.pos: IntArray = np.full((K, kernel.nnz, T), -1, dtype=np.int64)
         self.mult: FloatArray = np.zeros((K, kernel.nnz, T))
+        # the same, flat over the present targets (set_targets; accumulate_entries_compact)
+        self.ek = self.ee = self.ep = np.zeros(0, dtype=np.int64)
+        self.em = np.zeros(0)
+
+    def set_targets(self, pos: IntArray | None = None, mult: FloatArray | None = None) -> None:
+        """Set :attr:`pos` and/or :attr:`mult` (shape (K, nnz, T)) and their flat form over ``pos >= 0``."""
+        if pos is not None:
+            self.pos = pos
+        if mult is not None:
+            self.mult = mult
+        k_, e_, t_ = np.nonzero(self.pos >= 0)
+        self.ek = np.ascontiguousarray(k_, dtype=np.int64)
+        self.ee = np.ascontiguousarray(e_, dtype=np.int64)
+        self.ep = np.ascontiguousarray(self.pos[k_, e_, t_], dtype=np.int64)
+        self.em = np.ascontiguousarray(self.mult[k_, e_, t_], dtype=np.float64)
 
     @property
     def K(self) -> int:
