@@ -342,3 +342,34 @@ def test_presolve_in_prepare_next_uses_the_gates_prediction(two_mass) -> None:
     # the controller alone: prepare without a prediction presolves at the shifted plan's first node
     ctrl.prepare(6 * H_TM)
     np.testing.assert_array_equal(ctrl._x_pred, ctrl._xbar[ctrl._x0_idx])
+
+
+def test_the_feedbacks_warm_start_is_made_in_prepare(two_mass) -> None:
+    """prepare() warm-starts the backend (zero step, shifted dual); the feedback after it only solves. A
+    feedback that no prepare preceded (after reset, or the same tick again) warm-starts itself."""
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=8), rt.RTISettings.realtime(H_TM))
+    ctrl.reset(X0_TM, 0.0, U=np.full((8, 1), 7.0))
+    b = ctrl.engine.backend
+    calls: list[str] = []
+    real_ws, real_solve = b.warm_start, b.solve
+
+    def ws(x, y):  # type: ignore[no-untyped-def]
+        calls.append("warm")
+        np.testing.assert_array_equal(x, 0.0)
+        return real_ws(x, y)
+
+    def solve():  # type: ignore[no-untyped-def]
+        calls.append("solve")
+        return real_solve()
+
+    b.warm_start, b.solve = ws, solve  # type: ignore[method-assign]
+    ctrl.feedback(X0_TM, 0.0)                 # after reset: its own warm start
+    assert calls == ["warm", "solve"]
+    calls.clear()
+    ctrl.prepare(H_TM)
+    assert calls == ["warm"]                   # made ahead of the sample
+    ctrl.feedback(X0_TM, H_TM)
+    assert calls == ["warm", "solve"]          # the feedback only solved
+    calls.clear()
+    ctrl.step(X0_TM, H_TM)                     # the same tick again: nothing prepared, so it warm-starts
+    assert calls == ["warm", "solve"]

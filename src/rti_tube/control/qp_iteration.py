@@ -105,6 +105,10 @@ class QPIteration:
         else:
             self.backend.update(q=q, l=l, u=u)
 
+    def warm_start(self, y: FloatArray) -> None:
+        """Start the backend's next solve from ``dx = 0`` and the dual ``y`` (what :meth:`solve` does first)."""
+        self.backend.warm_start(self.zero, y)
+
     def solve(self, y_warm: FloatArray | None) -> QPResult:
         """Solve from ``dx = 0`` and the given dual warm start; the unscaled step lands in ``self.dx``."""
         if y_warm is not None:
