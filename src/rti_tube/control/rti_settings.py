@@ -348,10 +348,12 @@ class RTISettings:
         * Refactorize only when the linearization moved: the inexact-Jacobian RTI
           (:class:`FrozenJacobian`) with a small ``refresh_tol``: the backend keeps its matrix (and
           factorization) while the exact Jacobian stays within ``refresh_tol`` (relative) of it; the
-          gradient correction keeps the fixed point exact. The literal P3's tube rows move by more
-          than that nearly every tick (it refreshes as the exact Jacobian would); the sampled-tube
-          P3 of the inertia wheel does not move by that much over a run (no refactorization in the
-          loop). A larger tolerance with capped solves diverged on the literal P3 (T5).
+          gradient correction keeps the fixed point exact. The literal P3's bilinear tube rows
+          move by more than that nearly every tick (it refreshes as the exact Jacobian would); the
+          sampled-tube P3 of the inertia wheel does not move by that much over a run (no
+          refactorization in the loop). A larger tolerance refreshes the literal P3 less often at
+          the same tracking, but on a shrinking horizon the merged terminal row moves every tick,
+          which is a matrix push anyway; a matrix never refreshed diverges (bench/README.md).
 
         The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
         budget; a capped ADMM iterate is inexact anyway).
