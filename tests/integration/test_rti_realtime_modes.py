@@ -103,7 +103,7 @@ def test_settings_validation():
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
     assert st.presolve is None and not st.solver.exact_kkt
-    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.02
+    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.2
     with pytest.raises(SettingsError, match="rho_from_estimate"):
         SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
@@ -221,7 +221,9 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     +7.9 %; +0.9 % against the ADMM-only reference 0.032766). Bounds: the maximum errors agree within
     6.5e-4 rad (the 2 % of 0.0328 rad that this test allowed first), the trajectories within 10 % of
     the maximum error. A time budget of 1 ns makes the run use exactly the floor of iterations,
-    independent of the machine's speed.
+    independent of the machine's speed. With the stable terminal rows and ``refresh_tol = 0.2`` of the second
+    issue-13 session (0.44 refactorizations per tick instead of one): 0.019573 (+1.07e-3 rad, +5.8 %), the
+    trajectories within 1.5e-3 rad, and OSQP's estimate lowers rho to 4.03 (with the merged row it stayed at 10).
     """
     from rti_tube.studies.experiment import build
     from rti_tube.sim.runner import FixedRateSettings
@@ -246,7 +248,7 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     assert np.max(np.abs(q2 - ref_q2)) <= 0.1 * e_ref
     lg = sup.ctrl.log
     assert np.all(lg.qp_iter[-sc.n_intervals:] == 3)
-    assert sup.ctrl.rho == 10.0 and np.all(lg.rho_updates == 0)   # no rho update inside the loop
+    assert sup.ctrl.rho <= 10.0 and np.all(lg.rho_updates == 0)   # OSQP's estimate, at most 10; none in the loop
     assert np.all(lg.factorizations[-sc.n_intervals:] <= 1)        # at most one KKT factorization per tick
 
 
@@ -308,9 +310,40 @@ def test_merged_rows_validation(rng):
     b.set_exclusive_rows(np.array([0, 1]))   # general rows share columns: cannot be merged
     with pytest.raises(SettingsError, match="share a column"):
         b.setup(P, q, A, l, u)
-    with pytest.raises(SettingsError, match="combined"):
-        RowSettings(merge_terminal=True, stable_types=StableRows())
-    assert RTISettings.realtime(1.25e-3).rows.merge_terminal
+    both = RowSettings(merge_terminal=True, stable_types=StableRows())
+    assert both.terminal_rows("shrinking") == "stable" and both.terminal_rows("receding") == "merged"
+    assert RowSettings().terminal_rows("shrinking") == "plain"
+    assert RowSettings(stable_types=StableRows()).terminal_rows("receding") == "plain"
+    assert RTISettings.realtime(1.25e-3).rows == dataclasses.replace(both, equilibrate=10)
+
+
+def test_stable_terminal_rows_push_no_matrix_when_the_terminal_node_moves(two_mass):
+    """Shrinking horizon, a frozen Jacobian and Hessian that never refresh: with the stable terminal rows the
+    moving terminal equality is a change of bounds (no matrix push, no class change); with the merged row its
+    coefficients move, one matrix push per tick."""
+    import dataclasses as dc
+
+    from engine_problems import two_mass_reference
+    from rti_tube.transcription.problems import Horizon, Reference
+
+    ref = Reference(two_mass_reference().values[:12], h=H_TM)
+    prob = dc.replace(two_mass_p3(two_mass.design, N=12), horizon=Horizon(N=12, h=H_TM, mode="shrinking"), reference=ref)
+    frozen = IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=1e30, hessian="frozen"))
+    pushes = {}
+    for rows in ("stable", "merged"):
+        st = RTISettings(solver=SolverSettings(osqp=FIXED), iteration=frozen,
+                         rows=RowSettings(equilibrate=10, stable_types=StableRows()) if rows == "stable"
+                         else RowSettings(equilibrate=10, merge_terminal=True))
+        ctrl = RTIController(prob, st)
+        ctrl.reset(X0_TM, 0.0, U=np.full((12, 1), 7.0))
+        b = ctrl.engine.backend
+        n0 = b.matrix_updates
+        for k in range(1, 9):        # the terminal node moves from node 11 down to node 3
+            ctrl.step(X0_TM, k * H_TM)
+        assert b.class_changes == 0 and np.all(ctrl.log.refreshed[1:] == 0)
+        pushes[rows] = b.matrix_updates - n0
+    assert pushes["stable"] == 0
+    assert pushes["merged"] >= 7
 
 
 def test_realtime_preset_does_not_allocate_per_tick(two_mass):

@@ -144,9 +144,11 @@ class RTIController:
         st = self.settings
         self.engine = QPIteration(tr, backend=backend, osqp=st.solver.osqp, reg=st.solver.reg,
                                   equilibrate=st.rows.equilibrate)
-        if st.rows.merge_terminal and tr.N > 1:
+        terminal = st.rows.terminal_rows(tr.mode)
+        if terminal == "merged" and tr.N > 1:
             self.engine.backend.set_exclusive_rows(tr.nlp.rows.index("terminal").ravel())
-        if st.rows.stable_types is not None and tr.mode == "shrinking":
+        elif terminal == "stable":
+            assert st.rows.stable_types is not None
             self.engine.backend.set_stable_rows(tr.nlp.rows.index("terminal").ravel(), st.rows.stable_types.eq_band)
         nv, nc = tr.nlp.n_var, tr.nlp.n_con
         self._x = np.zeros(nv)        # current plan (solution)

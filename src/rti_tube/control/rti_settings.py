@@ -264,8 +264,12 @@ class RowSettings:
         scaling on, the changed row set changes OSQP's equilibration: use it with
         ``equilibrate`` and ``OSQPSettings(scaling=0)``. Backends without the method ignore it.
     stable_types : StableRows, optional
-        Keep the terminal rows in one OSQP constraint class instead (not combinable with
-        ``merge_terminal``); backends without the notion ignore it.
+        Keep the terminal rows of a *shrinking* horizon in one OSQP constraint class instead; backends
+        without the notion ignore it. Each row keeps its own coefficients and the moving terminal
+        equality is a change of bounds only: with a frozen Jacobian the tick then pushes no matrix,
+        where the merged row's moving coefficients are a matrix push (a refactorization) every tick.
+        Given together with ``merge_terminal``, a shrinking horizon gets the stable rows and a
+        receding one (whose terminal row never moves) the merged row.
     """
 
     equilibrate: int = 0
@@ -276,8 +280,13 @@ class RowSettings:
         integer(self.equilibrate, "equilibrate", lo=0, hi=100)
         boolean(self.merge_terminal, "merge_terminal")
         _of(self.stable_types, StableRows, "stable_types", optional=True)
-        if self.merge_terminal and self.stable_types is not None:
-            raise SettingsError("`merge_terminal` and `stable_types` cannot be combined.")
+
+    def terminal_rows(self, mode: str) -> str:
+        """How the terminal rows of a horizon in ``mode`` (``"shrinking"``/``"receding"``) reach the
+        backend: ``"stable"``, ``"merged"`` or ``"plain"``."""
+        if self.stable_types is not None and mode == "shrinking":
+            return "stable"
+        return "merged" if self.merge_terminal else "plain"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -323,16 +332,18 @@ class RTISettings:
     @classmethod
     def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
                  rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4,
-                 iterations_per_factorization: float = 2.0, refresh_tol: float = 0.02) -> RTISettings:
+                 iterations_per_factorization: float = 2.0, refresh_tol: float = 0.2) -> RTISettings:
         """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
         * No OSQP equilibration at every matrix update: ``rows.equilibrate = 10`` Ruiz passes once
           at setup and ``OSQPSettings(scaling=0)`` (OSQP's own passes were most of its matrix
           update); the KKT refactorization of the matrix update is then the only one per tick
           (:attr:`RTILog.factorizations`).
-        * The terminal rows merged into one backend row (``rows.merge_terminal``): the shrinking
-          horizon's moving terminal equality no longer changes a row's constraint class, which
-          refactorized a second time in the bounds update.
+        * Terminal rows that never change their constraint class (a class change refactorizes in
+          the bounds update): on a shrinking horizon the stable rows (``rows.stable_types``: the
+          moving terminal equality is a change of bounds, no matrix push, so a frozen Jacobian
+          keeps its factorization); on a receding one the merged row (``rows.merge_terminal``: the
+          free terminal rows leave the KKT system).
         * A fixed ADMM step (``adaptive_rho=False``; the adaptive rule only acts after 25
           iterations, which a capped solve never reaches) at OSQP's own estimate for the first QP
           (``solver.rho_from_estimate``, once at setup, at most ``rho``), and no over-relaxation
@@ -346,14 +357,13 @@ class RTISettings:
           converges first stops at OSQP's tolerance ``eps`` (``eps_abs = eps_rel``).
 
         * Refactorize only when the linearization moved: the inexact-Jacobian RTI
-          (:class:`FrozenJacobian`) with a small ``refresh_tol``: the backend keeps its matrix (and
+          (:class:`FrozenJacobian`) with ``refresh_tol``: the backend keeps its matrix (and
           factorization) while the exact Jacobian stays within ``refresh_tol`` (relative) of it; the
           gradient correction keeps the fixed point exact. The literal P3's bilinear tube rows
-          move by more than that nearly every tick (it refreshes as the exact Jacobian would); the
-          sampled-tube P3 of the inertia wheel does not move by that much over a run (no
-          refactorization in the loop). A larger tolerance refreshes the literal P3 less often at
-          the same tracking, but on a shrinking horizon the merged terminal row moves every tick,
-          which is a matrix push anyway; a matrix never refreshed diverges (bench/README.md).
+          drift past it every few ticks; the sampled-tube P3 of the inertia wheel does not move by
+          that much over a run (no refactorization in the loop). A matrix that is never refreshed
+          diverges on the literal P3; the tolerance and its tracking are measured in
+          bench/README.md.
 
         The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
         budget; a capped ADMM iterate is inexact anyway).
@@ -371,4 +381,4 @@ class RTISettings:
                    iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol)),
                    budget=BudgetSettings(tick=tick_share * period, feedback=feedback_share * period, min_iter=min_iter,
                                          iterations_per_factorization=iterations_per_factorization),
-                   rows=RowSettings(equilibrate=10, merge_terminal=True))
+                   rows=RowSettings(equilibrate=10, merge_terminal=True, stable_types=StableRows()))
