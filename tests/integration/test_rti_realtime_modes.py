@@ -378,8 +378,8 @@ def test_supervisor_prime_activates_once_and_the_first_tick_steps_the_warm_contr
         Supervisor(ff, None, SupervisorSettings(tolerance=0.12)).prime(X0_TM)
 
 
-@pytest.mark.parametrize("merge", [False, True])
-def test_fused_vector_push_equals_the_full_update(rng, merge):
+@pytest.mark.parametrize("mode", ["plain", "merged", "stable"])
+def test_fused_vector_push_equals_the_full_update(rng, mode):
     """``update_vectors`` gives the solver the same QP as ``update(q, l, u)``; a class change, another active
     exclusive row and a NaN go through ``update`` (counted, refactorized or refused as there)."""
     from rti_tube.errors import SolveError
@@ -387,9 +387,12 @@ def test_fused_vector_push_equals_the_full_update(rng, merge):
     P, q, A, l, u = _small_qp(rng)
     st = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100000)
     fused, full = OSQPBackend(st), OSQPBackend(st)
+    merge = mode == "merged"
     for b in (fused, full):
         if merge:
             b.set_exclusive_rows(np.array([4, 5, 6]))
+        elif mode == "stable":
+            b.set_stable_rows(np.array([4, 5, 6]), 1e-4)
         l0, u0 = l.copy(), u.copy()
         l0[6] = u0[6] = 0.3
         b.setup(P, q, A, l0, u0)
@@ -401,9 +404,9 @@ def test_fused_vector_push_equals_the_full_update(rng, merge):
         lk[6] = uk[6] = 0.3                   # the same active exclusive row and classes: the fused path
         if step == 2:
             lk[7] = uk[7] = 0.5               # a row moves to the equality class: through update, counted
-        if step == 3 and merge:
-            lk[6], uk[6] = -1e30, 1e30        # another active exclusive row: through update
-            lk[5] = uk[5] = 0.1
+        if step == 3 and mode != "plain":
+            lk[6], uk[6] = -1e30, 1e30        # the terminal equality moves (another active exclusive row:
+            lk[5] = uk[5] = 0.1               # through update), while row 7 leaves the equality class
         fused.update_vectors(qk, lk, uk)
         full.update(q=qk, l=lk, u=uk)
         rf, rg = fused.solve(), full.solve()
@@ -412,7 +415,8 @@ def test_fused_vector_push_equals_the_full_update(rng, merge):
         np.testing.assert_allclose(rf.y, rg.y, rtol=0, atol=1e-12)
         assert fused.class_changes == full.class_changes and fused.factorizations == full.factorizations
     assert fused.class_changes >= 1
-    assert fused.fused_updates == 2 and full.fused_updates == 0   # steps 0 and 1 took the fused pass
+    # steps 0 and 1 took the fused pass (with the stable rows: the band and the +-1e20 of the free rows in it)
+    assert fused.fused_updates == 2 and full.fused_updates == 0
     bad = lk.copy()
     bad[0] = np.nan
     with pytest.raises(SolveError, match="NaN"):

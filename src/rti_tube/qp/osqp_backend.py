@@ -135,14 +135,15 @@ def _merge_bounds(l, u, keep, ex, lo, hi):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi):  # pragma: no cover - numba
+def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi, stable, band):  # pragma: no cover - numba
     """The bounds update of :meth:`OSQPBackend.update_vectors` in one pass; 0 when it may go straight to OSQP.
 
-    Writes the (merged, when ``keep``/``ex`` are given) bounds clipped to ``+-big`` into ``lo, hi``
-    and returns 0, or returns without a push: 1 for a NaN (or infinite ``q``) entry, 2 for a row
-    that changes its OSQP constraint class (``cls``, see :func:`_class_changes`) or a change of the
-    active exclusive row. Either case goes through the full :meth:`OSQPBackend.update`, which
-    reports and counts it.
+    Writes the (merged, when ``keep``/``ex`` are given; widened as :func:`_stabilize_bounds` does on
+    the rows flagged in ``stable``, when given) bounds clipped to ``+-big`` into ``lo, hi`` and
+    returns 0, or returns without a push: 1 for a NaN (or infinite ``q``) entry, 2 for a row that
+    changes its OSQP constraint class (``cls``, see :func:`_class_changes`) or a change of the active
+    exclusive row. Either case goes through the full :meth:`OSQPBackend.update`, which reports and
+    counts it.
     """
     for i in range(q.shape[0]):
         v = q[i]
@@ -156,6 +157,15 @@ def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi):  # pragma: no co
         b = u[j]
         if a != a or b != b:
             return 1
+        if stable.shape[0] > 0 and stable[i]:
+            if a <= -_INF:
+                a = -_BIG
+            if b >= _INF:
+                b = _BIG
+            if b - a < 2.0 * band:
+                mid = 0.5 * (a + b)
+                a = mid - band
+                b = mid + band
         if a <= -_INF and b >= _INF:
             c = 0
         elif b - a < 1e-4:
@@ -306,6 +316,7 @@ class OSQPBackend:
         self.t_solve = 0.0
         self._cls = np.zeros(0, dtype=np.int64)
         self._noq = np.zeros(0)
+        self._stable_mask = np.zeros(0, dtype=np.bool_)
         #: :meth:`update_vectors` calls that went to OSQP in the fused pass (the others went through ``update``).
         self.fused_updates = 0
         self._nokeep = np.zeros(0, dtype=np.int64)
@@ -387,6 +398,10 @@ class OSQPBackend:
         self._lclip = np.zeros(l.shape[0])
         self._uclip = np.zeros(l.shape[0])
         self.setups += 1
+        self._stable_mask = np.zeros(0, dtype=np.bool_)
+        if self._stable.shape[0]:
+            self._stable_mask = np.zeros(l.shape[0], dtype=np.bool_)
+            self._stable_mask[self._stable] = True
         self._cls = np.full(l.shape[0], -1, dtype=np.int64)
         _class_changes(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64), self._cls)
         self._x = np.zeros(A.shape[1])
@@ -471,17 +486,17 @@ class OSQPBackend:
         and stable rows, go through :meth:`update` itself.
         """
         ext = self._ext
-        if ext is None or self._stable.shape[0] or l is None or u is None:
+        if ext is None or l is None or u is None:
             self.update(q=q, l=l, u=u)
             return
         ex = self._ex
         qq = self._noq if q is None else q
         if ex is None:
             code = _fused_bounds(l, u, qq, self._nokeep, self._nokeep, -1, self._cls, self._infty,
-                                 self._lclip, self._uclip)
+                                 self._lclip, self._uclip, self._stable_mask, self._band)
         else:
             code = _fused_bounds(l, u, qq, ex.keep, ex.ex, ex.active, self._cls, self._infty,
-                                 self._lclip, self._uclip)
+                                 self._lclip, self._uclip, self._stable_mask, self._band)
         if code != 0:
             self.update(q=q, l=l, u=u)
             return
