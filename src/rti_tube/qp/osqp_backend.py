@@ -59,6 +59,30 @@ def _clip_into(l, u, big, lo, hi):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def _row_class(a, b):  # pragma: no cover - numba
+    """OSQP's constraint class of a row with bounds ``a, b``: 0 free, 1 inequality, 2 equality (``u - l < 1e-4``)."""
+    if a <= -_INF and b >= _INF:
+        return 0
+    if b - a < 1e-4:
+        return 2
+    return 1
+
+
+@njit(cache=True, nogil=True)
+def _stable_band(a, b, band):  # pragma: no cover - numba
+    """The bounds of a stable row: infinite ends at ``+-_BIG``, an equality widened to ``mid +- band``."""
+    if a <= -_INF:
+        a = -_BIG
+    if b >= _INF:
+        b = _BIG
+    if b - a < 2.0 * band:
+        m = 0.5 * (a + b)
+        a = m - band
+        b = m + band
+    return a, b
+
+
+@njit(cache=True, nogil=True)
 def _class_changes(l, u, cls):  # pragma: no cover - numba
     """Rows whose OSQP constraint class (0 free, 1 inequality, 2 equality) changes with ``l, u``; updates ``cls``.
 
@@ -67,14 +91,7 @@ def _class_changes(l, u, cls):  # pragma: no cover - numba
     """
     n = 0
     for i in range(l.shape[0]):
-        a = l[i]
-        b = u[i]
-        if a <= -_INF and b >= _INF:
-            c = 0
-        elif b - a < 1e-4:
-            c = 2
-        else:
-            c = 1
+        c = _row_class(l[i], u[i])
         if c != cls[i]:
             cls[i] = c
             n += 1
@@ -88,16 +105,7 @@ def _stabilize_bounds(l, u, rows, band, lo, hi):  # pragma: no cover - numba
     hi[:] = u
     for k in range(rows.shape[0]):
         i = rows[k]
-        a = l[i]
-        b = u[i]
-        if a <= -_INF:
-            a = -_BIG
-        if b >= _INF:
-            b = _BIG
-        if b - a < 2.0 * band:
-            m = 0.5 * (a + b)
-            a = m - band
-            b = m + band
+        a, b = _stable_band(l[i], u[i], band)
         lo[i] = a
         hi[i] = b
 
@@ -158,21 +166,8 @@ def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi, stable, band):  #
         if a != a or b != b:
             return 1
         if stable.shape[0] > 0 and stable[i]:
-            if a <= -_INF:
-                a = -_BIG
-            if b >= _INF:
-                b = _BIG
-            if b - a < 2.0 * band:
-                mid = 0.5 * (a + b)
-                a = mid - band
-                b = mid + band
-        if a <= -_INF and b >= _INF:
-            c = 0
-        elif b - a < 1e-4:
-            c = 2
-        else:
-            c = 1
-        if c != cls[i]:
+            a, b = _stable_band(a, b, band)
+        if _row_class(a, b) != cls[i]:
             return 2
         lo[i] = a if a > -big else -big
         hi[i] = b if b < big else big
@@ -188,8 +183,7 @@ def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi, stable, band):  #
             return 2
         a = l[act] if act >= 0 else -_FREE
         b = u[act] if act >= 0 else _FREE
-        c = 0 if (a <= -_INF and b >= _INF) else (2 if b - a < 1e-4 else 1)
-        if c != cls[m]:
+        if _row_class(a, b) != cls[m]:
             return 2
         lo[m] = a if a > -big else -big
         hi[m] = b if b < big else big
