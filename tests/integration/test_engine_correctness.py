@@ -182,7 +182,7 @@ def test_complementarity_counts_inequality_rows_only(two_mass):
     assert it.kkt_residuals(y)[2] == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("case", ["p3_receding", "p2_limits_shrinking", "p3_soft_shrinking"])
+@pytest.mark.parametrize("case", ["p3_receding", "p2_limits_shrinking", "p3_soft_shrinking", "p3_soft_receding"])
 def test_window_update_equals_a_fresh_window(two_mass, case):
     """``set_window`` rewrites only what moved since the last window (same terminal node: the values that
     follow y_d); every bound, weight, offset and node point equals the full rewrite, tick after tick, across a
@@ -201,10 +201,13 @@ def test_window_update_equals_a_fresh_window(two_mass, case):
         prob = dc.replace(two_mass_p2(two_mass.model, N=8, y_limits=(0.5, 1.7)),
                           horizon=Horizon(N=8, h=short.h, mode="shrinking"), reference=short)
         windows = [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12, 11, 12]
-    else:
+    elif case == "p3_soft_shrinking":
         prob = dc.replace(two_mass_p3(two_mass.design, N=8), horizon=Horizon(N=8, h=short.h, mode="shrinking"),
                           reference=short, min_hard_nodes=4)
         windows = range(0, 12)
+    else:   # a soft terminal that never moves: every window after the first takes the short path
+        prob = two_mass_p3(two_mass.design, N=6, terminal="soft", terminal_weight=50.0)
+        windows = range(0, 10)
     tr, fresh = transcribe(prob), transcribe(prob)
     nlp, ref = tr.nlp, fresh.nlp
     for k in windows:

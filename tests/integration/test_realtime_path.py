@@ -339,9 +339,16 @@ def test_presolve_in_prepare_next_uses_the_gates_prediction(two_mass) -> None:
             assert np.max(np.abs(plan_node - pred)) > 0.0               # a different point than the plan's node
         x = plant.step(u, H_TM)
     assert used >= 4
-    # the controller alone: prepare without a prediction presolves at the shifted plan's first node
+    # the controller alone: prepare without a prediction presolves at the shifted plan's first node,
+    # a non-finite prediction is not used, a prediction of the wrong length is refused
     ctrl.prepare(6 * H_TM)
     np.testing.assert_array_equal(ctrl._x_pred, ctrl._xbar[ctrl._x0_idx])
+    ctrl.feedback(x, 6 * H_TM)
+    ctrl.prepare(7 * H_TM, x_pred=np.full(4, np.nan))
+    np.testing.assert_array_equal(ctrl._x_pred, ctrl._xbar[ctrl._x0_idx])
+    ctrl.feedback(x, 7 * H_TM)
+    with pytest.raises(rt.UsageError, match="length 4"):
+        ctrl.prepare(8 * H_TM, x_pred=np.zeros(3))
 
 
 def test_the_feedbacks_warm_start_is_made_in_prepare(two_mass) -> None:

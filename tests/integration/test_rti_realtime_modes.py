@@ -421,3 +421,41 @@ def test_fused_vector_push_equals_the_full_update(rng, mode):
     bad[0] = np.nan
     with pytest.raises(SolveError, match="NaN"):
         fused.update_vectors(None, bad, uk)
+
+
+def test_fused_vector_push_with_every_row_exclusive():
+    """A QP whose rows are all exclusive (nothing kept): the fused pass handles the one merged row only."""
+    import scipy.sparse as sps
+
+    P = sps.csc_matrix(np.eye(2))
+    A = sps.csc_matrix(np.eye(2))
+    q = np.array([1.0, -1.0])
+    st = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=100000)
+    fused, full = OSQPBackend(st), OSQPBackend(st)
+    for b in (fused, full):
+        b.set_exclusive_rows(np.array([0, 1]))
+        b.setup(P, q, A, np.array([-1e30, -0.5]), np.array([1e30, -0.5]))
+    for lo, hi in (([-1e30, -0.4], [1e30, -0.4]), ([0.3, -1e30], [0.3, 1e30])):
+        fused.update_vectors(q, np.array(lo), np.array(hi))
+        full.update(q=q, l=np.array(lo), u=np.array(hi))
+        rf, rg = fused.solve(), full.solve()
+        np.testing.assert_allclose(rf.x, rg.x, rtol=0, atol=1e-12)
+        if lo[1] == -0.4:                    # row 1 held at -0.4 (the merged row carries row 1's bounds)
+            np.testing.assert_allclose(rf.x, [-1.0, -0.4], atol=1e-8)
+    assert fused.fused_updates == 1          # the same active row: fused; the other active row: through update
+    np.testing.assert_allclose(rf.x, [0.3, 1.0], atol=1e-8)
+
+
+def test_the_smallest_stable_band_keeps_a_row_an_inequality():
+    """An equality widened by the smallest allowed band stays in OSQP's inequality class at any level; the
+    band below it is refused (at 5e-5 the widened width rounds below OSQP's 1e-4 at some levels)."""
+    from rti_tube.qp.osqp_backend import _row_class, _stable_band
+
+    band = 7.5e-5
+    StableRows(eq_band=band)
+    with pytest.raises(SettingsError, match="eq_band"):
+        StableRows(eq_band=5e-5)
+    for v in (0.0, 0.3, 12.5, 1000.0, -3.7e4, 1e6):
+        a, b = _stable_band(v, v, band)
+        assert _row_class(a, b) == 1, v
+    assert any(_row_class(*_stable_band(v, v, 5e-5)) == 2 for v in (0.3, 12.5, 1000.0))

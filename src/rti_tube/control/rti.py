@@ -297,9 +297,11 @@ class RTIController:
         The plan is shifted by one node per tick elapsed since the current plan (a controller
         that skipped ticks, e.g. after a missed deadline, continues from its stale plan).
 
-        ``x_pred``: a prediction of the state at ``t`` (shape ``(2 n,)``), used by the presolve
-        (:class:`PresolveSettings`) instead of the shifted plan's first node when the plan moves by
-        one tick. :meth:`Supervisor.prepare_next` passes the measurement gate's prediction of the
+        ``x_pred``: a prediction of the state at ``t`` (shape ``(2 n,)``; another shape is a
+        :class:`UsageError`), used by the presolve (:class:`PresolveSettings`) instead of the shifted
+        plan's first node when the plan moves by one tick and the prediction is finite. The state
+        prediction then replaces ``PresolveSettings.correction``, which still corrects a tube width
+        (P3 with the continuous tube). :meth:`Supervisor.prepare_next` passes the measurement gate's prediction of the
         next sample (from the last state and the input the plant now holds), which the plan's node
         misses by whatever the applied input, the policy and the disturbance changed.
         """
@@ -348,8 +350,8 @@ class RTIController:
         ps = st.presolve
         if ps is not None:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
-            if x_pred is not None and jump == 1:
-                np.copyto(self._x_pred, x_pred)
+            if x_pred is not None and jump == 1 and all_finite(xp := self._check_x(x_pred)):
+                np.copyto(self._x_pred, xp)
             else:
                 K.take_into(self._xbar, self._x0_idx, self._x_pred)
                 if ps.correction and self._pred_valid and jump == 1:

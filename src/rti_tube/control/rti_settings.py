@@ -233,14 +233,16 @@ class StableRows:
     Attributes
     ----------
     eq_band : float
-        Half width of the band that replaces such an equality (scaled units; OSQP calls a row an
-        equality below a width of 1e-4, so it must be >= 5e-5).
+        Half width of the band that replaces such an equality (scaled units). OSQP calls a row an
+        equality below a width of 1e-4, and a band of exactly that width can round below it, so
+        it must be >= 7.5e-5 (a width of 1.5e-4). The equality then holds to ``eq_band``: keep it
+        at or below the solver tolerance ``eps_abs`` (the preset's are both 1e-4).
     """
 
     eq_band: float = 1e-4
 
     def __post_init__(self) -> None:
-        real(self.eq_band, "eq_band", lo=5e-5, hi=1e6)
+        real(self.eq_band, "eq_band", lo=7.5e-5, hi=1e6)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -157,7 +157,7 @@ def _fused_bounds(l, u, q, keep, ex, active, cls, big, lo, hi, stable, band):  #
         v = q[i]
         if v != v or v == np.inf or v == -np.inf:
             return 1
-    merged = keep.shape[0] > 0
+    merged = ex.shape[0] > 0   # (keep may be empty: every row exclusive)
     m = keep.shape[0] if merged else l.shape[0]
     for i in range(m):
         j = keep[i] if merged else i
@@ -485,6 +485,9 @@ class OSQPBackend:
             return
         ex = self._ex
         qq = self._noq if q is None else q
+        if self._stable.shape[0] and self._stable_mask.shape[0] != self._lclip.shape[0]:
+            self._stable_mask = np.zeros(self._lclip.shape[0], dtype=np.bool_)   # rows set after setup
+            self._stable_mask[self._stable] = True
         if ex is None:
             code = _fused_bounds(l, u, qq, self._nokeep, self._nokeep, -1, self._cls, self._infty,
                                  self._lclip, self._uclip, self._stable_mask, self._band)
