@@ -55,13 +55,19 @@ def test_tick_law_equals_the_design_and_the_transcription(two_mass, rng) -> None
     assert law.promised_width(ctrl.plan, tr.reference_window[1], dt) == pytest.approx(ref, rel=1e-12)
 
 
-def test_supervisor_logs_the_same_widths_as_the_reference_path(two_mass) -> None:
+def _tube_loop(two_mass):  # type: ignore[no-untyped-def]
+    """The sampled-tube P3 (8 nodes) under Algorithm 1 with the MPC at every tick, its plant, reset at X0_TM."""
     ff = two_mass_feedforward(two_mass.model)
     ctrl = rt.RTIController(_p3s(two_mass.design, two_mass.model, N=8))
     sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=0.05, k_m=2.0, k_a=1.0, mpc_always=True))
     plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
     x = plant.reset(X0_TM)
     sup.reset(x)
+    return sup, ctrl, plant, x
+
+
+def test_supervisor_logs_the_same_widths_as_the_reference_path(two_mass) -> None:
+    sup, ctrl, plant, x = _tube_loop(two_mass)
     for k in range(4):
         u = sup.step(x, k * H_TM)
         lg = sup.log
@@ -296,12 +302,7 @@ def test_two_phase_bookkeeping_after_the_input_logs_the_same(two_mass) -> None:
     """The plan's fallback inputs and the promised width are written after the input in two phases: same log."""
     logs = {}
     for two in (False, True):
-        ff = two_mass_feedforward(two_mass.model)
-        ctrl = rt.RTIController(_p3s(two_mass.design, two_mass.model, N=8))
-        sup = rt.Supervisor(ff, ctrl, rt.SupervisorSettings(tolerance=0.05, k_m=2.0, k_a=1.0, mpc_always=True))
-        plant = rt.Plant(two_mass.plant_model, integrator="DOP853")
-        x = plant.reset(X0_TM)
-        sup.reset(x)
+        sup, _, plant, x = _tube_loop(two_mass)
         for k in range(6):
             u = sup.step(x, k * H_TM)
             if two:

@@ -41,13 +41,15 @@ from ..models.base import MechanicalModel
 def _advance(F0, F1, G, rhs_mat, lhs_inv, dhat, hh, p, dtil, rhs):  # pragma: no cover - numba
     """The trapezoidal step of :meth:`DisturbanceObserver.update` from the two half forces, in place.
 
-    ``F1 += G p``; ``F0 += F1``; ``dhat = lhs_inv (rhs_mat dhat + hh G F0)``; ``dtil = dhat - G p``.
+    ``F1 += G p``; ``F0 += F1``; ``dhat = lhs_inv (rhs_mat dhat + hh G F0)``; ``dtil = dhat - G p``
+    (``G p`` is kept in ``dtil`` meanwhile).
     """
     n = dhat.shape[0]
     for i in range(n):
         acc = 0.0
         for j in range(n):
             acc += G[i, j] * p[j]
+        dtil[i] = acc
         F1[i] += acc
     for i in range(n):
         F0[i] += F1[i]
@@ -64,10 +66,7 @@ def _advance(F0, F1, G, rhs_mat, lhs_inv, dhat, hh, p, dtil, rhs):  # pragma: no
             acc += lhs_inv[i, j] * rhs[j]
         dhat[i] = acc
     for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += G[i, j] * p[j]
-        dtil[i] = dhat[i] - acc
+        dtil[i] = dhat[i] - dtil[i]
 
 
 __all__ = ["DisturbanceObserver", "observer_gain"]
@@ -169,6 +168,12 @@ class DisturbanceObserver:
         dtil = delta_hat - self.Gamma @ self._p
         return self.Gamma @ (self._F0 - dtil)
 
+    def _first_half(self, x: FloatArray, u: FloatArray, out: FloatArray) -> None:
+        """``out = F(x, u) + Gamma p(x)``: the half of the trapezoidal update at the period's start."""
+        self._force(x, u, out)
+        self._momentum(x, self._p)
+        out += self.Gamma @ self._p
+
     def prepare_update(self, x_prev: FloatArray, u_applied: FloatArray) -> None:
         """Compute the part of the next :meth:`update` that does not need the next sample, ahead of it.
 
@@ -177,9 +182,7 @@ class DisturbanceObserver:
         """
         xv = np.asarray(x_prev, dtype=np.float64)
         uv = np.asarray(u_applied, dtype=np.float64)
-        self._force(xv, uv, self._ahead_F)
-        self._momentum(xv, self._p)
-        self._ahead_F += self.Gamma @ self._p
+        self._first_half(xv, uv, self._ahead_F)
         np.copyto(self._ahead_x, xv)
         np.copyto(self._ahead_u, uv)
         self._ahead = True
@@ -201,9 +204,7 @@ class DisturbanceObserver:
                 same_values(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
             np.copyto(self._F0, self._ahead_F)
         else:
-            self._force(x_prev, u_applied, self._F0)
-            self._momentum(x_prev, self._p)
-            self._F0 += G @ self._p
+            self._first_half(x_prev, u_applied, self._F0)
         self._ahead = False
         xn = np.asarray(x_next, dtype=np.float64)
         self._force(xn, u_applied, self._F1)

@@ -171,7 +171,7 @@ class RTIController:
         self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.has_tube_state else -1
         self._refreshed = 0
         self._presolved = False
-        self._warm_started = False   # prepare() made the feedback's warm start
+        self._iterate_ready = False   # prepare() left OSQP's iterate set for the feedback (presolve or warm start)
         self._presolve_iter = 0
         self._rho_updates = 0
         self._since_refresh = 0
@@ -284,7 +284,7 @@ class RTIController:
             if dtf > 0.0 and math.isfinite(dtf):
                 self._t_fact = dtf
         self._pred_valid = False
-        self._warm_started = False
+        self._iterate_ready = False
         self._k = k
         self._prepared_k = k
         self._ahead = False
@@ -380,7 +380,7 @@ class RTIController:
             # the feedback's warm start (a zero step, the shifted dual) needs no sample: made here, and the
             # bounds update of the feedback leaves OSQP's iterate alone
             self.engine.warm_start(self._ybar)
-            self._warm_started = True
+        self._iterate_ready = True
         self._prepared_k = k
         self._ahead = k != self._k
         self._t_prepare = time.perf_counter() - t_start
@@ -443,7 +443,7 @@ class RTIController:
                 eng.backend.set_max_iter(cap)
             # after a presolve the backend continues from that solution (its own warm start)
             t_s = time.perf_counter()
-            y_warm = None if (j == 0 and (self._presolved or self._warm_started)) else self._ybar
+            y_warm = None if (j == 0 and self._iterate_ready) else self._ybar
             res = eng.solve_exact(y_warm)[0] if sv.exact_kkt else eng.solve(y_warm)
             if bud is not None:
                 self._learn_iter_time(time.perf_counter() - t_s, res.iterations)
@@ -484,7 +484,7 @@ class RTIController:
                         self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
-        self._warm_started = False
+        self._iterate_ready = False
         self._presolve_iter = 0
         self._rho_updates = 0
         self._ahead = False
@@ -618,7 +618,7 @@ class RTIController:
                         self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
-        self._warm_started = False
+        self._iterate_ready = False
         self._presolve_iter = 0
         self._rho_updates = 0
         return self._u_view

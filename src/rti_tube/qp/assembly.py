@@ -297,27 +297,18 @@ class QPAssembler:
         self._A_ref_max = float(np.max(np.abs(self.A_ref))) if self.A_ref.size else 0.0
 
     def drift_and_adjoint(self, y: FloatArray) -> float:
-        """:meth:`drift`, and :meth:`adjoint_gradient` into :attr:`q_corrected`, in one pass over ``A``."""
+        """The relative drift ``max |A - A_ref| / max |A_ref|`` of the exact Jacobian from the one the backend
+        holds (returned), and ``q + (A - A_ref)^T y`` into :attr:`q_corrected`, in one pass over ``A``.
+
+        The gradient correction of the inexact-Jacobian RTI (Bock, Diehl, Wirsching): with the backend
+        holding ``A_ref``, the QP ``min 1/2 dx^T P dx + q_c^T dx, l <= A_ref dx <= u`` has the exact
+        KKT point of the NLP as its fixed point (at ``dx = 0`` and ``y = y_bar`` stationarity reads
+        ``q + A^T y = 0``).
+        """
         num = float(K.drift_and_adjoint(self.A_pattern.indptr, self.A_pattern.indices, self.A_data, self.A_ref, y,
                                         self.q, self.q_corrected))
         den = self._A_ref_max
         return num / den if den > 0.0 else num
-
-    def drift(self) -> float:
-        """Relative difference between the exact ``A`` and the frozen one."""
-        return float(K.relative_drift(self.A_data, self.A_ref))
-
-    def adjoint_gradient(self, y: FloatArray) -> FloatArray:
-        """``q + (A - A_ref)^T y`` into :attr:`q_corrected` (Bock/Diehl/Wirsching inexact-Jacobian RTI).
-
-        With the backend holding ``A_ref``, the QP ``min 1/2 dx^T P dx + q_c^T dx,
-        l <= A_ref dx <= u`` has the exact KKT point of the NLP as its fixed point: at ``dx = 0``
-        and ``y = y_bar`` stationarity reads ``q + A^T y = 0``.
-        """
-        np.copyto(self.q_corrected, self.q)
-        K.adjoint_correction(self.A_pattern.indptr, self.A_pattern.indices, self.A_data, self.A_ref, y,
-                             self.q_corrected)
-        return self.q_corrected
 
     # ------------------------------------------------------------- helpers
     def update_bounds(self) -> None:

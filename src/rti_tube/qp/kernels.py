@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "adjoint_correction", "relative_drift"]
+__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "project_bounds"]
 
 
 @njit(cache=True, nogil=True)
@@ -82,18 +82,8 @@ def scale_into(x, s, out):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def adjoint_correction(indptr, indices, A_exact, A_ref, y, q):  # pragma: no cover - numba
-    """``q += (A_exact - A_ref)^T y`` for CSC data on one pattern (inexact-Jacobian RTI gradient)."""
-    for j in range(indptr.shape[0] - 1):
-        acc = 0.0
-        for p in range(indptr[j], indptr[j + 1]):
-            acc += (A_exact[p] - A_ref[p]) * y[indices[p]]
-        q[j] += acc
-
-
-@njit(cache=True, nogil=True)
 def drift_and_adjoint(indptr, indices, A_exact, A_ref, y, q, out):  # pragma: no cover - numba
-    """``out = q + (A_exact - A_ref)^T y`` (as :func:`adjoint_correction`) and ``max |A_exact - A_ref|``, one pass."""
+    """``out = q + (A_exact - A_ref)^T y`` and ``max |A_exact - A_ref|`` for CSC data on one pattern, one pass."""
     num = 0.0
     for j in range(indptr.shape[0] - 1):
         acc = 0.0
@@ -104,21 +94,6 @@ def drift_and_adjoint(indptr, indices, A_exact, A_ref, y, q, out):  # pragma: no
                 num = abs(d)
         out[j] = q[j] + acc
     return num
-
-
-@njit(cache=True, nogil=True)
-def relative_drift(A_exact, A_ref):  # pragma: no cover - numba
-    """``max |A_exact - A_ref| / max |A_ref|``."""
-    num = 0.0
-    den = 0.0
-    for p in range(A_ref.shape[0]):
-        d = abs(A_exact[p] - A_ref[p])
-        if d > num:
-            num = d
-        a = abs(A_ref[p])
-        if a > den:
-            den = a
-    return num / den if den > 0.0 else num
 
 
 @njit(cache=True, nogil=True)

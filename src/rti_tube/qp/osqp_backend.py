@@ -392,10 +392,7 @@ class OSQPBackend:
         self._lclip = np.zeros(l.shape[0])
         self._uclip = np.zeros(l.shape[0])
         self.setups += 1
-        self._stable_mask = np.zeros(0, dtype=np.bool_)
-        if self._stable.shape[0]:
-            self._stable_mask = np.zeros(l.shape[0], dtype=np.bool_)
-            self._stable_mask[self._stable] = True
+        self._mark_stable_rows()
         self._cls = np.full(l.shape[0], -1, dtype=np.int64)
         _class_changes(np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64), self._cls)
         self._x = np.zeros(A.shape[1])
@@ -472,6 +469,12 @@ class OSQPBackend:
             if matrix:
                 self.t_factor += time.perf_counter() - t0
 
+    def _mark_stable_rows(self) -> None:
+        """The stable rows as a mask over the pushed rows (empty without stable rows), for the fused pass."""
+        m = self._lclip.shape[0] if self._stable.shape[0] else 0
+        self._stable_mask = np.zeros(m, dtype=np.bool_)
+        self._stable_mask[self._stable] = True
+
     def update_vectors(self, q: FloatArray | None, l: FloatArray, u: FloatArray) -> None:
         """``update(q=q, l=l, u=u)`` in one compiled pass and one OSQP call (the tick's vector pushes).
 
@@ -486,8 +489,7 @@ class OSQPBackend:
         ex = self._ex
         qq = self._noq if q is None else q
         if self._stable.shape[0] and self._stable_mask.shape[0] != self._lclip.shape[0]:
-            self._stable_mask = np.zeros(self._lclip.shape[0], dtype=np.bool_)   # rows set after setup
-            self._stable_mask[self._stable] = True
+            self._mark_stable_rows()   # rows set after setup
         if ex is None:
             code = _fused_bounds(l, u, qq, self._nokeep, self._nokeep, -1, self._cls, self._infty,
                                  self._lclip, self._uclip, self._stable_mask, self._band)

@@ -97,6 +97,8 @@ __all__ = ["MISS_POLICIES", "VirtualClock", "FixedRateSettings", "TickLog", "Rea
            "summarize"]
 
 MISS_POLICIES = ("hold", "ancillary", "fallback")
+#: controller log fields a tick log takes over when the controller has them (RTILog)
+_RECORDS = ("t_factor", "t_solve", "factorizations")
 
 
 
@@ -534,6 +536,9 @@ class FixedRateRunner:
         u_apply = np.zeros(m)
         u_clip = np.zeros(m)
         rlog = _rti_log(self.controller)
+        # the controller's per-tick records copied into the tick log (those its log has; its arrays are read
+        # at every tick, since a growing log reallocates them)
+        rec = [(f, getattr(log, f)) for f in _RECORDS if hasattr(rlog, f)] if rlog is not None else []
         clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
         told = getattr(ctrl, "input_applied", None)
         told = told if callable(told) else None
@@ -604,9 +609,8 @@ class FixedRateRunner:
                 log.t_feedback[k] = rlog.t_feedback[j]
                 log.qp_iter[k] = rlog.qp_iter[j]
                 log.status[k] = rlog.status[j]
-                for f in ("t_factor", "t_solve", "factorizations"):
-                    if hasattr(rlog, f):
-                        getattr(log, f)[k] = getattr(rlog, f)[j]
+                for f, dst in rec:
+                    dst[k] = getattr(rlog, f)[j]
             log.n = k + 1
             np.copyto(u_hold, u_apply)
             if told is not None:
@@ -655,12 +659,10 @@ class FixedRateRunner:
                     if log.qp_iter[k] < 0:
                         log.qp_iter[k] = rlog.qp_iter[j]
                         log.status[k] = rlog.status[j]
-                    for f in ("t_factor", "t_solve", "factorizations"):
-                        if hasattr(rlog, f):
-                            arr = getattr(log, f)
-                            v = getattr(rlog, f)[j]
-                            arr[k] = v if (f != "factorizations" and not math.isfinite(arr[k])) or \
-                                (f == "factorizations" and arr[k] < 0) else arr[k] + v
+                    for f, dst in rec:   # added to what the tick's own QP recorded (unset: NaN, or -1 for counts)
+                        v = getattr(rlog, f)[j]
+                        unset = dst[k] < 0 if dst.dtype.kind == "i" else not math.isfinite(dst[k])
+                        dst[k] = v if unset else dst[k] + v
         return RealtimeResult(log, summarize(log, s, stop_reason), s, xs, stop_reason)
 
     def _fallback(self, t: float, x: FloatArray, n_done: int, out: FloatArray) -> bool:

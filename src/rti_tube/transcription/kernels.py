@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from numba import njit
 
-__all__ = ["gather_points", "accumulate_rows", "accumulate_entries", "coo_matvec_add", "node_times_into", "window_rows_into", "gather_points_compact", "accumulate_entries_compact"]
+__all__ = ["gather_points", "accumulate_rows", "coo_matvec_add", "node_times_into", "window_rows_into", "gather_points_compact", "accumulate_entries_compact"]
 
 
 @njit(cache=True, nogil=True)
@@ -35,19 +35,6 @@ def accumulate_rows(g, rows, rcoef, OUT):  # pragma: no cover - numba
             i = rows[k, j]
             if i >= 0:
                 g[i] += rcoef[k, j] * OUT[k, j]
-
-
-@njit(cache=True, nogil=True)
-def accumulate_entries(data, pos, mult, JOUT):  # pragma: no cover - numba
-    """``data[pos[k, e, t]] += mult[k, e, t] * JOUT[k, e]`` (kernel Jacobians into CSC/COO data)."""
-    K, ne, T = pos.shape
-    for k in range(K):
-        for e in range(ne):
-            v = JOUT[k, e]
-            for t in range(T):
-                p = pos[k, e, t]
-                if p >= 0:
-                    data[p] += mult[k, e, t] * v
 
 
 @njit(cache=True, nogil=True)
@@ -95,6 +82,7 @@ def gather_points_compact(xbar, zdata, gk, ge, gj, gc, Z):  # pragma: no cover -
 
 @njit(cache=True, nogil=True)
 def accumulate_entries_compact(data, ek, ee, ep, em, JOUT):  # pragma: no cover - numba
-    """:func:`accumulate_entries` over the present targets only: ``data[ep] += em * JOUT[ek, ee]``, same order."""
+    """``data[ep[p]] += em[p] * JOUT[ek[p], ee[p]]``: kernel Jacobians into CSC/COO data, over the targets
+    that exist (in node, entry, term order, see :meth:`KernelBlock.set_targets`)."""
     for p in range(ep.shape[0]):
         data[ep[p]] += em[p] * JOUT[ek[p], ee[p]]

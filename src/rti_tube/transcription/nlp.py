@@ -56,6 +56,13 @@ class LinearPart:
                 np.asarray(self.vals, dtype=np.float64))
 
 
+def _present_terms(idx: IntArray, coef: FloatArray) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+    """The entries ``idx[k, e, t] >= 0`` of an index map (K, E, T), flat in (k, e, t) order: ``k, e, idx, coef``."""
+    k_, e_, t_ = np.nonzero(idx >= 0)
+    return (np.ascontiguousarray(k_, dtype=np.int64), np.ascontiguousarray(e_, dtype=np.int64),
+            np.ascontiguousarray(idx[k_, e_, t_], dtype=np.int64), np.ascontiguousarray(coef[k_, e_, t_], dtype=np.float64))
+
+
 class KernelBlock:
     """One kernel evaluated at ``K`` node points, its outputs added to rows.
 
@@ -100,11 +107,7 @@ class KernelBlock:
         self.zdata = np.zeros((K, nz))
         self._t_col = int(point.t)
         # the present terms of zidx, flat, in (node, slot, term) order (gather_points_compact)
-        k_, e_, t_ = np.nonzero(self.zidx >= 0)
-        self.gk = np.ascontiguousarray(k_, dtype=np.int64)
-        self.ge = np.ascontiguousarray(e_, dtype=np.int64)
-        self.gj = np.ascontiguousarray(self.zidx[k_, e_, t_], dtype=np.int64)
-        self.gc = np.ascontiguousarray(self.zcoef[k_, e_, t_], dtype=np.float64)
+        self.gk, self.ge, self.gj, self.gc = _present_terms(self.zidx, self.zcoef)
         self.rows = np.asarray(rows, dtype=np.int64).reshape(K, kernel.n_out)
         self.rcoef = np.asarray(rcoef, dtype=np.float64).reshape(K, kernel.n_out)
         self.Z = np.zeros((K, nz))
@@ -113,9 +116,8 @@ class KernelBlock:
         # Filled by the assembler: target positions of each Jacobian contribution.
         self.pos: IntArray = np.full((K, kernel.nnz, T), -1, dtype=np.int64)
         self.mult: FloatArray = np.zeros((K, kernel.nnz, T))
-        # the same, flat over the present targets (set_targets; accumulate_entries_compact)
-        self.ek = self.ee = self.ep = np.zeros(0, dtype=np.int64)
-        self.em = np.zeros(0)
+        # the same, flat over the present targets (accumulate_entries_compact)
+        self.set_targets()
 
     def set_targets(self, pos: IntArray | None = None, mult: FloatArray | None = None) -> None:
         """Set :attr:`pos` and/or :attr:`mult` (shape (K, nnz, T)) and their flat form over ``pos >= 0``."""
@@ -123,11 +125,7 @@ class KernelBlock:
             self.pos = pos
         if mult is not None:
             self.mult = mult
-        k_, e_, t_ = np.nonzero(self.pos >= 0)
-        self.ek = np.ascontiguousarray(k_, dtype=np.int64)
-        self.ee = np.ascontiguousarray(e_, dtype=np.int64)
-        self.ep = np.ascontiguousarray(self.pos[k_, e_, t_], dtype=np.int64)
-        self.em = np.ascontiguousarray(self.mult[k_, e_, t_], dtype=np.float64)
+        self.ek, self.ee, self.ep, self.em = _present_terms(self.pos, self.mult)
 
     @property
     def K(self) -> int:
