@@ -15,6 +15,7 @@ import dataclasses
 import math
 
 import numpy as np
+import scipy.sparse as sps
 import pytest
 
 import rti_tube as rt
@@ -103,7 +104,8 @@ def test_settings_validation():
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
     assert st.presolve is None and not st.solver.exact_kkt
-    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.2
+    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 1.0
+    assert st.iteration.frozen_jacobian.measure == "step"
     with pytest.raises(SettingsError, match="rho_from_estimate"):
         SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
@@ -459,3 +461,158 @@ def test_the_smallest_stable_band_keeps_a_row_an_inequality():
         a, b = _stable_band(v, v, band)
         assert _row_class(a, b) == 1, v
     assert any(_row_class(*_stable_band(v, v, 5e-5)) == 2 for v in (0.3, 12.5, 1000.0))
+
+
+def _reference_acceptance(xbar, dx, xs, ys, max_step, y_old, lo, hi, rows, cols, coef, D, tol):  # type: ignore[no-untyped-def]
+    """The acceptance step as separate numpy operations (what RTIController.feedback did before the fused pass)."""
+    from rti_tube.control.gate import all_finite, max_abs
+    from rti_tube.qp import kernels as K
+
+    x = xbar + dx
+    ok = all_finite(x) and all_finite(ys) and max_abs(xs) <= max_step
+    y = ys.copy() if ok else y_old.copy()
+    if ok:
+        K.project_bounds(x, lo, hi, rows, cols, coef, D, tol)
+    return ok, x, y
+
+
+@pytest.mark.parametrize("case", ["ok", "nan_x", "nan_y", "big_step", "nan_step", "clip_tol", "clip_always"])
+def test_fused_acceptance_equals_the_separate_steps(rng, case):
+    from rti_tube.qp import kernels as K
+
+    n, m = 12, 9
+    xbar, dx, ys = rng.standard_normal(n), rng.standard_normal(n), rng.standard_normal(m)
+    xs = dx / 2.0
+    rows = np.array([0, 3, 5], dtype=np.int64)
+    cols = np.array([1, 4, 7], dtype=np.int64)
+    coef = np.array([1.0, -2.0, 0.5])
+    lo, hi = np.full(m, -0.2), np.full(m, 0.2)
+    D = np.full(n, 2.0)
+    tol = -1.0 if case == "clip_always" else 1e-3
+    if case == "nan_x":
+        dx[3] = math.nan
+    elif case == "nan_y":
+        ys[2] = math.inf
+    elif case == "big_step":
+        xs[5] = 1e7
+    elif case == "nan_step":
+        xs[0] = math.nan
+    elif case == "ok":
+        xbar[cols] = 0.0            # inside its bounds: nothing to project
+        dx[cols] = 0.0
+    x, y = np.zeros(n), np.full(m, 7.0)
+    ok = K.accept_step(xbar, dx, xs, ys, 1e6, x, y, lo, hi, rows, cols, coef, D, tol)
+    ok_ref, x_ref, y_ref = _reference_acceptance(xbar, dx, xs, ys, 1e6, np.full(m, 7.0), lo, hi, rows, cols, coef, D,
+                                                 tol)
+    assert ok is ok_ref and ok == (case in ("ok", "clip_tol", "clip_always"))
+    np.testing.assert_array_equal(y, y_ref)
+    np.testing.assert_array_equal(x, x_ref)        # bit for bit, also where the step was refused (x = xbar + dx)
+    if case.startswith("clip"):
+        assert not np.array_equal(x, xbar + dx)     # the projection acted
+
+
+def test_the_fused_prediction_equals_the_numpy_runge_kutta(inertia_wheel):
+    """The gate's RK4 prediction (fused packing and stages) equals classical RK4 written with numpy, bit for bit."""
+    from rti_tube.control.gate import _solve_into
+
+    model = inertia_wheel.model
+    n, lay = model.n, model.layout
+    g = rt.MeasurementGate(model, rt.GateSettings(substeps=3), 1.25e-3, accel_bound=[1.0], noise=[1e-3])
+    x0, u, dtil = np.array([0.3, -0.2, 1.5, 4.0]), np.array([0.7]), np.array([0.05, -0.02])
+
+    def deriv(x, t, d):  # type: ignore[no-untyped-def]
+        z = np.zeros(lay.size)
+        z[lay.q], z[lay.dq], z[lay.u], z[lay.t] = x[:n], x[n:], u, t
+        z[lay.dtil] = 0.0 if d is None else d
+        bias, mass, acc = np.zeros(n), np.zeros(n * n), np.zeros(n)
+        model.kernels.res.value_into(z, model.theta, bias)
+        model.kernels.mass.value_into(z, model.theta, mass)
+        np.negative(bias, out=bias)
+        assert _solve_into(mass, bias, n, np.zeros(n * n + n), acc)
+        return np.concatenate([x[n:], acc])
+
+    for d in (dtil, None):
+        T, steps = 2.5e-3, 6
+        dt = T / steps
+        x, t = x0.copy(), 0.1
+        for _ in range(steps):
+            k0 = deriv(x, t, d)
+            k1 = deriv(k0 * (0.5 * dt) + x, t + 0.5 * dt, d)
+            k2 = deriv(k1 * (0.5 * dt) + x, t + 0.5 * dt, d)
+            k3 = deriv(k2 * dt + x, t + dt, d)
+            x = x + ((k0 + (k1 + k2) * 2.0) + k3) * (dt / 6.0)
+            t += dt
+        out = np.zeros(2 * n)
+        assert g.predict_into(x0, u, d, 0.1, T, out)
+        np.testing.assert_array_equal(out, x)
+        assert not np.array_equal(out, x0)
+
+
+def test_max_abs_is_nan_wherever_the_nan_is():
+    from rti_tube.control.gate import max_abs
+
+    for i in range(4):
+        x = np.array([1.0, -3.0, 2.0, 0.5])
+        x[i] = math.nan
+        assert math.isnan(max_abs(x)), i
+    assert max_abs(np.array([1.0, -3.0, 2.0])) == 3.0
+
+
+def test_drift_along_the_step_ignores_a_column_the_step_does_not_move(two_mass, rng):
+    """The step measure (FrozenJacobian(measure="step")) is the held linear model's error along the step,
+    ``max |(A - A_ref) s| / max |A_ref s|``: a Jacobian column that the step leaves alone does not count,
+    the entry measure counts it. The gradient correction is the same in both."""
+    from rti_tube.qp import kernels as K
+
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=8), RTISettings(solver=SolverSettings(osqp=FIXED)))
+    ctrl.reset(X0_TM, 0.0, U=np.full((8, 1), 7.0))
+    a = ctrl.engine.asm
+    a.linearize(ctrl.plan)
+    a.freeze_matrix()
+    ip = a.A_pattern.indptr
+    j = int(np.argmax(np.diff(ip)))             # the column with most entries
+    a.A_data[ip[j]:ip[j + 1]] *= 1.5            # the exact Jacobian moved in column j only
+    y = rng.standard_normal(a.l.shape[0])
+    s = rng.standard_normal(a.q.shape[0])
+    s[j] = 0.0
+    assert a.drift_and_adjoint(y, s) == 0.0
+    q_step = a.q_corrected.copy()
+    entry = a.drift_and_adjoint(y)
+    assert entry > 0.1
+    np.testing.assert_array_equal(a.q_corrected, q_step)
+    # along a step that moves column j: the dense formula
+    s[j] = 0.7
+    A = sps.csc_matrix((a.A_data, a.A_pattern.indices, ip), shape=(a.l.shape[0], a.q.shape[0])).toarray()
+    A_ref = sps.csc_matrix((a.A_ref, a.A_pattern.indices, ip), shape=A.shape).toarray()
+    want = np.max(np.abs((A - A_ref) @ s)) / np.max(np.abs(A_ref @ s))
+    assert a.drift_and_adjoint(y, s) == pytest.approx(want, rel=1e-12)
+    np.testing.assert_allclose(a.q_corrected, a.q + (A - A_ref).T @ y, rtol=0, atol=1e-12)
+    # no step to measure along: the entry measure; a step that is not finite: refresh
+    assert a.drift_and_adjoint(y, np.zeros_like(s)) == entry
+    s[0] = math.nan
+    assert a.drift_and_adjoint(y, s) == math.inf
+    out = np.zeros_like(s)
+    K.shifted_scaled_step(np.arange(4.0), np.array([1, 2, 3, 3]), np.array([1.0, 2.0, 4.0, 0.5]), out[:4])
+    np.testing.assert_array_equal(out[:4], [1.0, 1.0, 0.75, 6.0])
+
+
+def test_the_step_measure_is_validated_and_used_by_the_preset():
+    with pytest.raises(SettingsError, match="measure"):
+        FrozenJacobian(measure="rows")
+    fj = RTISettings.realtime(1.25e-3).iteration.frozen_jacobian
+    assert fj is not None and fj.measure == "step"
+
+
+def test_a_frozen_jacobian_measured_along_the_step_refreshes_less_and_tracks_the_same(two_mass):
+    """The same frozen-Jacobian loop with the entry and the step measure at one tolerance: the step measure
+    refreshes less often here, and the plans stay within the solver's accuracy of each other."""
+    runs = {}
+    for measure in ("entry", "step"):
+        st = RTISettings(iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=0.05, measure=measure)),
+                         solver=SolverSettings(osqp=FIXED))
+        ctrl = RTIController(two_mass_p3(two_mass.design, N=20), st)
+        us = _loop(ctrl, two_mass.plant_model, 30)
+        runs[measure] = (int(ctrl.log.refreshed.sum()), np.asarray(us), ctrl.failures)
+    assert runs["step"][0] < runs["entry"][0]          # 21 against 29 when written
+    assert runs["entry"][2] == runs["step"][2] == 0
+    np.testing.assert_allclose(runs["step"][1], runs["entry"][1], rtol=0, atol=1e-3 * np.max(np.abs(runs["entry"][1])))

@@ -60,7 +60,9 @@ def _max_abs(x):  # pragma: no cover - numba
     m = 0.0
     for i in range(x.shape[0]):
         v = abs(x[i])
-        if not v <= m:
+        if v != v:          # NaN: the answer (a later finite entry must not replace it)
+            return v
+        if v > m:
             m = v
     return m
 
@@ -297,6 +299,47 @@ def _solve_into(A, b, n, work, out):  # pragma: no cover - numba
     return True
 
 
+@njit(cache=True, nogil=True)
+def _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, dtil, has_d, it, t):  # pragma: no cover - numba
+    """The model's node point of the state ``x = (q, dq)``, ``ddq = 0``, input ``u``, estimate ``dtil`` (0 without
+    ``has_d``) and time ``t`` into ``z`` (the other slots are left as they are)."""
+    for i in range(n):
+        z[q0 + i] = x[i]
+        z[dq0 + i] = x[n + i]
+        z[ddq0 + i] = 0.0
+        z[d0 + i] = dtil[i] if has_d else 0.0
+    for i in range(u.shape[0]):
+        z[u0 + i] = u[i]
+    z[it] = t
+
+
+@njit(cache=True, nogil=True)
+def _state_rate_into(mass, bias, n, work, acc, x, out):  # pragma: no cover - numba
+    """``out = (dq, M^-1 (-bias))`` from the evaluated mass matrix and ``bias = res(q, dq, ddq = 0)``."""
+    for i in range(n):
+        bias[i] = -bias[i]
+    ok = _solve_into(mass, bias, n, work, acc)
+    for i in range(n):
+        out[i] = x[n + i]
+        out[n + i] = acc[i]
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def _rk4_stage_into(xs, x, k, c):  # pragma: no cover - numba
+    """``xs = k * c + x`` (the point of the next Runge-Kutta stage)."""
+    for i in range(xs.shape[0]):
+        xs[i] = k[i] * c + x[i]
+
+
+@njit(cache=True, nogil=True)
+def _rk4_combine(k, c6, x):  # pragma: no cover - numba
+    """``x += ((k0 + 2 (k1 + k2)) + k3) * c6`` (``c6 = dt / 6``), in the order of the original in-place steps."""
+    for i in range(x.shape[0]):
+        k1 = (k[1, i] + k[2, i]) * 2.0
+        x[i] += ((k[0, i] + k1) + k[3, i]) * c6
+
+
 class MeasurementGate:
     """Plausibility and consistency check of each sample (module docstring), allocation-free per tick.
 
@@ -337,8 +380,10 @@ class MeasurementGate:
         self.accel = self._resolve(settings.accel_bound, accel_bound, n, "accel_bound")
         self.noise = self._resolve(settings.noise, noise, 2 * n, "noise")
         lay = model.layout
-        self._lay_q, self._lay_dq, self._lay_u = lay.q, lay.dq, lay.u
-        self._lay_ddq, self._lay_dtil, self._lay_t = lay.ddq, lay.dtil, lay.t
+        # slot offsets of the model's node point (one fused pack per model evaluation, _model_point_into)
+        self._pt = (int(lay.q.start), int(lay.dq.start), int(lay.ddq.start), int(lay.u.start), int(lay.dtil.start),
+                    int(lay.t))
+        self._no_d = np.zeros(n)
         self._z = np.zeros(lay.size)
         self._bias = np.zeros(n)
         self._mass = np.zeros(n * n)
@@ -453,24 +498,14 @@ class MeasurementGate:
     def _deriv(self, x: FloatArray, u: FloatArray, dtil: FloatArray | None, t: float, out: FloatArray) -> bool:
         n = self.n
         z = self._z
-        z[self._lay_q] = x[:n]
-        z[self._lay_dq] = x[n:]
-        z[self._lay_ddq] = 0.0
-        z[self._lay_u] = u
-        if dtil is None:
-            z[self._lay_dtil] = 0.0
-        else:
-            z[self._lay_dtil] = dtil
-        z[self._lay_t] = t
+        q0, dq0, ddq0, u0, d0, it = self._pt
+        _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, self._no_d if dtil is None else dtil, dtil is not None,
+                          it, float(t))
         k = self.model.kernels
         th = self.model.theta
         k.res.value_into(z, th, self._bias)
         k.mass.value_into(z, th, self._mass)
-        np.negative(self._bias, out=self._bias)
-        ok = _solve_into(self._mass, self._bias, n, self._work, self._acc)
-        out[:n] = x[n:]
-        out[n:] = self._acc
-        return bool(ok)
+        return bool(_state_rate_into(self._mass, self._bias, n, self._work, self._acc, x, out))
 
     def predict_into(self, x0: FloatArray, u: FloatArray, dtil: FloatArray | None, t0: float, T: float,
                      out: FloatArray) -> bool:
@@ -483,23 +518,15 @@ class MeasurementGate:
         t = t0
         for _ in range(steps):
             ok = self._deriv(out, u, dtil, t, k[0])
-            np.multiply(k[0], 0.5 * dt, out=xs)
-            xs += out
+            _rk4_stage_into(xs, out, k[0], 0.5 * dt)
             ok = self._deriv(xs, u, dtil, t + 0.5 * dt, k[1]) and ok
-            np.multiply(k[1], 0.5 * dt, out=xs)
-            xs += out
+            _rk4_stage_into(xs, out, k[1], 0.5 * dt)
             ok = self._deriv(xs, u, dtil, t + 0.5 * dt, k[2]) and ok
-            np.multiply(k[2], dt, out=xs)
-            xs += out
+            _rk4_stage_into(xs, out, k[2], dt)
             ok = self._deriv(xs, u, dtil, t + dt, k[3]) and ok
             if not ok:
                 return False
-            k[1] += k[2]
-            k[1] *= 2.0
-            k[0] += k[1]
-            k[0] += k[3]
-            k[0] *= dt / 6.0
-            out += k[0]
+            _rk4_combine(k, dt / 6.0, out)
             t += dt
         return all_finite(out)
 

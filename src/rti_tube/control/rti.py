@@ -30,7 +30,7 @@ from ..qp.backend import QPBackend, QPStatus
 from ..qp import kernels as K
 from ..transcription.problems import BaselineMPCProblem, FeedforwardProblem, TubeMPCProblem
 from ..transcription.transcribe import Transcription, transcribe
-from .gate import all_finite, max_abs
+from .gate import all_finite
 from .qp_iteration import QPIteration
 from .rti_settings import (BudgetSettings, FrozenJacobian, IterationSettings, PresolveSettings, RowSettings,
                            RTISettings, SolverSettings, StableRows)
@@ -158,6 +158,8 @@ class RTIController:
         self._x_tmp = np.zeros(nv)
         self._y_tmp = np.zeros(nc)
         self._shift_x = tr.var.shift_map()
+        self._no_shift = np.arange(nv, dtype=np.int64)
+        self._step_s = np.zeros(nv)   # the last step, shifted and scaled (FrozenJacobian measure "step")
         self._shift_y = tr.nlp.rows.shift_map()
         if tr.mode == "receding":
             # the active terminal row stays at the last node: keep its multiplier there
@@ -264,6 +266,7 @@ class RTIController:
         if xg.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(xg)):
             raise SettingsError(f"`guess` must be a finite vector of length {tr.nlp.n_var}.")
         tr.reset_pseudo_acceleration()
+        self.engine.dx[:] = 0.0     # no last step (FrozenJacobian measure "step": the entry measure first)
         np.copyto(self._x, xg)
         np.copyto(self._xbar, xg)
         self._y[:] = 0.0
@@ -313,6 +316,15 @@ class RTIController:
         if jump < 0:
             raise UsageError(f"prepare() for tick {k} after a plan for tick {self._k}: time went back; call reset() "
                              "(step() serves such a time with status BAD_TIME instead).")
+        st = self.settings
+        fj = st.iteration.frozen_jacobian
+        step = None
+        if fj is not None and fj.measure == "step":
+            # the last QP step as the QP computed it (before the acceptance and the projection onto the
+            # bounds: variables the QP pushes against a bound count), moved one node like the plan
+            K.shifted_scaled_step(self.engine.dx, self._shift_x if jump > 0 else self._no_shift, self.engine.asm.D,
+                                  self._step_s)
+            step = self._step_s
         np.copyto(self._xbar, self._x)
         np.copyto(self._ybar, self._y)
         for _ in range(min(jump, self.tr.N - 1)):  # one node per elapsed tick (skipped ticks included)
@@ -324,8 +336,6 @@ class RTIController:
         tr.set_window(k)
         if dtil is not None:
             tr.set_estimate(dtil)
-        st = self.settings
-        fj = st.iteration.frozen_jacobian
         frozen = fj is not None
         self._since_refresh += 1
         force = fj is not None and fj.refresh_every > 0 and self._since_refresh >= fj.refresh_every
@@ -334,7 +344,7 @@ class RTIController:
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
                                                     refresh_tol=fj.refresh_tol if fj is not None else 0.0,
                                                     freeze_hessian=fj is not None and fj.hessian == "frozen",
-                                                    force_refresh=force))
+                                                    force_refresh=force, step=step))
         dtf = float(getattr(b, "t_factor", 0.0)) - tf0
         if self._refreshed and dtf > 0.0 and math.isfinite(dtf):
             # running wall time of one matrix update (the KKT refactorization), for `iterations_per_factorization`
@@ -454,21 +464,19 @@ class RTIController:
             good = res.status is QPStatus.SOLVED or (sv.accept_inaccurate and (
                 res.status is QPStatus.SOLVED_INACCURATE or (capped and res.status is QPStatus.MAX_ITER)))
             if good:
-                np.add(self._xbar, eng.dx, out=self._x)
                 # a "solution" that is not finite, or a step of more than `max_step` typical magnitudes
-                # of the scaled variables, is a failure, whatever the backend says (R3)
-                good = all_finite(self._x) and all_finite(res.y) and max_abs(res.x) <= sv.max_step
-            if good:
-                np.copyto(self._y, res.y)
-                # every iterate used satisfies its simple bounds (alpha >= alpha_min, c >= 0, the
-                # measured first node): an inexact one is projected; a "solved" one when it violates
-                # them by more than 1e-3 typical magnitudes (beyond any solver tolerance) (R3)
-                if res.status is not QPStatus.SOLVED:
+                # of the scaled variables, is a failure, whatever the backend says (R3). Every iterate
+                # used satisfies its simple bounds (alpha >= alpha_min, c >= 0, the measured first
+                # node): an inexact one is projected; a "solved" one when it violates them by more
+                # than 1e-3 typical magnitudes (beyond any solver tolerance). One fused pass.
+                solved = res.status is QPStatus.SOLVED
+                nlp = tr.nlp
+                good = bool(K.accept_step(self._xbar, eng.dx, res.x, res.y, sv.max_step, self._x, self._y, nlp.lo,
+                                          nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, eng.asm.D,
+                                          1e-3 if solved else -1.0))
+                if good and not solved:
                     status = RTIStatus.INACCURATE
-                    self._project_bounds()
-                else:
-                    self._project_bounds(tol=1e-3)
-            else:
+            if not good:
                 np.copyto(self._x, self._xbar)
                 np.copyto(self._y, self._ybar)
                 status = RTIStatus.FAILED

@@ -156,6 +156,8 @@ class QPAssembler:
         self.A_ref = np.zeros(pat.nnz)
         self._A_ref_max = 0.0
         self.q_corrected = np.zeros(nv)
+        self._r_err = np.zeros(nc)      # (A - A_ref) step and A_ref step, rows (drift along a step)
+        self._r_ref = np.zeros(nc)
 
     # ------------------------------------------------------------- scaling
     def _apply_scales(self) -> None:
@@ -296,17 +298,30 @@ class QPAssembler:
         np.copyto(self.A_ref, self.A_data)
         self._A_ref_max = float(np.max(np.abs(self.A_ref))) if self.A_ref.size else 0.0
 
-    def drift_and_adjoint(self, y: FloatArray) -> float:
-        """The relative drift ``max |A - A_ref| / max |A_ref|`` of the exact Jacobian from the one the backend
-        holds (returned), and ``q + (A - A_ref)^T y`` into :attr:`q_corrected`, in one pass over ``A``.
+    def drift_and_adjoint(self, y: FloatArray, step: FloatArray | None = None) -> float:
+        """The drift of the exact Jacobian from the one the backend holds (returned), and
+        ``q + (A - A_ref)^T y`` into :attr:`q_corrected`, in one pass over ``A``.
 
         The gradient correction of the inexact-Jacobian RTI (Bock, Diehl, Wirsching): with the backend
         holding ``A_ref``, the QP ``min 1/2 dx^T P dx + q_c^T dx, l <= A_ref dx <= u`` has the exact
         KKT point of the NLP as its fixed point (at ``dx = 0`` and ``y = y_bar`` stationarity reads
         ``q + A^T y = 0``).
+
+        The drift: without ``step``, the entry measure ``max |A - A_ref| / max |A_ref|``. With
+        ``step`` (a step in the scaled QP variables, e.g. the last one shifted to this linearization),
+        the error of the held linear model along it, ``max |(A - A_ref) step| / max |A_ref step|``
+        (:class:`~rti_tube.control.rti_settings.FrozenJacobian`, ``measure = "step"``): entries of
+        variables that do not move (a tube rate at its bound, a node past the end) do not count. A
+        step with no effect (``A_ref step = 0``: the first tick, a converged plan) falls back to the
+        entry measure; a step that is not finite returns ``inf``.
         """
-        num = float(K.drift_and_adjoint(self.A_pattern.indptr, self.A_pattern.indices, self.A_data, self.A_ref, y,
-                                        self.q, self.q_corrected))
+        ip, ix = self.A_pattern.indptr, self.A_pattern.indices
+        if step is not None:
+            r = float(K.drift_along_step(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected, step,
+                                         self._r_err, self._r_ref))
+            if r >= 0.0:
+                return r
+        num = float(K.drift_and_adjoint(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected))
         den = self._A_ref_max
         return num / den if den > 0.0 else num
 

@@ -6,10 +6,13 @@ nothing. Index value ``-1`` means "no target".
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "project_bounds"]
+__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "drift_along_step", "shifted_scaled_step", "project_bounds",
+           "accept_step"]
 
 
 @njit(cache=True, nogil=True)
@@ -97,6 +100,50 @@ def drift_and_adjoint(indptr, indices, A_exact, A_ref, y, q, out):  # pragma: no
 
 
 @njit(cache=True, nogil=True)
+def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref):  # pragma: no cover - numba
+    """:func:`drift_and_adjoint` and, in the same pass, the linear-model error along the step ``s``:
+    ``r_err = (A_exact - A_ref) s`` and ``r_ref = A_ref s`` (row vectors, overwritten). Returns
+    ``max |r_err| / max |r_ref|``; ``-1.0`` when ``A_ref s = 0`` (no step to measure along); ``inf``
+    when ``s`` is not finite (a failed step: refresh).
+    """
+    for i in range(r_err.shape[0]):
+        r_err[i] = 0.0
+        r_ref[i] = 0.0
+    for j in range(indptr.shape[0] - 1):
+        acc = 0.0
+        sj = s[j]
+        for p in range(indptr[j], indptr[j + 1]):
+            d = A_exact[p] - A_ref[p]
+            i = indices[p]
+            acc += d * y[i]
+            r_err[i] += d * sj
+            r_ref[i] += A_ref[p] * sj
+        out[j] = q[j] + acc
+    num = 0.0
+    den = 0.0
+    for i in range(r_err.shape[0]):
+        a = abs(r_err[i])
+        b = abs(r_ref[i])
+        if not (a == a and b == b):
+            return math.inf
+        if a > num:
+            num = a
+        if b > den:
+            den = b
+    if not den > 0.0:
+        return -1.0
+    return num / den
+
+
+@njit(cache=True, nogil=True)
+def shifted_scaled_step(dx, shift, D, out):  # pragma: no cover - numba
+    """``out[i] = dx[shift[i]] / D[i]``: the last QP step moved to the shifted plan's nodes, in the scaled
+    QP variables (``shift`` the plan's shift map; the identity for an unshifted plan)."""
+    for i in range(out.shape[0]):
+        out[i] = dx[shift[i]] / D[i]
+
+
+@njit(cache=True, nogil=True)
 def _clipped(x, lo, hi, rows, cols, coef, k):  # pragma: no cover - numba
     """``x[cols[k]]`` clipped to its bound row ``lo <= coef x <= hi`` (either sign of ``coef``)."""
     a = lo[rows[k]] / coef[k]
@@ -106,6 +153,36 @@ def _clipped(x, lo, hi, rows, cols, coef, k):  # pragma: no cover - numba
     v = x[cols[k]]
     w = v if v <= b else b
     return w if w >= a else a
+
+
+@njit(cache=True, nogil=True)
+def accept_step(xbar, dx, xs, ys, max_step, x, y, lo, hi, rows, cols, coef, D, tol):  # pragma: no cover - numba
+    """The acceptance of a QP step in one pass (R3): ``x = xbar + dx``; accepted when ``x`` and the dual
+    ``ys`` are finite and ``max |xs| <= max_step`` (``xs`` the scaled step; NaN is not accepted). An
+    accepted step copies ``ys`` into ``y`` and projects ``x`` onto its single-variable bound rows
+    (:func:`project_bounds` with ``tol``). Returns whether the step was accepted; ``x`` holds
+    ``xbar + dx`` either way.
+    """
+    ok = True
+    for i in range(x.shape[0]):
+        v = xbar[i] + dx[i]
+        x[i] = v
+        if not math.isfinite(v):
+            ok = False
+    for i in range(ys.shape[0]):
+        if not math.isfinite(ys[i]):
+            ok = False
+    for i in range(xs.shape[0]):
+        a = abs(xs[i])
+        if not a <= max_step:
+            ok = False
+            break
+    if not ok:
+        return False
+    for i in range(ys.shape[0]):
+        y[i] = ys[i]
+    project_bounds(x, lo, hi, rows, cols, coef, D, tol)
+    return True
 
 
 @njit(cache=True, nogil=True)
