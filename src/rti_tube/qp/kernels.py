@@ -113,11 +113,13 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
         acc = 0.0
         sj = s[j]
         for p in range(indptr[j], indptr[j + 1]):
-            d = A_exact[p] - A_ref[p]
+            ar = A_ref[p]
+            d = A_exact[p] - ar
             i = indices[p]
             acc += d * y[i]
-            r_err[i] += d * sj
-            r_ref[i] += A_ref[p] * sj
+            r_ref[i] += ar * sj
+            if d != 0.0:        # the constant entries (most of them) add nothing to the error
+                r_err[i] += d * sj
         out[j] = q[j] + acc
     num = 0.0
     den = 0.0
