@@ -9,8 +9,8 @@ the same on any machine (bench/README.md, "Latest results (issue 13, second sess
   max |e| and KKT factorizations per tick;
 * ``refresh``: the drift tolerance on the printed inertia wheel's literal P3 with the stable rows, in
   the entry measure (T6) and along the step (T7);
-* ``drift``: the T6 preset (entry drift 0.2) against the current one (drift along the step, 1.0; decision
-  T7) on the eight closed loops;
+* ``drift``: the preset (entry drift 0.2) against the drift along the step at 1.0 (decision T7, an
+  option) on the eight closed loops;
 * ``presolve``: a presolve of 2 iterations and a feedback of 1 (or 2), at the gate's prediction of
   the next sample and at the shifted plan's node, against the preset (inertia wheel, 120 nodes).
 
@@ -73,14 +73,14 @@ def _case(sc: Any, ctrl: str, kw: dict[str, Any]) -> str:
 
 
 def rows() -> None:
-    """T6: merged terminal rows at an entry drift of 0.02 against the stable rows at 0.2 (the T6 preset)."""
-    print("old preset (merged terminal rows, refresh_tol 0.02) | T6 preset (stable rows on a shrinking horizon, 0.2)")
+    """T6: merged terminal rows at an entry drift of 0.02 against the stable rows at 0.2 (the preset)."""
+    print("old preset (merged terminal rows, refresh_tol 0.02) | new preset (stable rows on a shrinking horizon, 0.2)")
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
         base = rt.RTISettings.realtime(sc.h)
         old = dataclasses.replace(drift_measure(base, 0.02, "entry"), rows=rt.RowSettings(equilibrate=10, merge_terminal=True))
-        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (old, drift_measure(base, 0.2, "entry"))]
+        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (old, base)]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.2f}, failed {n}"
                                                    for e, f, n in out))
 
@@ -97,13 +97,13 @@ def refresh() -> None:
 
 
 def drift() -> None:
-    """T7: the T6 preset (entry drift 0.2) against the current one (drift along the step, 1.0), eight loops."""
-    print("T6 preset (entry drift, 0.2) | T7 preset (drift along the step, 1.0)")
+    """T7: the preset (entry drift 0.2) against the drift along the step at 1.0 (an option), eight loops."""
+    print("preset (entry drift, 0.2) | FrozenJacobian(measure='step', refresh_tol=1.0)")
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
         base = rt.RTISettings.realtime(sc.h)
-        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (drift_measure(base, 0.2, "entry"), base)]
+        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (base, drift_measure(base, 1.0, "step"))]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.3f}, failed {n}"
                                                    for e, f, n in out))
 
@@ -112,7 +112,7 @@ def presolve() -> None:
     for kw in ({}, dict(mpc_always=True)):
         sc = scenario("inertia_wheel", 120)
         setup = rt.studies.build(sc)
-        base = drift_measure(rt.RTISettings.realtime(sc.h), 0.2, "entry")   # the T6 preset it was measured with
+        base = rt.RTISettings.realtime(sc.h)
         print(f"inertia_wheel/p3_tube/N=120/MPC always {kw.get('mpc_always', False)}: preset max|e| "
               f"{run(sc, setup, 'p3_tube', floor(base), **kw)[0]:.6g}")
         for pi, fi in ((2, 1), (2, 2)):

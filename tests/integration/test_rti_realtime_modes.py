@@ -104,8 +104,8 @@ def test_settings_validation():
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
     assert st.presolve is None and not st.solver.exact_kkt
-    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 1.0
-    assert st.iteration.frozen_jacobian.measure == "step"
+    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.2
+    assert st.iteration.frozen_jacobian.measure == "entry"     # T7: the step measure is an option
     with pytest.raises(SettingsError, match="rho_from_estimate"):
         SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
@@ -596,11 +596,10 @@ def test_drift_along_the_step_ignores_a_column_the_step_does_not_move(two_mass, 
     np.testing.assert_array_equal(out[:4], [1.0, 1.0, 0.75, 6.0])
 
 
-def test_the_step_measure_is_validated_and_used_by_the_preset():
+def test_the_step_measure_is_validated():
     with pytest.raises(SettingsError, match="measure"):
         FrozenJacobian(measure="rows")
-    fj = RTISettings.realtime(1.25e-3).iteration.frozen_jacobian
-    assert fj is not None and fj.measure == "step"
+    assert FrozenJacobian().measure == "entry"
 
 
 def test_a_frozen_jacobian_measured_along_the_step_refreshes_less_and_tracks_the_same(two_mass):

@@ -110,9 +110,10 @@ class FrozenJacobian:
         ``"step"``: the error of the held linear model along the last QP step (shifted by one
         node to the new linearization, in the scaled variables ``s``),
         ``max |(A - A_ref) s| / max |A_ref s|``. Entries of variables that the steps do not move
-        do not count: a tube rate at its bound, the free tail of a shrinking horizon (decision T7
-        in docs/decisions.md). A step without effect falls back to ``"entry"``; a failed step
-        (not finite) refreshes.
+        do not count. A step without effect falls back to ``"entry"``; a failed step (not finite)
+        refreshes. It refreshes the printed literal P3 three times less often than ``"entry"``,
+        but it reacts one tick after the step's direction changes, and it failed ticks in peer
+        replays where ``"entry"`` did not (decision T7 in docs/decisions.md).
     refresh_every : int
         Also refresh every so many ticks (``0``: only on drift). A refresh costs one KKT
         refactorization; under a time budget the feedback of that tick gets fewer iterations.
@@ -346,7 +347,7 @@ class RTISettings:
     @classmethod
     def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
                  rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4,
-                 iterations_per_factorization: float = 2.0, refresh_tol: float = 1.0) -> RTISettings:
+                 iterations_per_factorization: float = 2.0, refresh_tol: float = 0.2) -> RTISettings:
         """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
         * No OSQP equilibration at every matrix update: ``rows.equilibrate = 10`` Ruiz passes once
@@ -371,13 +372,15 @@ class RTISettings:
           converges first stops at OSQP's tolerance ``eps`` (``eps_abs = eps_rel``).
 
         * Refactorize only when the linearization moved: the inexact-Jacobian RTI
-          (:class:`FrozenJacobian`, ``measure="step"``) with ``refresh_tol``: the backend keeps its
-          matrix (and factorization) while the held linear model's error along the last QP step
-          stays within ``refresh_tol`` of the step's own effect, ``max |(A - A_ref) s| <= refresh_tol
-          max |A_ref s|``; the gradient correction keeps the fixed point exact. The literal P3's
-          tube rows at its terminal node drift by far more than that entry by entry, along columns
-          the steps barely move (decision T7). A matrix that is never refreshed diverges on the
-          literal P3; the measure, the tolerance and their tracking are in bench/README.md.
+          (:class:`FrozenJacobian`) with ``refresh_tol``: the backend keeps its matrix (and
+          factorization) while the exact Jacobian stays within ``refresh_tol`` (relative, the
+          entry measure) of it; the gradient correction keeps the fixed point exact. The literal
+          P3's bilinear tube rows drift past it every few ticks; the sampled-tube P3 of the
+          inertia wheel does not move by that much over a run (no refactorization in the loop). A
+          matrix that is never refreshed diverges on the literal P3; the tolerance and its
+          tracking are measured in bench/README.md. The drift along the step
+          (``FrozenJacobian(measure="step")``) refreshes far less often but failed ticks in the
+          peer replays; it is not in the preset (decision T7).
 
         The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
         budget; a capped ADMM iterate is inexact anyway).
@@ -392,7 +395,7 @@ class RTISettings:
         real(refresh_tol, "refresh_tol", lo=0.0)
         osqp = OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha, eps_abs=eps, eps_rel=eps)
         return cls(solver=SolverSettings(osqp=osqp, exact_kkt=False, rho_from_estimate=True),
-                   iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol, measure="step")),
+                   iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol)),
                    budget=BudgetSettings(tick=tick_share * period, feedback=feedback_share * period, min_iter=min_iter,
                                          iterations_per_factorization=iterations_per_factorization),
                    rows=RowSettings(equilibrate=10, merge_terminal=True, stable_types=StableRows()))

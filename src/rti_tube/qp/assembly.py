@@ -311,8 +311,7 @@ class QPAssembler:
         ``step`` (a step in the scaled QP variables, e.g. the last one shifted to this linearization),
         the error of the held linear model along it, ``max |(A - A_ref) step| / max |A_ref step|``
         (:class:`~rti_tube.control.rti_settings.FrozenJacobian`, ``measure = "step"``): entries of
-        variables that do not move (a tube rate at its bound, a node past the end) do not count. A
-        step with no effect (``A_ref step = 0``: the first tick, a converged plan) falls back to the
+        variables that the step does not move do not count (decision T7). A step with no effect (``A_ref step = 0``: the first tick, a converged plan) falls back to the
         entry measure; a step that is not finite returns ``inf``.
         """
         ip, ix = self.A_pattern.indptr, self.A_pattern.indices
