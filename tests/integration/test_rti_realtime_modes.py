@@ -615,3 +615,14 @@ def test_a_frozen_jacobian_measured_along_the_step_refreshes_less_and_tracks_the
     assert runs["step"][0] < runs["entry"][0]          # 21 against 29 when written
     assert runs["entry"][2] == runs["step"][2] == 0
     np.testing.assert_allclose(runs["step"][1], runs["entry"][1], rtol=0, atol=1e-3 * np.max(np.abs(runs["entry"][1])))
+
+
+def test_the_output_error_kernel_equals_numpy():
+    from rti_tube.control.fastlaw import max_abs_diff
+
+    a, b = np.array([0.3, -2.0, 1.25]), np.array([0.1, 0.5, 1.0])
+    assert max_abs_diff(a, b) == np.max(np.abs(a - b)) == 2.5
+    for i in range(3):
+        c = b.copy()
+        c[i] = math.nan
+        assert math.isnan(max_abs_diff(a, c))

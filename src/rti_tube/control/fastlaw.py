@@ -38,6 +38,26 @@ def pack_state_into(z, x, n, off_q, off_dq, alpha, i_alpha, c, i_c, r, off_r, dt
 
 
 @njit(cache=True, nogil=True)
+def midpoint_into(a, b, out):  # pragma: no cover - numba
+    """``out = (a + b) * 0.5`` (the mean of a first-order hold's ramp over the period)."""
+    for i in range(out.shape[0]):
+        out[i] = (a[i] + b[i]) * 0.5
+
+
+@njit(cache=True, nogil=True)
+def max_abs_diff(a, b):  # pragma: no cover - numba
+    """``max_i |a_i - b_i|`` (NaN if a difference is NaN), without a temporary."""
+    m = 0.0
+    for i in range(a.shape[0]):
+        v = abs(a[i] - b[i])
+        if v != v:
+            return v
+        if v > m:
+            m = v
+    return m
+
+
+@njit(cache=True, nogil=True)
 def quad_width(x, qs, P):  # pragma: no cover - numba
     """``sqrt(max(e^T P e, 0))`` with ``e = x - (qs, 0)``: the sampled tube's norm (F2)."""
     n2 = x.shape[0]
@@ -132,7 +152,7 @@ class TickLaw:
         """``|y_d - y(q)|_inf`` (Algorithm 1's switching error)."""
         z = self._pack(x, 0.0, 0.0, None, None)
         self.model.kernels.output.value_into(z, self.model.theta, self._y)
-        return float(np.max(np.abs(y_d - self._y)))
+        return float(max_abs_diff(y_d, self._y))
 
     def u_ida(self, x: FloatArray, alpha: float, c: float, r: FloatArray, dtil: FloatArray | None) -> FloatArray:
         """The exact law ``u_ida(x; alpha, c, r, dtil)`` (eq. 24/34) into :attr:`u` (returned; overwritten next call)."""

@@ -71,7 +71,7 @@ from .._validate import boolean, integer, is_real, one_of, optional_real, real
 from ..ancillary.observer import DisturbanceObserver
 from ..errors import ModelError, SettingsError, UsageError
 from ..qp import kernels as K
-from .fastlaw import TickLaw
+from .fastlaw import TickLaw, midpoint_into
 from .feedforward import Feedforward
 from .gate import GateSettings, GateStatus, MeasurementGate, all_finite, default_gate_bounds, default_substeps
 from .rti import RTIController, RTIStatus
@@ -735,8 +735,7 @@ class Supervisor:
             if self.observer is not None:
                 if accepted and J == 1 and self._obs_ok:
                     # under a first-order hold the ramp's mean is exact for the observer's force (linear in u)
-                    np.add(self._u_prev, self._u_end_prev, out=self._u_obs)
-                    self._u_obs *= 0.5
+                    midpoint_into(self._u_prev, self._u_end_prev, self._u_obs)
                     self._dtil[:] = self.observer.update(self._x_prev, self._u_obs, xg, ff.h)  # type: ignore[arg-type]
                 elif accepted:
                     # after a gap or a rejected sample: re-anchor at this sample, keeping the estimate

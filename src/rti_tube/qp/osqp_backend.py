@@ -526,7 +526,15 @@ class OSQPBackend:
         if it < 1:
             raise SettingsError(f"`max_iter` must be >= 1, got {max_iter}.")
         if it != self._max_iter:
-            self._need().update_settings(max_iter=it)
+            w = self._need()
+            ext, st = self._ext, getattr(w, "settings", None)
+            if ext is not None and st is not None:
+                # the extension's own call: OSQP's Python wrapper walks every settings field per call
+                st.max_iter = it
+                if ext.update_settings(st) != 0:
+                    raise SolveError(f"OSQP refused max_iter = {it}.")
+            else:
+                w.update_settings(max_iter=it)
             self._max_iter = it
 
     def solve(self) -> QPResult:
