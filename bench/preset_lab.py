@@ -8,9 +8,9 @@ the same on any machine (bench/README.md, "Latest results (issue 13, second sess
   (stable terminal rows on a shrinking horizon, ``0.2``; decision T6) on eight closed loops:
   max |e| and KKT factorizations per tick;
 * ``refresh``: the drift tolerance on the printed inertia wheel's literal P3 with the stable rows, in
-  the entry measure (T6) and along the step (T7);
-* ``drift``: the preset (entry drift 0.2) against the drift along the step at 1.0 (decision T7, an
-  option) on the eight closed loops;
+  the entry measure (T6) and along the step without and with the entry cap (T7);
+* ``drift``: the T6 preset (entry drift 0.2) against the preset (drift along the step at 1.0 with an
+  entry cap of 1.0, decision T7) on the eight closed loops;
 * ``presolve``: a presolve of 2 iterations and a feedback of 1 (or 2), at the gate's prediction of
   the next sample and at the shifted plan's node, against the preset (inertia wheel, 120 nodes).
 
@@ -20,6 +20,7 @@ the same on any machine (bench/README.md, "Latest results (issue 13, second sess
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from typing import Any
 
@@ -61,10 +62,12 @@ def run(sc: Any, setup: Any, controller: str, st: rt.RTISettings, **kw: Any) -> 
     return float(np.max(lg.e[: lg.n])), float(np.mean(cl.factorizations[1: cl.n])), failed
 
 
-def drift_measure(st: rt.RTISettings, tol: float, measure: str) -> rt.RTISettings:
-    """``st`` with the frozen Jacobian refreshed at ``tol`` in the drift ``measure`` ("entry" or "step")."""
+def drift_measure(st: rt.RTISettings, tol: float, measure: str, entry_cap: float = 1.0) -> rt.RTISettings:
+    """``st`` with the frozen Jacobian refreshed at ``tol`` in the drift ``measure`` ("entry" or "step"; the
+    step measure with its ``entry_cap``)."""
     return dataclasses.replace(st, iteration=dataclasses.replace(
-        st.iteration, frozen_jacobian=rt.FrozenJacobian(refresh_tol=tol, measure=measure)))  # type: ignore[arg-type]
+        st.iteration, frozen_jacobian=rt.FrozenJacobian(refresh_tol=tol, measure=measure,  # type: ignore[arg-type]
+                                                        entry_cap=entry_cap)))
 
 
 def _case(sc: Any, ctrl: str, kw: dict[str, Any]) -> str:
@@ -73,37 +76,41 @@ def _case(sc: Any, ctrl: str, kw: dict[str, Any]) -> str:
 
 
 def rows() -> None:
-    """T6: merged terminal rows at an entry drift of 0.02 against the stable rows at 0.2 (the preset)."""
-    print("old preset (merged terminal rows, refresh_tol 0.02) | new preset (stable rows on a shrinking horizon, 0.2)")
+    """T6: merged terminal rows at an entry drift of 0.02 against the stable rows at 0.2 (the T6 preset)."""
+    print("old preset (merged terminal rows, refresh_tol 0.02) | T6 preset (stable rows on a shrinking horizon, 0.2)")
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
-        base = rt.RTISettings.realtime(sc.h)
-        old = dataclasses.replace(drift_measure(base, 0.02, "entry"), rows=rt.RowSettings(equilibrate=10, merge_terminal=True))
-        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (old, base)]
+        t6 = drift_measure(rt.RTISettings.realtime(sc.h), 0.2, "entry")
+        old = dataclasses.replace(drift_measure(t6, 0.02, "entry"), rows=rt.RowSettings(equilibrate=10, merge_terminal=True))
+        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (old, t6)]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.2f}, failed {n}"
                                                    for e, f, n in out))
 
 
 def refresh() -> None:
-    """The drift tolerance on the printed literal P3, in both measures (T6: entry; T7: step)."""
+    """The drift tolerance on the printed literal P3: the entry measure (T6), the step measure without and
+    with the entry cap of 1.0 (T7, the preset)."""
     sc = scenario("inertia_wheel_printed", None)
     setup = rt.studies.build(sc)
     base = rt.RTISettings.realtime(sc.h)
-    for measure, tols in (("entry", (0.2, 0.5, 1.0, 2.0, 5.0)), ("step", (0.2, 0.5, 1.0, 2.0, 3.0))):
+    for measure, cap, tols in (("entry", 1.0, (0.2, 0.5, 1.0, 2.0, 5.0)), ("step", math.inf, (0.2, 0.5, 1.0, 2.0, 3.0)),
+                               ("step", 1.0, (0.5, 1.0, 2.0))):
         for tol in tols:
-            e, f, n = run(sc, setup, "p3", floor(drift_measure(base, tol, measure)), mpc_always=True, k_m=1.0, k_a=0.0)
-            print(f"measure {measure}, refresh_tol {tol:g}: max|e| {e:.6g}, factorizations/tick {f:.3f}, failed {n}")
+            e, f, n = run(sc, setup, "p3", floor(drift_measure(base, tol, measure, cap)), mpc_always=True, k_m=1.0,
+                          k_a=0.0)
+            what = measure if measure == "entry" else f"step, entry cap {cap:g}"
+            print(f"measure {what}, refresh_tol {tol:g}: max|e| {e:.6g}, factorizations/tick {f:.3f}, failed {n}")
 
 
 def drift() -> None:
-    """T7: the preset (entry drift 0.2) against the drift along the step at 1.0 (an option), eight loops."""
-    print("preset (entry drift, 0.2) | FrozenJacobian(measure='step', refresh_tol=1.0)")
+    """T7: the T6 preset (entry drift 0.2) against the preset (drift along the step at 1.0, entry cap 1.0)."""
+    print("T6 preset (entry drift, 0.2) | preset (drift along the step 1.0, entry cap 1.0)")
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
         base = rt.RTISettings.realtime(sc.h)
-        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (base, drift_measure(base, 1.0, "step"))]
+        out = [run(sc, setup, ctrl, floor(st), **kw) for st in (drift_measure(base, 0.2, "entry"), base)]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.3f}, failed {n}"
                                                    for e, f, n in out))
 
@@ -112,7 +119,7 @@ def presolve() -> None:
     for kw in ({}, dict(mpc_always=True)):
         sc = scenario("inertia_wheel", 120)
         setup = rt.studies.build(sc)
-        base = rt.RTISettings.realtime(sc.h)
+        base = drift_measure(rt.RTISettings.realtime(sc.h), 0.2, "entry")   # the T6 preset it was measured with
         print(f"inertia_wheel/p3_tube/N=120/MPC always {kw.get('mpc_always', False)}: preset max|e| "
               f"{run(sc, setup, 'p3_tube', floor(base), **kw)[0]:.6g}")
         for pi, fi in ((2, 1), (2, 2)):

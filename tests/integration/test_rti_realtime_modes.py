@@ -104,8 +104,8 @@ def test_settings_validation():
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
     assert st.presolve is None and not st.solver.exact_kkt
-    assert st.iteration.frozen_jacobian is not None and st.iteration.frozen_jacobian.refresh_tol == 0.2
-    assert st.iteration.frozen_jacobian.measure == "entry"     # T7: the step measure is an option
+    fj = st.iteration.frozen_jacobian
+    assert fj is not None and fj.refresh_tol == 1.0 and fj.measure == "step" and fj.entry_cap == 1.0   # T7
     with pytest.raises(SettingsError, match="rho_from_estimate"):
         SolverSettings(rho_from_estimate=True)            # needs a fixed rho
     with pytest.raises(SettingsError, match="feedback_share"):
@@ -226,6 +226,10 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     independent of the machine's speed. With the stable terminal rows and ``refresh_tol = 0.2`` of the second
     issue-13 session (0.44 refactorizations per tick instead of one): 0.019573 (+1.07e-3 rad, +5.8 %), the
     trajectories within 1.5e-3 rad, and OSQP's estimate lowers rho to 4.03 (with the merged row it stayed at 10).
+    With the drift measured along the step and the entry cap (T7, third issue-13 session: 0.13 refactorizations
+    per tick): 0.019808 (+1.31e-3 rad, +7.1 %) and the trajectories within 1.90e-3 rad (10.2 % of the maximum
+    error). The bounds were loosened with that change, from 1.3e-3 to 1.5e-3 rad and from 10 % to 12 %: the
+    staler matrix contracts a little less per tick (decision T7 gives the trade).
     """
     from rti_tube.studies.experiment import build
     from rti_tube.sim.runner import FixedRateSettings
@@ -246,8 +250,8 @@ def test_realtime_preset_tracks_the_inertia_wheel_like_the_converged_rti():
     q2, sup = run(_tiny_budget(RTISettings.realtime(sc.h)))
     yd = setup.reference.values[: q2.shape[0], 0]
     e_ref, e = np.max(np.abs(yd - ref_q2)), np.max(np.abs(yd - q2))
-    assert abs(e - e_ref) <= 1.3e-3
-    assert np.max(np.abs(q2 - ref_q2)) <= 0.1 * e_ref
+    assert abs(e - e_ref) <= 1.5e-3
+    assert np.max(np.abs(q2 - ref_q2)) <= 0.12 * e_ref
     lg = sup.ctrl.log
     assert np.all(lg.qp_iter[-sc.n_intervals:] == 3)
     assert sup.ctrl.rho <= 10.0 and np.all(lg.rho_updates == 0)   # OSQP's estimate, at most 10; none in the loop
@@ -599,7 +603,31 @@ def test_drift_along_the_step_ignores_a_column_the_step_does_not_move(two_mass, 
 def test_the_step_measure_is_validated():
     with pytest.raises(SettingsError, match="measure"):
         FrozenJacobian(measure="rows")
+    with pytest.raises(SettingsError, match="entry_cap"):
+        FrozenJacobian(measure="step", entry_cap=-1.0)
+    with pytest.raises(SettingsError, match="entry_cap"):
+        RTISettings.realtime(1e-3, entry_cap=math.nan)
     assert FrozenJacobian().measure == "entry"
+
+
+def test_the_entry_cap_refreshes_what_the_step_measure_does_not_see(two_mass, rng):
+    """A held matrix wrong in a column the last step left alone: the step measure keeps it, the entry cap
+    (the safety net for a step whose direction changes, T7) refreshes it."""
+    outcomes = {}
+    for cap in (math.inf, 0.1):
+        ctrl = RTIController(two_mass_p3(two_mass.design, N=8), RTISettings(solver=SolverSettings(osqp=FIXED)))
+        ctrl.reset(X0_TM, 0.0, U=np.full((8, 1), 7.0))
+        eng, a = ctrl.engine, ctrl.engine.asm
+        ip = a.A_pattern.indptr
+        j = int(np.argmax(np.diff(ip)))
+        a.A_ref[ip[j]:ip[j + 1]] *= 2.0              # the held matrix is off in column j
+        s = rng.standard_normal(a.q.shape[0])
+        s[j] = 0.0
+        before = eng.backend.matrix_updates
+        refreshed = eng.linearize(ctrl.plan, y_bar=np.zeros(a.l.shape[0]), refresh_tol=1.0, step=s, entry_cap=cap)
+        outcomes[cap] = (refreshed, eng.backend.matrix_updates - before, a.entry_drift)
+    assert outcomes[math.inf][:2] == (False, 0) and outcomes[math.inf][2] > 0.1
+    assert outcomes[0.1][:2] == (True, 1)
 
 
 def test_a_frozen_jacobian_measured_along_the_step_refreshes_less_and_tracks_the_same(two_mass):

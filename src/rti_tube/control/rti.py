@@ -344,7 +344,8 @@ class RTIController:
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
                                                     refresh_tol=fj.refresh_tol if fj is not None else 0.0,
                                                     freeze_hessian=fj is not None and fj.hessian == "frozen",
-                                                    force_refresh=force, step=step))
+                                                    force_refresh=force, step=step,
+                                                    entry_cap=fj.entry_cap if fj is not None else math.inf))
         dtf = float(getattr(b, "t_factor", 0.0)) - tf0
         if self._refreshed and dtf > 0.0 and math.isfinite(dtf):
             # running wall time of one matrix update (the KKT refactorization), for `iterations_per_factorization`

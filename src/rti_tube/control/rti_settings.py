@@ -111,9 +111,11 @@ class FrozenJacobian:
         node to the new linearization, in the scaled variables ``s``),
         ``max |(A - A_ref) s| / max |A_ref s|``. Entries of variables that the steps do not move
         do not count. A step without effect falls back to ``"entry"``; a failed step (not finite)
-        refreshes. It refreshes the printed literal P3 three times less often than ``"entry"``,
-        but it reacts one tick after the step's direction changes, and it failed ticks in peer
-        replays where ``"entry"`` did not (decision T7 in docs/decisions.md).
+        refreshes. It reacts one tick after the step's direction changes, hence ``entry_cap``.
+    entry_cap : float
+        With ``measure="step"``: also refresh when the entry drift exceeds it (the safety net for
+        a step whose direction changed; without it the step measure failed ticks in peer replays
+        where the entry measure did not, decision T7 in docs/decisions.md).
     refresh_every : int
         Also refresh every so many ticks (``0``: only on drift). A refresh costs one KKT
         refactorization; under a time budget the feedback of that tick gets fewer iterations.
@@ -129,10 +131,12 @@ class FrozenJacobian:
     refresh_every: int = 0
     hessian: Literal["exact", "frozen"] = "exact"
     measure: Literal["entry", "step"] = "entry"
+    entry_cap: float = 1.0
 
     def __post_init__(self) -> None:
         real(self.refresh_tol, "refresh_tol", lo=0.0)
         one_of(self.measure, "measure", ("entry", "step"))
+        real(self.entry_cap, "entry_cap", lo=0.0)
         integer(self.refresh_every, "refresh_every", lo=0, hi=10**9)
         one_of(self.hessian, "hessian", ("exact", "frozen"))
 
@@ -347,7 +351,8 @@ class RTISettings:
     @classmethod
     def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
                  rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4,
-                 iterations_per_factorization: float = 2.0, refresh_tol: float = 0.2) -> RTISettings:
+                 iterations_per_factorization: float = 2.0, refresh_tol: float = 1.0,
+                 entry_cap: float = 1.0) -> RTISettings:
         """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
         * No OSQP equilibration at every matrix update: ``rows.equilibrate = 10`` Ruiz passes once
@@ -372,15 +377,15 @@ class RTISettings:
           converges first stops at OSQP's tolerance ``eps`` (``eps_abs = eps_rel``).
 
         * Refactorize only when the linearization moved: the inexact-Jacobian RTI
-          (:class:`FrozenJacobian`) with ``refresh_tol``: the backend keeps its matrix (and
-          factorization) while the exact Jacobian stays within ``refresh_tol`` (relative, the
-          entry measure) of it; the gradient correction keeps the fixed point exact. The literal
-          P3's bilinear tube rows drift past it every few ticks; the sampled-tube P3 of the
-          inertia wheel does not move by that much over a run (no refactorization in the loop). A
-          matrix that is never refreshed diverges on the literal P3; the tolerance and its
-          tracking are measured in bench/README.md. The drift along the step
-          (``FrozenJacobian(measure="step")``) refreshes far less often but failed ticks in the
-          peer replays; it is not in the preset (decision T7).
+          (:class:`FrozenJacobian`, ``measure="step"``): the backend keeps its matrix (and
+          factorization) while the held linear model's error along the last QP step stays within
+          ``refresh_tol`` of the step's own effect (``max |(A - A_ref) s| <= refresh_tol max |A_ref
+          s|``) and the largest entry change within ``entry_cap`` of the largest entry; the
+          gradient correction keeps the fixed point exact. The literal P3's tube rows at its
+          terminal node drift entry by entry along columns the steps barely move; the entry cap
+          catches a step whose direction changed (decision T7). A matrix that is never refreshed
+          diverges on the literal P3; the measures, the tolerances and their tracking are in
+          bench/README.md.
 
         The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
         budget; a capped ADMM iterate is inexact anyway).
@@ -393,9 +398,11 @@ class RTISettings:
         real(alpha, "alpha", lo=0.0, lo_open=True, hi=2.0, hi_open=True)
         real(eps, "eps", lo=0.0, lo_open=True, hi=1.0)
         real(refresh_tol, "refresh_tol", lo=0.0)
+        real(entry_cap, "entry_cap", lo=0.0)
         osqp = OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha, eps_abs=eps, eps_rel=eps)
         return cls(solver=SolverSettings(osqp=osqp, exact_kkt=False, rho_from_estimate=True),
-                   iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol)),
+                   iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol, measure="step",
+                                                                                   entry_cap=entry_cap)),
                    budget=BudgetSettings(tick=tick_share * period, feedback=feedback_share * period, min_iter=min_iter,
                                          iterations_per_factorization=iterations_per_factorization),
                    rows=RowSettings(equilibrate=10, merge_terminal=True, stable_types=StableRows()))

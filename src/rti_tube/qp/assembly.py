@@ -156,6 +156,7 @@ class QPAssembler:
         self.A_ref = np.zeros(pat.nnz)
         self._A_ref_max = 0.0
         self.q_corrected = np.zeros(nv)
+        self.entry_drift = 0.0          # the entry measure of the last drift_and_adjoint
         self._r_err = np.zeros(nc)      # (A - A_ref) step and A_ref step, rows (drift along a step)
         self._r_ref = np.zeros(nc)
 
@@ -312,17 +313,19 @@ class QPAssembler:
         the error of the held linear model along it, ``max |(A - A_ref) step| / max |A_ref step|``
         (:class:`~rti_tube.control.rti_settings.FrozenJacobian`, ``measure = "step"``): entries of
         variables that the step does not move do not count (decision T7). A step with no effect (``A_ref step = 0``: the first tick, a converged plan) falls back to the
-        entry measure; a step that is not finite returns ``inf``.
+        entry measure; a step that is not finite returns ``inf``. Either way the entry measure is left
+        in :attr:`entry_drift` (the step measure's safety net, ``FrozenJacobian.entry_cap``).
         """
         ip, ix = self.A_pattern.indptr, self.A_pattern.indices
-        if step is not None:
-            r = float(K.drift_along_step(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected, step,
-                                         self._r_err, self._r_ref))
-            if r >= 0.0:
-                return r
-        num = float(K.drift_and_adjoint(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected))
         den = self._A_ref_max
-        return num / den if den > 0.0 else num
+        if step is not None:
+            r, num = K.drift_along_step(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected, step,
+                                        self._r_err, self._r_ref)
+            self.entry_drift = float(num) / den if den > 0.0 else float(num)
+            return float(r) if r >= 0.0 else self.entry_drift
+        num = float(K.drift_and_adjoint(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected))
+        self.entry_drift = num / den if den > 0.0 else num
+        return self.entry_drift
 
     # ------------------------------------------------------------- helpers
     def update_bounds(self) -> None:

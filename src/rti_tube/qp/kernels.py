@@ -103,12 +103,14 @@ def drift_and_adjoint(indptr, indices, A_exact, A_ref, y, q, out):  # pragma: no
 def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref):  # pragma: no cover - numba
     """:func:`drift_and_adjoint` and, in the same pass, the linear-model error along the step ``s``:
     ``r_err = (A_exact - A_ref) s`` and ``r_ref = A_ref s`` (row vectors, overwritten). Returns
-    ``max |r_err| / max |r_ref|``; ``-1.0`` when ``A_ref s = 0`` (no step to measure along); ``inf``
-    when ``s`` is not finite (a failed step: refresh).
+    ``(ratio, num)``: ``ratio = max |r_err| / max |r_ref|`` (``-1.0`` when ``A_ref s = 0``, no step to
+    measure along; ``inf`` when ``s`` is not finite, a failed step) and ``num = max |A_exact - A_ref|``
+    (the entry measure's numerator).
     """
     for i in range(r_err.shape[0]):
         r_err[i] = 0.0
         r_ref[i] = 0.0
+    num_entry = 0.0
     for j in range(indptr.shape[0] - 1):
         acc = 0.0
         sj = s[j]
@@ -120,6 +122,8 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
             r_ref[i] += ar * sj
             if d != 0.0:        # the constant entries (most of them) add nothing to the error
                 r_err[i] += d * sj
+                if abs(d) > num_entry:
+                    num_entry = abs(d)
         out[j] = q[j] + acc
     num = 0.0
     den = 0.0
@@ -127,14 +131,14 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
         a = abs(r_err[i])
         b = abs(r_ref[i])
         if not (a == a and b == b):
-            return math.inf
+            return math.inf, num_entry
         if a > num:
             num = a
         if b > den:
             den = b
     if not den > 0.0:
-        return -1.0
-    return num / den
+        return -1.0, num_entry
+    return num / den, num_entry
 
 
 @njit(cache=True, nogil=True)
