@@ -654,3 +654,7 @@ def test_the_output_error_kernel_equals_numpy():
         c = b.copy()
         c[i] = math.nan
         assert math.isnan(max_abs_diff(a, c))
+
+
+def test_the_entry_cap_may_be_infinite():
+    assert FrozenJacobian(measure="step", entry_cap=math.inf).entry_cap == math.inf   # no cap

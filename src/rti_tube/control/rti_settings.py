@@ -92,6 +92,12 @@ class SolverSettings:
             raise SettingsError("`rho_from_estimate` fixes rho: it needs `osqp.adaptive_rho=False`.")
 
 
+def _cap(value: object) -> None:
+    """``entry_cap``: a number >= 0; ``inf`` means no cap (NaN is refused)."""
+    if not (is_real(value) and float(value) >= 0.0):  # type: ignore[arg-type]
+        raise SettingsError(f"`entry_cap` must be a number >= 0 (inf: no cap), got {value!r}.")
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class FrozenJacobian:
     """The inexact-Jacobian RTI (Bock, Diehl, Wirsching et al.): the backend keeps a reference matrix.
@@ -136,7 +142,7 @@ class FrozenJacobian:
     def __post_init__(self) -> None:
         real(self.refresh_tol, "refresh_tol", lo=0.0)
         one_of(self.measure, "measure", ("entry", "step"))
-        real(self.entry_cap, "entry_cap", lo=0.0)
+        _cap(self.entry_cap)
         integer(self.refresh_every, "refresh_every", lo=0, hi=10**9)
         one_of(self.hessian, "hessian", ("exact", "frozen"))
 
@@ -398,7 +404,7 @@ class RTISettings:
         real(alpha, "alpha", lo=0.0, lo_open=True, hi=2.0, hi_open=True)
         real(eps, "eps", lo=0.0, lo_open=True, hi=1.0)
         real(refresh_tol, "refresh_tol", lo=0.0)
-        real(entry_cap, "entry_cap", lo=0.0)
+        _cap(entry_cap)
         osqp = OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha, eps_abs=eps, eps_rel=eps)
         return cls(solver=SolverSettings(osqp=osqp, exact_kkt=False, rho_from_estimate=True),
                    iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol, measure="step",
