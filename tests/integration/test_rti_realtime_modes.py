@@ -468,7 +468,8 @@ def test_the_smallest_stable_band_keeps_a_row_an_inequality():
 
 
 def _reference_acceptance(xbar, dx, xs, ys, max_step, y_old, lo, hi, rows, cols, coef, D, tol):  # type: ignore[no-untyped-def]
-    """The acceptance step as separate numpy operations (what RTIController.feedback did before the fused pass)."""
+    """The acceptance step as separate numpy operations (what RTIController.feedback did before the fused pass,
+    with the fixed ``max_abs``: the old one missed a NaN followed by finite entries)."""
     from rti_tube.control.gate import all_finite, max_abs
     from rti_tube.qp import kernels as K
 
@@ -595,6 +596,9 @@ def test_drift_along_the_step_ignores_a_column_the_step_does_not_move(two_mass, 
     assert a.drift_and_adjoint(y, np.zeros_like(s)) == entry
     s[0] = math.nan
     assert a.drift_and_adjoint(y, s) == math.inf
+    for v in (math.inf, -math.inf):
+        s[0] = v
+        assert a.drift_and_adjoint(y, s) == math.inf
     out = np.zeros_like(s)
     K.shifted_scaled_step(np.arange(4.0), np.array([1, 2, 3, 3]), np.array([1.0, 2.0, 4.0, 0.5]), out[:4])
     np.testing.assert_array_equal(out[:4], [1.0, 1.0, 0.75, 6.0])
@@ -658,3 +662,48 @@ def test_the_output_error_kernel_equals_numpy():
 
 def test_the_entry_cap_may_be_infinite():
     assert FrozenJacobian(measure="step", entry_cap=math.inf).entry_cap == math.inf   # no cap
+
+
+def test_the_hold_mean_kernel_equals_numpy():
+    from rti_tube.control.fastlaw import midpoint_into
+
+    a, b, out = np.array([0.3, -2.0, 1e300]), np.array([0.1, 0.5, 1e300]), np.zeros(3)
+    midpoint_into(a, b, out)
+    ref = np.add(a, b)
+    ref *= 0.5
+    np.testing.assert_array_equal(out, ref)          # inf where the sum overflows, as numpy
+
+
+def test_the_prediction_refuses_an_input_or_estimate_of_the_wrong_length(inertia_wheel):
+    from rti_tube.errors import UsageError
+
+    g = rt.MeasurementGate(inertia_wheel.model, rt.GateSettings(substeps=2), 1.25e-3, accel_bound=[1.0], noise=[1e-3])
+    x0, out = np.array([0.3, -0.2, 1.5, 4.0]), np.zeros(4)
+    assert g.predict_into(x0, [0.7], None, 0.0, 1.25e-3, out)          # a list is an input
+    for u, d in (([0.7, 0.1], None), ([0.7], [0.05]), ([0.7], [0.05, 0.0, 1.0])):
+        with pytest.raises(UsageError, match="length"):
+            g.predict_into(x0, u, d, 0.0, 1.25e-3, out)
+
+
+def test_the_step_measure_after_a_failed_step_a_reset_and_skipped_ticks(two_mass):
+    """Without a usable step the entry cap decides; a failed QP step refreshes the matrix at the next prepare."""
+    st = RTISettings(iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=1e30, measure="step",
+                                                                                entry_cap=1e30)),
+                     solver=SolverSettings(osqp=FIXED))
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=8), st)
+    plant = rt.Plant(two_mass.plant_model)
+    x = plant.reset(X0_TM)
+    ctrl.reset(x, 0.0, U=np.full((8, 1), 7.0))
+    assert not ctrl._step_valid                       # reset: no step yet
+    for k in range(3):
+        u = ctrl.step(x, k * H_TM)
+        x = plant.step(u, H_TM)
+    assert ctrl._step_valid and ctrl.log.refreshed[-1] == 0
+    ctrl.step(np.full(4, np.nan), 3 * H_TM)           # BAD_STATE: the shifted plan, no step
+    assert ctrl.status is RTIStatus.BAD_STATE and not ctrl._step_valid
+    ctrl.step(x, 4 * H_TM)                            # entry cap 1e30: kept
+    assert ctrl.log.refreshed[-1] == 0
+    ctrl.status = RTIStatus.FAILED                    # as after a refused step
+    ctrl._step_valid = False
+    ctrl.step(x, 5 * H_TM)
+    assert ctrl.log.refreshed[-1] == 1                # refreshed after the failure

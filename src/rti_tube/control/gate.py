@@ -40,7 +40,7 @@ from numba import njit
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, integer, is_real
-from ..errors import SettingsError
+from ..errors import SettingsError, UsageError
 from ..models.base import MechanicalModel
 from .._vector import same_values
 
@@ -509,7 +509,21 @@ class MeasurementGate:
 
     def predict_into(self, x0: FloatArray, u: FloatArray, dtil: FloatArray | None, t0: float, T: float,
                      out: FloatArray) -> bool:
-        """``out`` = the nominal model from ``x0`` at ``t0`` over ``T`` [s] with ``u`` held (RK4). False if it failed."""
+        """``out`` = the nominal model from ``x0`` at ``t0`` over ``T`` [s] with ``u`` held (RK4). False if it failed.
+
+        Raises
+        ------
+        UsageError
+            ``u`` is not an input of length ``m`` or ``dtil`` not an estimate of length ``n`` (the
+            compiled point packing does not check).
+        """
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.model.m,):
+            raise UsageError(f"`u` must be an input of length {self.model.m}, got shape {u.shape}.")
+        if dtil is not None:
+            dtil = np.asarray(dtil, dtype=np.float64)
+            if dtil.shape != (self.n,):
+                raise UsageError(f"`dtil` must be an estimate of length {self.n}, got shape {dtil.shape}.")
         steps = self.substeps * max(1, int(round(T / self.h)))
         dt = T / steps
         k = self._k

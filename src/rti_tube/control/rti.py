@@ -158,8 +158,8 @@ class RTIController:
         self._x_tmp = np.zeros(nv)
         self._y_tmp = np.zeros(nc)
         self._shift_x = tr.var.shift_map()
-        self._no_shift = np.arange(nv, dtype=np.int64)
         self._step_s = np.zeros(nv)   # the last step, shifted and scaled (FrozenJacobian measure "step")
+        self._step_valid = False      # engine.dx is the step of the plan's last accepted QP
         self._shift_y = tr.nlp.rows.shift_map()
         if tr.mode == "receding":
             # the active terminal row stays at the last node: keep its multiplier there
@@ -266,7 +266,7 @@ class RTIController:
         if xg.shape != (tr.nlp.n_var,) or not np.all(np.isfinite(xg)):
             raise SettingsError(f"`guess` must be a finite vector of length {tr.nlp.n_var}.")
         tr.reset_pseudo_acceleration()
-        self.engine.dx[:] = 0.0     # no last step (FrozenJacobian measure "step": the entry measure first)
+        self._step_valid = False    # no last step (FrozenJacobian measure "step": the entry cap decides first)
         np.copyto(self._x, xg)
         np.copyto(self._xbar, xg)
         self._y[:] = 0.0
@@ -319,12 +319,18 @@ class RTIController:
         st = self.settings
         fj = st.iteration.frozen_jacobian
         step = None
+        force_step = False      # measure "step": refresh after a failed QP step (the held matrix may be why)
+        entry_only = False      # measure "step" without a usable step: the entry cap alone decides
         if fj is not None and fj.measure == "step":
-            # the last QP step as the QP computed it (before the acceptance and the projection onto the
-            # bounds: variables the QP pushes against a bound count), moved one node like the plan
-            K.shifted_scaled_step(self.engine.dx, self._shift_x if jump > 0 else self._no_shift, self.engine.asm.D,
-                                  self._step_s)
-            step = self._step_s
+            if self._step_valid and jump == 1:
+                # the last QP step as the QP computed it (before the acceptance and the projection onto
+                # the bounds: variables the QP pushes against a bound count), moved one node like the plan
+                K.shifted_scaled_step(self.engine.dx, self._shift_x, self.engine.asm.D, self._step_s)
+                step = self._step_s
+            else:
+                # after a reset, a failed or refused step, a state that was not used, or skipped ticks
+                force_step = self.status is RTIStatus.FAILED
+                entry_only = True
         np.copyto(self._xbar, self._x)
         np.copyto(self._ybar, self._y)
         for _ in range(min(jump, self.tr.N - 1)):  # one node per elapsed tick (skipped ticks included)
@@ -338,11 +344,12 @@ class RTIController:
             tr.set_estimate(dtil)
         frozen = fj is not None
         self._since_refresh += 1
-        force = fj is not None and fj.refresh_every > 0 and self._since_refresh >= fj.refresh_every
+        force = (fj is not None and fj.refresh_every > 0 and self._since_refresh >= fj.refresh_every) or force_step
         b = self.engine.backend
         tf0 = float(getattr(b, "t_factor", 0.0))
+        tol = 0.0 if fj is None else (min(fj.refresh_tol, fj.entry_cap) if entry_only else fj.refresh_tol)
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
-                                                    refresh_tol=fj.refresh_tol if fj is not None else 0.0,
+                                                    refresh_tol=tol,
                                                     freeze_hessian=fj is not None and fj.hessian == "frozen",
                                                     force_refresh=force, step=step,
                                                     entry_cap=fj.entry_cap if fj is not None else math.inf))
@@ -472,12 +479,15 @@ class RTIController:
                 # than 1e-3 typical magnitudes (beyond any solver tolerance). One fused pass.
                 solved = res.status is QPStatus.SOLVED
                 nlp = tr.nlp
-                good = bool(K.accept_step(self._xbar, eng.dx, res.x, res.y, sv.max_step, self._x, self._y, nlp.lo,
-                                          nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, eng.asm.D,
-                                          1e-3 if solved else -1.0))
+                # (a backend's vectors of another length are refused here: the kernel does not check)
+                good = res.x.shape == self._x.shape and res.y.shape == self._y.shape and bool(K.accept_step(
+                    self._xbar, eng.dx, res.x, res.y, sv.max_step, self._x, self._y, nlp.lo, nlp.hi, self._bnd_rows,
+                    self._bnd_cols, self._bnd_coef, eng.asm.D, 1e-3 if solved else -1.0))
                 if good and not solved:
                     status = RTIStatus.INACCURATE
+                self._step_valid = good
             if not good:
+                self._step_valid = False
                 np.copyto(self._x, self._xbar)
                 np.copyto(self._y, self._ybar)
                 status = RTIStatus.FAILED
@@ -620,6 +630,7 @@ class RTIController:
         if all_finite(self._xbar):
             np.copyto(self._x, self._xbar)
             np.copyto(self._y, self._ybar)
+        self._step_valid = False
         self._k = max(k, self._k)
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)

@@ -116,10 +116,12 @@ class FrozenJacobian:
         ``"step"``: the error of the held linear model along the last QP step (shifted by one
         node to the new linearization, in the scaled variables ``s``),
         ``max |(A - A_ref) s| / max |A_ref s|``. Entries of variables that the steps do not move
-        do not count. A step without effect falls back to ``"entry"``; a failed step (not finite)
-        refreshes. It reacts one tick after the step's direction changes, hence ``entry_cap``.
+        do not count. Without a usable step (after ``reset``, skipped ticks, a state that was not
+        used) the entry drift is compared with ``min(refresh_tol, entry_cap)``; after a failed QP
+        step the matrix is refreshed. It reacts one tick after the step's direction changes,
+        hence ``entry_cap``.
     entry_cap : float
-        With ``measure="step"``: also refresh when the entry drift exceeds it (the safety net for
+        With ``measure="step"`` (ignored by ``"entry"``): also refresh when the entry drift exceeds it (the safety net for
         a step whose direction changed; without it the step measure failed ticks in peer replays
         where the entry measure did not, decision T7 in docs/decisions.md).
     refresh_every : int

@@ -15,6 +15,8 @@ precomputed positions. No scipy.sparse object is built and nothing is allocated 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sps
 
@@ -322,6 +324,8 @@ class QPAssembler:
             r, num = K.drift_along_step(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected, step,
                                         self._r_err, self._r_ref)
             self.entry_drift = float(num) / den if den > 0.0 else float(num)
+            if r != r:
+                return math.inf
             return float(r) if r >= 0.0 else self.entry_drift
         num = float(K.drift_and_adjoint(ip, ix, self.A_data, self.A_ref, y, self.q, self.q_corrected))
         self.entry_drift = num / den if den > 0.0 else num

@@ -104,8 +104,8 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
     """:func:`drift_and_adjoint` and, in the same pass, the linear-model error along the step ``s``:
     ``r_err = (A_exact - A_ref) s`` and ``r_ref = A_ref s`` (row vectors, overwritten). Returns
     ``(ratio, num)``: ``ratio = max |r_err| / max |r_ref|`` (``-1.0`` when ``A_ref s = 0``, no step to
-    measure along; ``inf`` when ``s`` is not finite, a failed step) and ``num = max |A_exact - A_ref|``
-    (the entry measure's numerator).
+    measure along; ``inf`` when a product is not finite: a step or a matrix that is not) and
+    ``num = max |A_exact - A_ref|`` (the entry measure's numerator).
     """
     for i in range(r_err.shape[0]):
         r_err[i] = 0.0
@@ -130,7 +130,7 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
     for i in range(r_err.shape[0]):
         a = abs(r_err[i])
         b = abs(r_ref[i])
-        if not (a == a and b == b):
+        if not (math.isfinite(a) and math.isfinite(b)):
             return math.inf, num_entry
         if a > num:
             num = a
@@ -144,7 +144,7 @@ def drift_along_step(indptr, indices, A_exact, A_ref, y, q, out, s, r_err, r_ref
 @njit(cache=True, nogil=True)
 def shifted_scaled_step(dx, shift, D, out):  # pragma: no cover - numba
     """``out[i] = dx[shift[i]] / D[i]``: the last QP step moved to the shifted plan's nodes, in the scaled
-    QP variables (``shift`` the plan's shift map; the identity for an unshifted plan)."""
+    QP variables (``shift`` the plan's shift map, ``VariableLayout.shift_map``: every entry a valid index)."""
     for i in range(out.shape[0]):
         out[i] = dx[shift[i]] / D[i]
 

@@ -531,8 +531,10 @@ class OSQPBackend:
             if ext is not None and st is not None:
                 # the extension's own call: OSQP's Python wrapper walks every settings field per call
                 st.max_iter = it
-                if ext.update_settings(st) != 0:
-                    raise SolveError(f"OSQP refused max_iter = {it}.")
+                try:
+                    ext.update_settings(st)
+                except ValueError as exc:
+                    raise SolveError(f"OSQP refused max_iter = {it}: {exc}") from exc
             else:
                 w.update_settings(max_iter=it)
             self._max_iter = it
