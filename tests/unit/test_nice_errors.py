@@ -355,3 +355,14 @@ def test_march_grid_and_ramp_checks(two_mass) -> None:
     p.reset(TWO_MASS_X0)
     with pytest.raises(ValueError, match="`u_end`"):
         p.step([1.0], 0.25, u_end=[1.0, 2.0])
+
+
+def test_a_relative_tolerance_below_scipys_floor_is_refused(two_mass) -> None:
+    """scipy raises an rtol below 100 eps itself, with a warning; the plant refuses it up front, naming it
+    (a property test found rtol = 4.3e-67)."""
+    for r in (4.27e-67, 1e-15):
+        with pytest.raises(rt.SettingsError, match="rtol"):
+            Plant(two_mass.plant_model, rtol=r)
+    p = Plant(two_mass.plant_model, rtol=100 * np.finfo(float).eps)
+    p.reset(TWO_MASS_X0)
+    assert np.all(np.isfinite(p.step([1.0], 0.05)))

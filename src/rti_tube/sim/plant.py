@@ -33,6 +33,9 @@ from ..models.base import MechanicalModel
 
 __all__ = ["Plant", "ContinuousLaw", "INTEGRATORS"]
 
+#: scipy's smallest relative tolerance (``solve_ivp`` raises a smaller one to it, with a warning)
+_RTOL_MIN = 100.0 * float(np.finfo(float).eps)
+
 INTEGRATORS = ("Radau", "BDF", "DOP853", "genalpha")
 
 
@@ -61,7 +64,8 @@ class Plant:
         Constant disturbance generalized force [N or N m] (eq. 8). Default zero.
     integrator : {"Radau", "BDF", "DOP853", "genalpha"}
     rtol, atol : float
-        Tolerances of ``solve_ivp``.
+        Tolerances of ``solve_ivp``. ``rtol`` is at least ``100 eps`` (2.2e-14), the smallest that
+        scipy's solvers accept (below it they raise it themselves, with a warning).
     rho_inf : float
         Generalized-alpha spectral radius (``"genalpha"`` only; <= 0.8 for stiff loops).
     substeps : int
@@ -74,7 +78,7 @@ class Plant:
         self.model = model
         self.integrator = one_of(integrator, "integrator", INTEGRATORS)
         self.delta = np.zeros(model.n) if delta is None else as_vector(delta, "delta", model.n)
-        self.rtol = real(rtol, "rtol", lo=0.0, lo_open=True, hi=1.0)
+        self.rtol = real(rtol, "rtol", lo=_RTOL_MIN, hi=1.0)
         self.atol = real(atol, "atol", lo=0.0, lo_open=True, hi=1e6)
         self.substeps = integer(substeps, "substeps", lo=1, hi=10**6)
         self._stepper = GeneralizedAlphaStepper(model, rho_inf) if integrator == "genalpha" else None
