@@ -366,3 +366,10 @@ def test_a_relative_tolerance_below_scipys_floor_is_refused(two_mass) -> None:
     p = Plant(two_mass.plant_model, rtol=100 * np.finfo(float).eps)
     p.reset(TWO_MASS_X0)
     assert np.all(np.isfinite(p.step([1.0], 0.05)))
+
+
+def test_a_state_of_another_system_is_named_in_the_scenario_error() -> None:
+    """An ``x0`` of the wrong length contradicts the scenario's per-coordinate tube data: the error names ``x0``
+    (a property test found the message naming only ``tube_force``, a field the caller never gave)."""
+    with pytest.raises(rt.SettingsError, match="`x0`"):
+        rt.studies.get_scenario("two_mass").with_(x0=[0.0, 0.0])

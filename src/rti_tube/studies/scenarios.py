@@ -283,10 +283,12 @@ class Scenario:
                 raise SettingsError(f"`{name}` must be finite and >= 0, got {vv}.")
             object.__setattr__(self, name, vv)
         if self.tube_force and len(self.tube_force) != x0.shape[0] // 2:
-            raise SettingsError(f"`tube_force` has {len(self.tube_force)} values; the system has n = {x0.shape[0] // 2} coordinates.")
+            raise SettingsError(f"`tube_force` has {len(self.tube_force)} values but `x0` has {x0.shape[0]} entries "
+                                f"(n = {x0.shape[0] // 2} coordinates): one of them is for another system.")
         for name in ("tube_measurement", "tube_prediction"):
             if getattr(self, name) and len(getattr(self, name)) != x0.shape[0]:
-                raise SettingsError(f"`{name}` has {len(getattr(self, name))} values; the state has {x0.shape[0]}.")
+                raise SettingsError(f"`{name}` has {len(getattr(self, name))} values but `x0` has {x0.shape[0]} "
+                                    "entries: one of them is for another system.")
         try:
             tpp = tuple(tuple((str(k), float(v)) for k, v in (ps.items() if isinstance(ps, Mapping) else ps))
                         for ps in self.tube_plant_params)
