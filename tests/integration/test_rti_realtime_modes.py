@@ -685,7 +685,7 @@ def test_the_prediction_refuses_an_input_or_estimate_of_the_wrong_length(inertia
             g.predict_into(x0, u, d, 0.0, 1.25e-3, out)
 
 
-def test_the_step_measure_after_a_failed_step_a_reset_and_skipped_ticks(two_mass):
+def test_the_step_measure_after_a_reset_an_unused_state_and_a_failed_step(two_mass):
     """Without a usable step the entry cap decides; a failed QP step refreshes the matrix at the next prepare."""
     st = RTISettings(iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=1e30, measure="step",
                                                                                 entry_cap=1e30)),

@@ -300,14 +300,14 @@ def _solve_into(A, b, n, work, out):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, dtil, has_d, it, t):  # pragma: no cover - numba
-    """The model's node point of the state ``x = (q, dq)``, ``ddq = 0``, input ``u``, estimate ``dtil`` (0 without
-    ``has_d``) and time ``t`` into ``z`` (the other slots are left as they are)."""
+def _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, dtil, it, t):  # pragma: no cover - numba
+    """The model's node point of the state ``x = (q, dq)``, ``ddq = 0``, input ``u``, estimate ``dtil`` and time
+    ``t`` into ``z`` (the other slots are left as they are)."""
     for i in range(n):
         z[q0 + i] = x[i]
         z[dq0 + i] = x[n + i]
         z[ddq0 + i] = 0.0
-        z[d0 + i] = dtil[i] if has_d else 0.0
+        z[d0 + i] = dtil[i]
     for i in range(u.shape[0]):
         z[u0 + i] = u[i]
     z[it] = t
@@ -383,7 +383,7 @@ class MeasurementGate:
         # slot offsets of the model's node point (one fused pack per model evaluation, _model_point_into)
         self._pt = (int(lay.q.start), int(lay.dq.start), int(lay.ddq.start), int(lay.u.start), int(lay.dtil.start),
                     int(lay.t))
-        self._no_d = np.zeros(n)
+        self._no_d = np.zeros(n)   # the estimate when there is none
         self._z = np.zeros(lay.size)
         self._bias = np.zeros(n)
         self._mass = np.zeros(n * n)
@@ -499,8 +499,7 @@ class MeasurementGate:
         n = self.n
         z = self._z
         q0, dq0, ddq0, u0, d0, it = self._pt
-        _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, self._no_d if dtil is None else dtil, dtil is not None,
-                          it, float(t))
+        _model_point_into(z, x, n, q0, dq0, ddq0, u0, u, d0, self._no_d if dtil is None else dtil, it, float(t))
         k = self.model.kernels
         th = self.model.theta
         k.res.value_into(z, th, self._bias)

@@ -70,8 +70,8 @@ class QPIteration:
         With ``y_bar`` given (inexact-Jacobian mode), the backend keeps its constraint matrix
         (and factorization) unless ``P`` changed (and ``freeze_hessian`` is off), the exact
         Jacobian drifted from it by more than ``refresh_tol`` (relative; along ``step`` when given,
-        :meth:`QPAssembler.drift_and_adjoint`, and then also when the entry drift exceeds
-        ``entry_cap``) or ``force_refresh``;
+        :meth:`QPAssembler.drift_and_adjoint`), its entries by more than ``entry_cap`` or
+        ``force_refresh``;
         the gradient is corrected by ``(A - A_ref)^T y_bar``. With ``freeze_hessian`` the
         backend also keeps its ``P`` between refreshes (a Hessian approximation: the gradient
         stays exact, so the fixed point does not move; only the contraction rate does).
@@ -85,7 +85,7 @@ class QPIteration:
                 self._P_pending = True
             p_blocks = a.P_changed and not freeze_hessian
             if not (force_refresh or p_blocks) and a.drift_and_adjoint(y_bar, step) <= refresh_tol and \
-                    (step is None or a.entry_drift <= entry_cap):
+                    a.entry_drift <= entry_cap:
                 self._push_vectors(a.q_corrected, a.l, a.u)
                 return False
         push_P = a.P_changed or self._P_pending

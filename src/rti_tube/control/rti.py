@@ -198,7 +198,8 @@ class RTIController:
         self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
 
     def _init_bound_rows(self) -> None:
-        """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): for :meth:`_project_bounds`."""
+        """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): the projection of
+        :func:`~rti_tube.qp.kernels.accept_step`."""
         nlp = self.tr.nlp
         r, c, v = nlp.con_lin.arrays()
         in_block = np.zeros(nlp.n_con, dtype=bool)
@@ -211,21 +212,6 @@ class RTIController:
         self._bnd_coef = np.ascontiguousarray(v[ok], dtype=np.float64)
         nb = self._bnd_rows.shape[0]
         self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x = (np.zeros(nb) for _ in range(5))
-
-    def _project_bounds(self, tol: float | None = None) -> None:
-        """Clip the plan to its single-variable bound rows (after every accepted QP step, R3).
-
-        An ADMM iterate satisfies the QP's constraints only approximately; a plan with, say,
-        ``alpha < 0`` or a first-node state off the measurement would be handed to the caller
-        (Algorithm 1 reads ``alpha`` and ``c`` of the first node). The projection onto these
-        rows is what OSQP's own ``z`` iterate does for them; no allocation. With ``tol``, the
-        plan is left as it is unless a bound is violated by more than ``tol`` typical magnitudes
-        (the scaled units of :class:`~rti_tube.transcription.problems.Scaling`): a solved QP's
-        own tolerance is kept, a "solved" plan with ``alpha < 0`` is not.
-        """
-        nlp = self.tr.nlp
-        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, self.engine.asm.D,
-                         -1.0 if tol is None else float(tol))
 
     # ------------------------------------------------------------- start
     @property
@@ -320,17 +306,17 @@ class RTIController:
         fj = st.iteration.frozen_jacobian
         step = None
         force_step = False      # measure "step": refresh after a failed QP step (the held matrix may be why)
-        entry_only = False      # measure "step" without a usable step: the entry cap alone decides
-        if fj is not None and fj.measure == "step":
-            if self._step_valid and jump == 1:
-                # the last QP step as the QP computed it (before the acceptance and the projection onto
-                # the bounds: variables the QP pushes against a bound count), moved one node like the plan
-                K.shifted_scaled_step(self.engine.dx, self._shift_x, self.engine.asm.D, self._step_s)
-                step = self._step_s
-            else:
-                # after a reset, a failed or refused step, a state that was not used, or skipped ticks
-                force_step = self.status is RTIStatus.FAILED
-                entry_only = True
+        by_step = fj is not None and fj.measure == "step"
+        cap = fj.entry_cap if fj is not None and by_step else math.inf
+        if by_step and self._step_valid and jump == 1:
+            # the last QP step as the QP computed it (before the acceptance and the projection onto the
+            # bounds: variables the QP pushes against a bound count), moved one node like the plan
+            K.shifted_scaled_step(self.engine.dx, self._shift_x, self.engine.asm.D, self._step_s)
+            step = self._step_s
+        elif by_step:
+            # after a reset, a failed or refused step, a state that was not used, or skipped ticks: the entry
+            # drift against refresh_tol and entry_cap
+            force_step = self.status is RTIStatus.FAILED
         np.copyto(self._xbar, self._x)
         np.copyto(self._ybar, self._y)
         for _ in range(min(jump, self.tr.N - 1)):  # one node per elapsed tick (skipped ticks included)
@@ -347,12 +333,11 @@ class RTIController:
         force = (fj is not None and fj.refresh_every > 0 and self._since_refresh >= fj.refresh_every) or force_step
         b = self.engine.backend
         tf0 = float(getattr(b, "t_factor", 0.0))
-        tol = 0.0 if fj is None else (min(fj.refresh_tol, fj.entry_cap) if entry_only else fj.refresh_tol)
         self._refreshed = int(self.engine.linearize(self._xbar, y_bar=self._ybar if frozen else None,
-                                                    refresh_tol=tol,
+                                                    refresh_tol=fj.refresh_tol if fj is not None else 0.0,
                                                     freeze_hessian=fj is not None and fj.hessian == "frozen",
                                                     force_refresh=force, step=step,
-                                                    entry_cap=fj.entry_cap if fj is not None else math.inf))
+                                                    entry_cap=cap))
         dtf = float(getattr(b, "t_factor", 0.0)) - tf0
         if self._refreshed and dtf > 0.0 and math.isfinite(dtf):
             # running wall time of one matrix update (the KKT refactorization), for `iterations_per_factorization`
@@ -485,9 +470,8 @@ class RTIController:
                     self._bnd_cols, self._bnd_coef, eng.asm.D, 1e-3 if solved else -1.0))
                 if good and not solved:
                     status = RTIStatus.INACCURATE
-                self._step_valid = good
+            self._step_valid = good
             if not good:
-                self._step_valid = False
                 np.copyto(self._x, self._xbar)
                 np.copyto(self._y, self._ybar)
                 status = RTIStatus.FAILED

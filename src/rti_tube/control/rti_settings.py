@@ -121,9 +121,9 @@ class FrozenJacobian:
         step the matrix is refreshed. It reacts one tick after the step's direction changes,
         hence ``entry_cap``.
     entry_cap : float
-        With ``measure="step"`` (ignored by ``"entry"``): also refresh when the entry drift exceeds it (the safety net for
-        a step whose direction changed; without it the step measure failed ticks in peer replays
-        where the entry measure did not, decision T7 in docs/decisions.md).
+        With ``measure="step"`` (ignored by ``"entry"``): also refresh when the entry drift exceeds
+        it (the safety net for a step whose direction changed; without it the step measure failed
+        ticks in peer replays where the entry measure did not, decision T7 in docs/decisions.md).
     refresh_every : int
         Also refresh every so many ticks (``0``: only on drift). A refresh costs one KKT
         refactorization; under a time budget the feedback of that tick gets fewer iterations.
