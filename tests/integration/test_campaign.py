@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -79,6 +80,24 @@ def _spec(**kw: object) -> cp.CampaignSpec:
                                 overrides={"tf": 3.0, "n_intervals": 12})
     d.update(kw)
     return cp.CampaignSpec.from_dict(d)
+
+
+@functools.cache
+def _dask_import_error() -> str | None:
+    """Why ``dask.distributed`` cannot start in this interpreter, or None (checked once, in a fresh process).
+
+    A CI machine had a Python whose ``_ssl`` extension was built for another version: ``import distributed``
+    failed there, so nothing of Dask can run and the tests that start clusters are skipped with that reason.
+    """
+    r = subprocess.run([sys.executable, "-c", "import distributed, distributed.comm.tcp"], capture_output=True,
+                       text=True, timeout=120)
+    return None if r.returncode == 0 else (r.stderr.strip().splitlines() or ["(no message)"])[-1]
+
+
+def _needs_dask() -> None:
+    err = _dask_import_error()
+    if err is not None:
+        pytest.skip(f"dask.distributed does not import in this Python: {err}")
 
 
 def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -300,6 +319,7 @@ def _pids_of_group(pgid: int) -> list[int]:
 @pytest.mark.slow
 def test_killed_local_cluster_campaign_restarts_with_only_the_missing_cases(tmp_path: Path) -> None:
     """SIGKILL the CLI and its local Dask cluster half-way; the restart computes exactly the missing cases."""
+    _needs_dask()
     spec_path = _spec_file(tmp_path, n=8, tf=30.0, K=120)   # 24 full-horizon runs
     n = len(cp.load_spec(spec_path).cases())
     out = tmp_path / "t.csv"
@@ -361,6 +381,7 @@ def _wait_port(port: int, timeout: float) -> None:
 @pytest.mark.slow
 def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_path: Path) -> None:
     """One spec file, three engines (external scheduler + 2 workers, local cluster, this process): one table."""
+    _needs_dask()
     spec_path = tmp_path / "small_iwp.toml"
     spec_path.write_text(SMALL_IWP_TOML)
     spec = cp.load_spec(spec_path)
@@ -417,6 +438,36 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
             for key in ("max_abs_error", "rms_error", "input_effort", "max_abs_input", "mpc_ticks", "violations",
                         "tube_c_max", "qp_failures"):
                 assert x[key] == ref[x["case_id"]][key], (other.name, key)
+
+
+@pytest.mark.parametrize("blocked", ["distributed", "ssl"])
+def test_a_dask_that_does_not_import_is_a_named_settings_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               blocked: str) -> None:
+    """Missing or broken (a module it needs fails to load): a SettingsError naming the cause, never an ImportError."""
+    def dask_modules() -> dict[str, object]:
+        return {m: v for m, v in sys.modules.items() if m == "distributed" or m.startswith("distributed.")}
+
+    saved = dask_modules()
+    for mod in saved:
+        del sys.modules[mod]
+    monkeypatch.setitem(sys.modules, blocked, None)   # the import of `blocked` raises ImportError
+    try:
+        _campaign_without_dask(tmp_path, blocked)
+    finally:   # drop what the failed import left half-done, put back what was imported before
+        for mod in dask_modules():
+            del sys.modules[mod]
+        sys.modules.update(saved)
+
+
+def _campaign_without_dask(tmp_path: Path, blocked: str) -> None:
+    spec = _spec(controllers=["ff"], n_samples=1)
+    with pytest.raises(SettingsError, match="workers=0") as ei:
+        cp.run_campaign(spec, tmp_path / "t.csv", workers=2)
+    msg = str(ei.value)
+    assert ("pip install" in msg) if blocked == "distributed" else ("does not import in this Python" in msg)
+    assert not (tmp_path / "t.csv").exists() or cp.read_table(tmp_path / "t.csv") == []
+    cp.run_campaign(spec, tmp_path / "t.csv", workers=0)   # and the campaign runs without Dask
+    assert len(cp.read_table(tmp_path / "t.csv")) == len(spec.cases())
 
 
 def test_summary_reports_quantiles_violation_rates_and_failures() -> None:

@@ -459,12 +459,32 @@ class CampaignReport:
         return self.n_computed / self.wall_s if self.wall_s > 0 else 0.0
 
 
+def _distributed() -> Any:
+    """Import ``dask.distributed``, or say why it cannot run here (a ``SettingsError``, never an ImportError).
+
+    Two different failures: the package is missing (install it), or it is installed but one of the modules it
+    needs does not load in this interpreter (seen on a CI machine whose ``_ssl`` extension was built for
+    another Python). The second is named with its cause; ``workers=0`` runs the campaign without Dask.
+    """
+    try:
+        import distributed
+    except ModuleNotFoundError as exc:
+        if exc.name in ("distributed", "dask"):
+            raise SettingsError("campaigns on several processes run on dask.distributed: "
+                                "pip install 'dask[distributed]' (or run in this process with workers=0 / --workers 0)."
+                                ) from None
+        raise SettingsError(f"dask.distributed is installed but does not import in this Python "
+                            f"({type(exc).__name__}: {exc}); run in this process with workers=0 / --workers 0.") from None
+    except ImportError as exc:
+        raise SettingsError(f"dask.distributed is installed but does not import in this Python "
+                            f"({type(exc).__name__}: {exc}); run in this process with workers=0 / --workers 0.") from None
+    return distributed
+
+
 @contextlib.contextmanager
 def _client(workers: int, scheduler: str | None) -> Iterator[Any]:
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise SettingsError("campaigns run on dask.distributed: pip install 'dask[distributed]'.") from None
+    distributed = _distributed()
+    Client, LocalCluster = distributed.Client, distributed.LocalCluster
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=30)
@@ -532,8 +552,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
             for c in pending:
                 write(run_case(c))
         elif pending:
-            from distributed import as_completed
-
+            as_completed = _distributed().as_completed
             with _client(workers, scheduler) as client:
                 futs = {client.submit(run_case, c, key=f"rti-tube-case-{c.id}", pure=False): c for c in pending}
                 for fut in as_completed(futs):
