@@ -198,6 +198,75 @@ def test_misses_are_counted_exactly_with_catch_up() -> None:
     np.testing.assert_allclose(lg.response / P, np.array(finish) - np.arange(7), rtol=0, atol=TOL / P)
 
 
+STALL = [0.5 * P, 3.4 * P, 0.5 * P, 0.5 * P, 0.5 * P, 0.5 * P]   # compute per controller call: a 3.4 P stall at call 1
+
+
+def test_skip_drops_the_ticks_whose_deadline_passed_and_resumes_on_time() -> None:
+    """overrun="skip": tick 1 stalls to 4.4 P; ticks 2 and 3 (deadlines 3 P, 4 P) are not computed; tick 4
+    (deadline 5 P) starts late at 4.4 P, still in time, and meets it; nothing after it is late."""
+    runner, ctrl, plant, _ = make(list(STALL), overrun="skip")
+    res = runner.run([0.0, 0.0], 6, u0=[-3.0])
+    lg = res.log
+    assert [t for t, _ in ctrl.calls] == pytest.approx([0.0, P, 4 * P, 5 * P], abs=1e-15)
+    assert lg.skipped[:6].tolist() == [False, False, True, True, False, False]
+    assert lg.missed[:6].tolist() == [False, True, True, True, False, False]
+    np.testing.assert_allclose(lg.start[:6] / P, [0, 1, 4.4, 4.4, 4.4, 5], rtol=0, atol=TOL / P)
+    # a skipped tick computes nothing; the plant holds the last input applied (u0, then the input of tick 0)
+    assert np.isnan(lg.compute[2]) and np.isnan(lg.compute[3])
+    np.testing.assert_allclose(lg.compute[[0, 1, 4, 5]] / P, [0.5, 3.4, 0.5, 0.5], rtol=0, atol=TOL / P)
+    assert plant.inputs == [10.0, 10.0, 10.0, 10.0, 12.0, 13.0]
+    sm = res.summary
+    assert (sm.misses, sm.skipped, sm.overruns, sm.overrun) == (3, 2, 1, "skip")
+    assert sm.compute_max == pytest.approx(3.4 * P, abs=TOL)
+    assert "skipped (not computed) 2" in str(sm) and "overrun 'skip'" in str(sm)
+
+
+def test_catch_up_runs_every_late_tick_after_the_same_stall() -> None:
+    """The same stall under the default overrun="catch_up": every tick runs, late; the backlog is worked off
+    at 0.5 P per tick, and five of the six ticks miss."""
+    runner, ctrl, plant, _ = make(list(STALL))
+    res = runner.run([0.0, 0.0], 6, u0=[-3.0])
+    assert len(ctrl.calls) == 6 and not res.log.skipped[:6].any()
+    np.testing.assert_allclose(res.log.start[:6] / P, [0, 1, 4.4, 4.9, 5.4, 5.9], rtol=0, atol=TOL / P)
+    assert res.log.missed[:6].tolist() == [False, True, True, True, True, True]
+    assert (res.summary.misses, res.summary.skipped) == (5, 0)
+    assert "skipped" not in str(res.summary).splitlines()[1]
+
+
+def test_skipped_ticks_get_the_ancillary_law_at_their_sample() -> None:
+    seen: list[float] = []
+
+    def law(t: float, x: np.ndarray, n_done: int) -> np.ndarray:
+        seen.append(t)
+        return np.array([-100.0 - x[0]])
+
+    runner, ctrl, plant, _ = make(list(STALL), overrun="skip", miss_policy="ancillary", ancillary=law)
+    res = runner.run([0.0, 0.0], 6)
+    assert seen == pytest.approx(P * np.arange(6), abs=1e-15)    # at every sample, skipped ones included
+    assert plant.inputs == [10.0, -101.0, -102.0, -103.0, 12.0, 13.0]
+    assert res.summary.skipped == 2
+
+
+def test_no_preparation_follows_a_skipped_tick() -> None:
+    """prepare_ahead: the preparation runs after each computed input, never after a skipped tick."""
+    clock = FakeClock()
+
+    class Preparing(FakeController):
+        def __init__(self) -> None:
+            super().__init__(clock, list(STALL))
+            self.prepared: list[int] = []
+
+        def prepare_next(self) -> None:
+            self.prepared.append(len(self.calls))
+
+    ctrl = Preparing()
+    plant = FakePlant(clock)
+    st = FixedRateSettings(period=P, spin=0.0, overrun="skip", prepare_ahead=True)
+    res = FixedRateRunner(ctrl, plant, st, clock=clock, sleep=clock.sleep).run([0.0, 0.0], 6)
+    assert ctrl.prepared == [1, 2, 3, 4]              # after each of the four calls
+    assert np.isnan(res.log.t_feedback[2]) and np.isnan(res.log.t_feedback[3])
+
+
 def test_a_tick_just_inside_its_deadline_is_not_a_miss() -> None:
     runner, *_ = make([P - 1e-5, P + 1e-5, 0.1 * P])
     lg = runner.run([0.0, 0.0], 3).log
@@ -320,6 +389,7 @@ def test_plant_failure_and_stop_predicate_end_the_run_with_a_reason() -> None:
     ({"period": P, "miss_policy": "skip"}, "miss_policy"),
     ({"period": P, "spin": -1e-4}, "spin"),
     ({"period": P, "plant_time": "sometimes"}, "plant_time"),
+    ({"period": P, "overrun": "drop"}, "overrun"),
 ])
 def test_bad_settings_name_the_field(kwargs: dict, name: str) -> None:
     with pytest.raises(ValueError, match=f"`{name}`"):
@@ -450,6 +520,41 @@ def test_hold_fallback_of_algorithm_1_holds_the_first_input(two_mass_setup) -> N
     assert res.summary.misses == 4
     np.testing.assert_allclose(res.log.u[:4], np.repeat(sup.ff.input_at(0.0)[None, :], 4, axis=0), rtol=1e-12)
     assert res.summary.qp_iter_p50 > 0     # the supervisor's RTI log was read through `sup.ctrl`
+
+
+def test_algorithm_1_resumes_after_skipped_ticks_at_the_tick_the_clock_names(two_mass_setup, monkeypatch) -> None:
+    """overrun="skip" through run_realtime: a 3.4 h stall in tick 3 skips ticks 4 and 5; the supervisor trusts the
+    jump (TIME_SKIPPED, not TIME_REJECTED), serves tick 6 with its own feed-forward time, and the ticks after it
+    run on time with the MPC (the plan shifted by the ticks elapsed, no failed QP)."""
+    from rti_tube.control.supervisor import Supervisor, TickEvent
+    from rti_tube.sim.runner import VirtualClock
+    from rti_tube.studies.realtime import realtime_settings, run_realtime
+
+    sc, setup = two_mass_setup
+    clock = VirtualClock()
+    calls = [0]
+    step = Supervisor.step
+
+    def stalling(self, x, t, **kw):
+        calls[0] += 1
+        if calls[0] == 4:                 # the fourth paced tick (tick 3)
+            clock.now += 3.4 * sc.h
+        return step(self, x, t, **kw)
+
+    monkeypatch.setattr(Supervisor, "step", stalling)
+    st = FixedRateSettings(period=sc.h, spin=0.0, overrun="skip", prepare_ahead=True)
+    res, sup = run_realtime(sc, "p3", settings=st, ticks=10, mpc_always=True, warmup_ticks=0, setup=setup,
+                            rti_settings=realtime_settings(sc), prime=True, clock=clock, sleep=clock.sleep)
+    lg = res.log
+    assert lg.skipped[:10].tolist() == [False] * 4 + [True, True] + [False] * 4
+    assert lg.missed[:10].tolist() == [False, False, False, True, True, True, False, False, False, False]
+    sl = sup.log
+    assert sl.k[: sl.n].tolist() == [0, 1, 2, 3, 6, 7, 8, 9]
+    ev = sl.events[: sl.n]
+    assert ev[4] & int(TickEvent.TIME_SKIPPED) and not ev[4] & int(TickEvent.TIME_REJECTED)
+    assert not np.any(ev[5:] & int(TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED))
+    assert sl.used_mpc[: sl.n].all() and res.summary.qp_failures == 0
+    assert sup.ctrl.log.n >= 8 and np.all(np.isfinite(lg.u[:10]))
 
 
 def test_run_realtime_rejects_a_period_other_than_the_grid_step(two_mass_setup) -> None:

@@ -21,7 +21,9 @@ is plain ``clock()``. For tick ``k``, measured from ``tau_0`` (the loop clock wh
 * the runner sleeps until ``D_k - spin`` and busy-waits the rest (a sleep overshoot smaller than
   ``spin`` never delays a tick);
 * start ``s_k = max(D_k, f_{k-1})`` in practice: a tick whose release has passed (the previous
-  one overran) starts at once (catch-up, as ``vTaskDelayUntil``); ``start_lateness = s_k - D_k``;
+  one overran) starts at once (catch-up, as ``vTaskDelayUntil``); ``start_lateness = s_k - D_k``.
+  With ``overrun="skip"``, a tick whose *deadline* ``D_{k+1}`` has passed before it could start is
+  not computed at all (see "Overruns" below);
 * finish ``f_k`` when ``step`` returns; ``compute = f_k - s_k`` (including the evaluation of the
   ancillary fallback, see below); ``response = f_k - D_k``;
 * the deadline of tick ``k`` is the next release ``D_{k+1}``; ``lateness = f_k - D_{k+1}``
@@ -70,12 +72,29 @@ input the plant receives (``log.saturated``). A controller with an ``input_appli
 know about a fallback. A plant that raises ends the run with a reason, as a
 :class:`~rti_tube.errors.SolveError` of the plant does.
 
-Overruns are not skipped: the plant advances one period per tick and every tick runs the
-controller, so after an overrun the following ticks start late and miss until the backlog is
-worked off; a loop slower than its period falls further behind for good (``start_lateness``
-grows). :attr:`RealtimeSummary.overruns` counts the ticks whose compute time alone exceeds the
-wall-clock period (they would miss even if started on time). Skipping releases would need a
-controller that can jump ticks (``RTIController.prepare`` shifts by one node only).
+Overruns
+--------
+The plant advances one period per tick whatever happens. What the controller does after an
+overrun is ``settings.overrun``:
+
+* ``"catch_up"`` (default): every tick runs the controller, so after an overrun the following
+  ticks start late and miss until the backlog is worked off; a loop slower than its period falls
+  further behind for good (``start_lateness`` grows). A host stall of several periods is followed
+  by as many late ticks, each computing an input that can no longer be applied, while the plant
+  gets the miss policy's input.
+* ``"skip"``: a tick whose deadline has already passed when it could start (``s_k >= D_{k+1}``) is
+  *skipped*: the controller is not called, the plant gets the miss policy's input (the
+  ``"ancillary"`` law is still evaluated at the sample: it stands for a task the MPC cannot
+  block), the tick counts as missed and is marked in ``log.skipped``. The next tick whose deadline
+  is still ahead runs with a fresh sample, so a stall costs the ticks it covers and no backlog.
+  The controller sees the timestamps jump: an :class:`~rti_tube.control.rti.RTIController` shifts
+  its plan by the ticks elapsed; a :class:`~rti_tube.control.supervisor.Supervisor` accepts the jump
+  when its ``max_time_skip`` allows it (:func:`~rti_tube.studies.realtime.run_realtime` sets it).
+  A tick that starts late but before its deadline still runs (it may still make it).
+
+:attr:`RealtimeSummary.overruns` counts the ticks whose compute time alone exceeds the wall-clock
+period (they would miss even if started on time); :attr:`RealtimeSummary.skipped` the skipped
+ticks (included in ``misses``). Compute percentiles are over the ticks that ran.
 """
 
 from __future__ import annotations
@@ -93,10 +112,11 @@ from .._typing import ArrayLike, FloatArray
 from .._validate import boolean, finite_scalar, integer, one_of, optional_real, real
 from ..errors import SettingsError, SolveError, UsageError
 
-__all__ = ["MISS_POLICIES", "VirtualClock", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
+__all__ = ["MISS_POLICIES", "OVERRUN_MODES", "VirtualClock", "FixedRateSettings", "TickLog", "RealtimeSummary", "RealtimeResult", "FixedRateRunner",
            "summarize"]
 
 MISS_POLICIES = ("hold", "ancillary", "fallback")
+OVERRUN_MODES = ("catch_up", "skip")
 #: controller log fields a tick log takes over when the controller has them (RTILog)
 _RECORDS = ("t_factor", "t_solve", "factorizations")
 
@@ -156,6 +176,9 @@ class FixedRateSettings:
         (``gc.freeze`` of everything built before the loop, ``gc.disable``; restored after): its
         pauses grow with the number of live objects (the models' SymPy expressions) and are not
         the controller's; reference counting still frees what a tick allocates.
+    overrun : {"catch_up", "skip"}
+        After an overrun: run every tick late until the backlog is worked off (``"catch_up"``), or
+        skip the ticks whose deadline passed before they could start (``"skip"``; module docstring).
     """
 
     period: float
@@ -166,6 +189,7 @@ class FixedRateSettings:
     u_max: float | None = None
     prepare_ahead: bool = False
     pause_gc: bool = True
+    overrun: Literal["catch_up", "skip"] = "catch_up"
 
     def __post_init__(self) -> None:
         real(self.period, "period", lo=0.0, lo_open=True, hi=1e6, unit="s")
@@ -174,6 +198,7 @@ class FixedRateSettings:
         real(self.rate_scale, "rate_scale", lo=0.0, lo_open=True, hi=1e6)
         real(self.spin, "spin", lo=0.0, hi=1.0, unit="s")
         one_of(self.miss_policy, "miss_policy", MISS_POLICIES)
+        one_of(self.overrun, "overrun", OVERRUN_MODES)
         one_of(self.plant_time, "plant_time", ("excluded", "included"))
         optional_real(self.u_max, "u_max", lo=0.0, lo_open=True)
         if self.period * self.rate_scale > 1e6:
@@ -231,6 +256,8 @@ class TickLog:
         self.fault = np.zeros(capacity, dtype=bool)
         #: the input was clipped to ``settings.u_max``
         self.saturated = np.zeros(capacity, dtype=bool)
+        #: not computed: its deadline had passed when it could start (``overrun="skip"``; also missed)
+        self.skipped = np.zeros(capacity, dtype=bool)
         self.u = np.full((capacity, m), np.nan)
 
     # annotations for the attributes set above
@@ -253,6 +280,7 @@ class TickLog:
     missed: FloatArray
     fault: FloatArray
     saturated: FloatArray
+    skipped: FloatArray
     u: FloatArray
 
     def valid(self, name: str) -> FloatArray:
@@ -278,8 +306,10 @@ def _fmt_ms(v: float) -> str:
 class RealtimeSummary:
     """Deadline misses and tick-time percentiles of one run (times in seconds).
 
-    ``misses``: ticks that finished after their deadline; ``overruns``: ticks whose compute time
-    alone exceeds the wall-clock period (a miss can also come from a late start, after an overrun).
+    ``misses``: ticks that finished after their deadline, or were skipped (``skipped``: not computed,
+    their deadline had passed when they could start; ``overrun="skip"``); ``overruns``: ticks whose
+    compute time alone exceeds the wall-clock period (a miss can also come from a late start, after an
+    overrun). Compute percentiles and maxima are over the ticks that ran.
     Percentiles are ``numpy.percentile`` (linear interpolation) over the ticks run. ``start_jitter``
     is ``start - release``; ``interval_std`` the standard deviation of ``start_{k+1} - start_k``.
     The phase entries are over the ticks whose controller log has a record (``NaN`` if none).
@@ -315,6 +345,8 @@ class RealtimeSummary:
     ours_p99: float = math.nan
     factorizations_max: int = -1
     factorizations_mean: float = math.nan
+    skipped: int = 0
+    overrun: str = "catch_up"
 
     @property
     def miss_rate(self) -> float:
@@ -324,9 +356,11 @@ class RealtimeSummary:
         rs = self.wall_period / self.period
         lines = [
             f"fixed-rate loop: {self.ticks} ticks, period {1e3 * self.period:.4g} ms x rate_scale {rs:.4g} "
-            f"= deadline {1e3 * self.wall_period:.4g} ms wall clock, miss policy {self.miss_policy!r}",
+            f"= deadline {1e3 * self.wall_period:.4g} ms wall clock, miss policy {self.miss_policy!r}, "
+            f"overrun {self.overrun!r}",
             f"  deadline misses  {self.misses} / {self.ticks} ({100 * self.miss_rate:.1f} %); "
-            f"overruns (compute > period) {self.overruns}",
+            f"overruns (compute > period) {self.overruns}"
+            + (f"; skipped (not computed) {self.skipped}" if self.overrun == "skip" else ""),
             f"  compute [ms]     p50 {_fmt_ms(self.compute_p50)}  p99 {_fmt_ms(self.compute_p99)}  "
             f"max {_fmt_ms(self.compute_max)}",
             f"  response [ms]    p99 {_fmt_ms(self.response_p99)}  lateness max {_fmt_ms(self.lateness_max)}"
@@ -370,7 +404,7 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
         period=settings.period,
         wall_period=settings.wall_period,
         compute_p50=_pct(comp, 50), compute_p99=_pct(comp, 99),
-        compute_max=float(np.max(comp)) if n else math.nan,
+        compute_max=float(np.nanmax(comp)) if np.isfinite(comp).any() else math.nan,
         response_p99=_pct(log.response, 99),
         lateness_max=float(np.max(log.lateness[:n])) if n else math.nan,
         start_jitter_p99=_pct(log.start_lateness[:n], 99),
@@ -390,6 +424,8 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
         ours_p99=_pct(ours[has], 99) if has.any() else math.nan,
         factorizations_max=int(np.max(nf)) if nf.size else -1,
         factorizations_mean=float(np.mean(nf)) if nf.size else math.nan,
+        skipped=int(np.count_nonzero(log.skipped[:n])),
+        overrun=settings.overrun,
     )
 
 
@@ -528,6 +564,7 @@ class FixedRateRunner:
         spin = s.spin
         excl = s.plant_time == "excluded"
         use_anc = s.miss_policy != "hold"
+        skip_late = s.overrun == "skip"
         u_max = s.u_max
         log = TickLog(K, m)
         xs = np.full((K + 1, x.shape[0]), np.nan)
@@ -569,20 +606,23 @@ class FixedRateRunner:
                 log.t_ancillary[k] = clock() - a0
             n_before = rlog.n if rlog is not None else 0
             fault = False
-            try:
-                u = ctrl.step(x, tk)
-                uv = np.asarray(u, dtype=np.float64).reshape(-1)
-                fault = uv.shape != (m,) or not bool(np.isfinite(uv).all())
-            except UsageError as exc:
-                log.n = k
-                exc.partial_result = RealtimeResult(log, summarize(log, s, "usage error"), s, xs,  # type: ignore[attr-defined]
-                                                    "usage error")
-                raise
-            except Exception:  # noqa: BLE001 - R5: a fault of the controller is a tick without its input
-                fault = True
+            # overrun="skip": the input of a tick whose deadline has passed could never be applied
+            skipped = skip_late and clock() - paused >= target + P
+            if not skipped:
+                try:
+                    u = ctrl.step(x, tk)
+                    uv = np.asarray(u, dtype=np.float64).reshape(-1)
+                    fault = uv.shape != (m,) or not bool(np.isfinite(uv).all())
+                except UsageError as exc:
+                    log.n = k
+                    exc.partial_result = RealtimeResult(log, summarize(log, s, "usage error"), s, xs,  # type: ignore[attr-defined]
+                                                        "usage error")
+                    raise
+                except Exception:  # noqa: BLE001 - R5: a fault of the controller is a tick without its input
+                    fault = True
             finish = clock() - paused
             lateness = finish - (target + P)
-            missed = lateness > 0.0
+            missed = skipped or lateness > 0.0
             if missed or fault:
                 np.copyto(u_apply, u_anc if (use_anc and anc_ok) else u_hold)
             else:
@@ -596,12 +636,13 @@ class FixedRateRunner:
             log.release[k] = release
             log.start[k] = start - tau0
             log.finish[k] = finish - tau0
-            log.compute[k] = finish - start
+            log.compute[k] = math.nan if skipped else finish - start
             log.start_lateness[k] = start - target
             log.lateness[k] = lateness
             log.missed[k] = missed
             log.fault[k] = fault
             log.saturated[k] = sat
+            log.skipped[k] = skipped
             log.u[k] = u_apply
             if rlog is not None and rlog.n > n_before:
                 j = rlog.n - 1
@@ -615,7 +656,7 @@ class FixedRateRunner:
             np.copyto(u_hold, u_apply)
             if told is not None:
                 told(u_apply)
-            if ahead is not None:
+            if ahead is not None and not skipped:
                 log.t_feedback[k] = finish - start    # measurement to input
             # ---- simulator section (the loop clock is paused over it with plant_time="excluded")
             p0 = clock()
@@ -638,7 +679,7 @@ class FixedRateRunner:
                 paused += dt_sim
             if stop_reason:
                 break
-            if ahead is not None:
+            if ahead is not None and not skipped:
                 # the preparation of tick k + 1 (RTI's two phases), on the loop clock after the input of tick
                 # k is out; the simulated plant's period was integrated first (paused clock), so that the
                 # next sample's feedback, not the preparation, runs right after the plant's own computation

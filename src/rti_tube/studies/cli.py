@@ -238,7 +238,7 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
     rti = None if args.rti_defaults else realtime_settings(sc)
     shadow = not args.mpc_always and not args.no_shadow
     st = FixedRateSettings(period=sc.h, rate_scale=args.rate_scale, miss_policy=args.policy, spin=args.spin,
-                           prepare_ahead=not args.rti_defaults)
+                           prepare_ahead=not args.rti_defaults, overrun=args.overrun)
     res, sup = run_realtime(sc, controller, settings=st, ticks=args.ticks, mpc_always=args.mpc_always,
                             k_m=args.k_m, k_a=args.k_a, rti_settings=rti, prime=not args.no_prime, shadow=shadow,
                             progress=_Progress(f"{sc.name}/{controller} realtime", every_line=False, sparse=10))
@@ -257,8 +257,9 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
     comp = res.log.compute[: res.log.n]
     # the MPC's switch-ons: tick 0 when it starts on, and every tick where Algorithm 1 turns it on
     sw = [k for k in range(min(on.shape[0], comp.shape[0])) if on[k] and (k == 0 or not on[k - 1])]
-    if sw:
-        worst = max(float(comp[k]) for k in sw)
+    ran = [float(comp[k]) for k in sw if np.isfinite(comp[k])]   # a skipped tick (overrun="skip") has no compute
+    if ran:
+        worst = max(ran)
         print(f"  activations      {len(sw)} MPC switch-ons (tick 0 included), compute of the slowest "
               f"{1e3 * worst:.3f} ms (period {1e3 * sc.h:.4g} ms)")
     e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
@@ -370,6 +371,10 @@ def _parser() -> argparse.ArgumentParser:
     rt.add_argument("--ticks", type=int, default=None, help="ticks to run (default: the whole grid)")
     rt.add_argument("--policy", default="hold", choices=("hold", "ancillary", "fallback"),
                     help="input of a missed tick (docs/robustness.md R4)")
+    rt.add_argument("--overrun", default="skip", choices=("skip", "catch_up"),
+                    help="after an overrun: skip the ticks whose deadline passed before they could start "
+                         "(default; a stall costs the ticks it covers), or run every tick late until the backlog "
+                         "is worked off")
     rt.add_argument("--spin", type=float, default=5e-4, help="busy-wait window before each release [s]")
     rt.add_argument("--mpc-always", action="store_true", help="MPC at every tick (not Algorithm 1)")
     rt.add_argument("--k-m", type=float, default=None, help="override the policy gain k_m")

@@ -273,7 +273,7 @@ def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "
     pos = pos[np.isfinite(pos) & (pos > 0)]
     lo, hi = (0.5 * pos.min(), 2.0 * pos.max()) if pos.size else (0.1 * dl, 10 * dl)
     bins = np.geomspace(lo, hi, 60)
-    ax.hist(comp, bins=bins, alpha=0.7, label="compute (start to finish)")
+    ax.hist(comp[np.isfinite(comp)], bins=bins, alpha=0.7, label="compute (start to finish)")
     ax.hist(resp, bins=bins, histtype="step", lw=1.5, color="k", label="response (release to finish)")
     ax.axvline(dl, color="C3", lw=2, label=f"deadline {dl:.3g} ms")
     sm = res.summary
@@ -284,7 +284,7 @@ def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "
     ax = axs[1]
     tp = np.nan_to_num(1e3 * log.t_prepare[:n])
     tf = np.nan_to_num(1e3 * log.t_feedback[:n])
-    other = np.maximum(comp - tp - tf, 0.0)
+    other = np.maximum(np.nan_to_num(comp) - tp - tf, 0.0)   # a skipped tick ran nothing
     ax.bar(k, tp, width=1.0, label="prepare", color="C0")
     ax.bar(k, tf, width=1.0, bottom=tp, label="feedback", color="C1")
     ax.bar(k, other, width=1.0, bottom=tp + tf, label="other (outside the RTI phases)", color="C7")

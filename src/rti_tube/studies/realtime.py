@@ -98,9 +98,14 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     ``prime=True`` also activates the controller at ``(x0, t0)`` before the paced loop starts
     (``RTIController.reset`` with the feed-forward window, and one feedback solve, as the
     supervisor's activation tick does), so that tick 0 is an ordinary RTI tick. Without it the
-    activation tick costs tens of milliseconds (the marched guess and a cold QP) and, since
-    overruns are not skipped, its backlog makes every later tick late unless the controller has
+    activation tick costs tens of milliseconds (the marched guess and a cold QP) and, with
+    ``overrun="catch_up"``, its backlog makes every later tick late unless the controller has
     that much slack; a real controller is initialized before the loop closes.
+
+    With ``settings.overrun == "skip"`` the supervisor's ``max_time_skip`` is raised to the run's
+    length: the runner's skipped ticks make its timestamps jump, and the supervisor serves the
+    tick they name (its plan shifted by the ticks elapsed, the gate's prediction and the tube width
+    over the elapsed periods) instead of distrusting them.
 
     ``shadow=True`` keeps the RTI running (not applied) while Algorithm 1 has the MPC off
     (:attr:`SupervisorSettings.shadow`): a switch-on is then an ordinary warm tick, with no
@@ -128,6 +133,10 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     loop = wire(setup, controller, mpc_always=mpc_always, k_m=k_m, k_a=k_a, rti_settings=rti_settings,
                 capacity=max(K, warmup_ticks) + 1, shadow=shadow)
     sup, plant, obs, ctrl = loop.supervisor, loop.plant, loop.observer, loop.supervisor.ctrl
+    if st.overrun == "skip":
+        # the runner skips the ticks it cannot compute in time, so its timestamps jump, and they are the
+        # loop's own clock: the supervisor trusts a jump of any length in the run at once (R2)
+        sup.settings = replace(sup.settings, max_time_skip=max(sup.settings.max_time_skip, K))
     wrapped = _ScenarioPlant(plant, sup, sc.inner_substeps, obs)
     x0 = np.asarray(sc.x0, dtype=np.float64)
 
