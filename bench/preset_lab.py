@@ -12,9 +12,15 @@ the same on any machine (bench/README.md, "Latest results (issue 13, second sess
 * ``drift``: the T6 preset (entry drift 0.2) against the preset (drift along the step at 1.0 with an
   entry cap of 1.0, decision T7) on the eight closed loops;
 * ``presolve``: a presolve of 2 iterations and a feedback of 1 (or 2), at the gate's prediction of
-  the next sample and at the shifted plan's node, against the preset (inertia wheel, 120 nodes).
+  the next sample and at the shifted plan's node, against the preset (inertia wheel, 120 nodes);
+* ``predictor``: the preset with the feedback solve (``predictor=False``, T7) against the preset with
+  the tangential predictor (decision T8) on the eight closed loops: max |e|, factorizations per
+  tick, failed ticks, and the predictor's ticks, stale-gain ticks and gain computations.
 
-    python bench/preset_lab.py [rows] [refresh] [drift] [presolve]
+The sections before ``predictor`` run the preset without the predictor (``predictor=False``): the
+settings their decisions were measured with.
+
+    python bench/preset_lab.py [rows] [refresh] [drift] [presolve] [predictor]
 """
 
 from __future__ import annotations
@@ -81,7 +87,7 @@ def rows() -> None:
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
-        t6 = drift_measure(rt.RTISettings.realtime(sc.h), 0.2, "entry")
+        t6 = drift_measure(rt.RTISettings.realtime(sc.h, predictor=False), 0.2, "entry")
         old = dataclasses.replace(drift_measure(t6, 0.02, "entry"), rows=rt.RowSettings(equilibrate=10, merge_terminal=True))
         out = [run(sc, setup, ctrl, floor(st), **kw) for st in (old, t6)]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.2f}, failed {n}"
@@ -93,7 +99,7 @@ def refresh() -> None:
     with the entry cap of 1.0 (T7, the preset)."""
     sc = scenario("inertia_wheel_printed", None)
     setup = rt.studies.build(sc)
-    base = rt.RTISettings.realtime(sc.h)
+    base = rt.RTISettings.realtime(sc.h, predictor=False)
     for measure, cap, tols in (("entry", 1.0, (0.2, 0.5, 1.0, 2.0, 5.0)), ("step", math.inf, (0.2, 0.5, 1.0, 2.0, 3.0)),
                                ("step", 1.0, (0.5, 1.0, 2.0))):
         for tol in tols:
@@ -109,7 +115,7 @@ def drift() -> None:
     for name, ctrl, kw, N in ROW_CASES:
         sc = scenario(name, N)
         setup = rt.studies.build(sc)
-        base = rt.RTISettings.realtime(sc.h)
+        base = rt.RTISettings.realtime(sc.h, predictor=False)
         out = [run(sc, setup, ctrl, floor(st), **kw) for st in (drift_measure(base, 0.2, "entry"), base)]
         print(f"{_case(sc, ctrl, kw)}: " + " | ".join(f"max|e| {e:.6g}, factorizations/tick {f:.3f}, failed {n}"
                                                    for e, f, n in out))
@@ -119,7 +125,7 @@ def presolve() -> None:
     for kw in ({}, dict(mpc_always=True)):
         sc = scenario("inertia_wheel", 120)
         setup = rt.studies.build(sc)
-        base = drift_measure(rt.RTISettings.realtime(sc.h), 0.2, "entry")   # the T6 preset it was measured with
+        base = drift_measure(rt.RTISettings.realtime(sc.h, predictor=False), 0.2, "entry")   # the T6 preset it was measured with
         print(f"inertia_wheel/p3_tube/N=120/MPC always {kw.get('mpc_always', False)}: preset max|e| "
               f"{run(sc, setup, 'p3_tube', floor(base), **kw)[0]:.6g}")
         for pi, fi in ((2, 1), (2, 2)):
@@ -128,6 +134,30 @@ def presolve() -> None:
             at_gate = run(sc, setup, "p3_tube", floor(st), **kw)[0]
             at_plan = _without_gate_prediction(lambda: run(sc, setup, "p3_tube", floor(st), **kw)[0])
             print(f"   presolve {pi} + feedback {fi}: at the gate's prediction {at_gate:.6g}, at the plan's node {at_plan:.6g}")
+
+
+def predictor() -> None:
+    """T8: the feedback solve against the tangential predictor, in the preset otherwise unchanged."""
+    print("preset, feedback solve (predictor=False) | preset, tangential predictor")
+    for name, ctrl, kw, N in ROW_CASES:
+        sc = scenario(name, N)
+        setup = rt.studies.build(sc)
+        out = []
+        for pred in (False, True):
+            vc = rt.VirtualClock(step=1e-6)
+            st = floor(rt.RTISettings.realtime(sc.h, predictor=pred))
+            _, sup = rt.studies.run_realtime(sc, ctrl, settings=rt.FixedRateSettings(period=sc.h, prepare_ahead=True),
+                                             setup=setup, rti_settings=st, clock=vc, sleep=vc.sleep, **kw)
+            lg, c = sup.log, sup.ctrl
+            cl = c.log
+            failed = int(np.sum(cl.status[: cl.n] == int(rt.RTIStatus.FAILED)))
+            txt = (f"max|e| {float(np.max(lg.e[: lg.n])):.6g}, factorizations/tick "
+                   f"{float(np.mean(cl.factorizations[1: cl.n])):.3f}, failed {failed}")
+            if pred:
+                gains = c.predictor.computations if c.predictor is not None else 0
+                txt += f", predictor ticks {c.predictor_ticks}, stale {c.predictor_stale}, gains {gains}"
+            out.append(txt)
+        print(f"{_case(sc, ctrl, kw)}: " + " | ".join(out), flush=True)
 
 
 def _without_gate_prediction(f: Any) -> Any:
@@ -142,6 +172,6 @@ def _without_gate_prediction(f: Any) -> Any:
 
 
 if __name__ == "__main__":
-    what = sys.argv[1:] or ["rows", "refresh", "drift", "presolve"]
+    what = sys.argv[1:] or ["rows", "refresh", "drift", "presolve", "predictor"]
     for w in what:
-        {"rows": rows, "refresh": refresh, "drift": drift, "presolve": presolve}[w]()
+        {"rows": rows, "refresh": refresh, "drift": drift, "presolve": presolve, "predictor": predictor}[w]()

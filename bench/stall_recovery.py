@@ -19,8 +19,11 @@ import time
 import numpy as np
 
 import rti_tube as rt
-from rti_tube.control.supervisor import Supervisor
-from rti_tube.studies.realtime import default_controller, realtime_settings, run_realtime
+
+Supervisor = rt.Supervisor
+default_controller = rt.studies.realtime.default_controller
+realtime_settings = rt.studies.realtime.realtime_settings
+run_realtime = rt.studies.run_realtime
 
 
 def _max_err(res: rt.RealtimeResult, sup: Supervisor) -> float:

@@ -103,7 +103,9 @@ def test_settings_validation():
     assert st.budget.tick == pytest.approx(0.6 * 1.25e-3) and st.budget.feedback == pytest.approx(0.2 * 1.25e-3)
     assert st.osqp.scaling == 0 and not st.osqp.adaptive_rho and st.rows.equilibrate == 10
     assert st.solver.rho_from_estimate and st.budget.iterations_per_factorization == 2.0 and st.budget.min_iter == 3
-    assert st.presolve is None and not st.solver.exact_kkt
+    assert not st.solver.exact_kkt
+    # the tangential predictor (T8): the presolve at the gate's prediction with the floor of iterations
+    assert st.presolve is not None and st.presolve.feedback == "predictor" and st.presolve.max_iter == 3
     fj = st.iteration.frozen_jacobian
     assert fj is not None and fj.refresh_tol == 1.0 and fj.measure == "step" and fj.entry_cap == 1.0   # T7
     with pytest.raises(SettingsError, match="rho_from_estimate"):

@@ -43,7 +43,10 @@ class QPIteration:
         self.dx = np.zeros(nv)
         self.zero = np.zeros(nv)
         self.ready = False
+        #: matrix pushes to the backend (setup included): the version of the matrices it holds
         self.refreshes = 0
+        #: the Hessian values the backend holds (``asm.A_ref`` is the constraint matrix it holds)
+        self.P_held = np.zeros(0)
         self._P_pending = False  # P changed while frozen: push it with the next matrix refresh
         self._refiner: ActiveSetRefinement | None = None  # built at the first solve_exact
         #: :meth:`solve_exact` calls whose refinement was accepted / rejected (the ADMM step kept).
@@ -59,6 +62,7 @@ class QPIteration:
         a = self.asm
         self.backend.setup(a.P, a.q, a.A, a.l, a.u)
         a.freeze_matrix()
+        self.P_held = a.P_data.copy()
         self.ready = True
         self.refreshes = 1
 
@@ -92,6 +96,8 @@ class QPIteration:
         self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
         self._P_pending = False
         a.freeze_matrix()
+        if push_P:
+            np.copyto(self.P_held, a.P_data)
         self.refreshes += 1
         return True
 

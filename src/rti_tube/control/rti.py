@@ -28,6 +28,8 @@ from .._validate import as_vector, is_real
 from ..errors import SettingsError, UsageError
 from ..qp.backend import QPBackend, QPStatus
 from ..qp import kernels as K
+from ..qp.predictor import TangentialPredictor
+from ..transcription.nlp import INF_THRESHOLD
 from ..transcription.problems import BaselineMPCProblem, FeedforwardProblem, TubeMPCProblem
 from ..transcription.transcribe import Transcription, transcribe
 from .gate import all_finite
@@ -196,6 +198,17 @@ class RTIController:
         #: the ADMM step size in use (``osqp.rho``, or OSQP's estimate with ``rho_from_estimate``)
         self.rho = float(self.settings.solver.osqp.rho)
         self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
+        # the tangential predictor (PresolveSettings(feedback="predictor"), T8): built at the first reset
+        self.predictor: TangentialPredictor | None = None
+        self._pred_ready = False      # prepare() accepted a presolve and the gain is valid for its QP
+        self._pred_c = 0.0            # the tube width the presolve used (P3 with the continuous tube)
+        self._pred_d = np.zeros(self._x0_idx.shape[0] + (1 if tr.has_tube_state else 0))
+        self._pred_du = np.zeros(tr.model.m)
+        #: ticks whose input came from the tangential predictor / whose gain was stale (a feedback solve)
+        self.predictor_ticks = 0
+        self.predictor_stale = 0
+        self._gain_pending = False    # the gain of the active set of the first solve after reset is due
+        self._zero_y = np.zeros(nc)
 
     def _init_bound_rows(self) -> None:
         """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): the projection of
@@ -274,10 +287,30 @@ class RTIController:
                 self._t_fact = dtf
         self._pred_valid = False
         self._iterate_ready = False
+        self._pred_ready = False
+        ps = self.settings.presolve
+        if ps is not None and ps.feedback == "predictor":
+            self._compute_gain(None)      # the equality rows' gain, until the first solve gives an active set
+            self._gain_pending = True
         self._k = k
         self._prepared_k = k
         self._ahead = False
         self.status = RTIStatus.OK
+
+    def _compute_gain(self, y: FloatArray | None) -> bool:
+        """The tangential predictor's gain for the held matrices and the active set of the dual ``y``
+        (``None``: the equality rows alone), T8."""
+        eng, tr = self.engine, self.tr
+        asm = eng.asm
+        if self.predictor is None:
+            rows = tr.nlp.rows.index("x_init")[0]
+            if tr.has_tube_state:
+                rows = np.r_[rows, tr.nlp.rows.index("c_init")[0, 0]]
+            rows = np.asarray(rows, dtype=np.int64)
+            self.predictor = TangentialPredictor(asm.P, asm.A, self._u_idx, rows, asm.D[self._u_idx], asm.E[rows])
+        pred = self.predictor
+        pred.observe(asm.l, asm.u, self._zero_y if y is None else y, INF_THRESHOLD, eng.refreshes)
+        return pred.compute(eng.P_held, asm.A_ref, pred.observed, eng.refreshes)
 
     # ------------------------------------------------------------- phases
     def prepare(self, t: float, *, dtil: ArrayLike | None = None, x_pred: FloatArray | None = None) -> None:
@@ -351,6 +384,12 @@ class RTIController:
         self._presolve_iter = 0
         self._rho_updates = 0
         ps = st.presolve
+        if ps is not None and ps.feedback == "predictor" and not (
+                x_pred is not None and jump == 1 and all_finite(self._check_x(x_pred))):
+            # the tangential predictor needs a prediction of the sample (T8): the shifted plan's node is not
+            # one under a policy, Algorithm 1 or a disturbance, and a gain held for other matrices would then
+            # scale a large error. Without one, the feedback solves the QP at the measured state.
+            ps = None
         if ps is not None:
             # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
             if x_pred is not None and jump == 1 and all_finite(xp := self._check_x(x_pred)):
@@ -379,6 +418,9 @@ class RTIController:
             self._rho_updates = res.rho_updates
             self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
                 ps.max_iter is not None and res.status is QPStatus.MAX_ITER)
+            self._pred_ready = False
+            if ps.feedback == "predictor" and self._presolved:
+                self._prepare_predictor(res, t_start)
         if not self._presolved:
             # the feedback's warm start (a zero step, the shifted dual) needs no sample: made here, and the
             # bounds update of the feedback leaves OSQP's iterate alone
@@ -387,6 +429,69 @@ class RTIController:
         self._prepared_k = k
         self._ahead = k != self._k
         self._t_prepare = time.perf_counter() - t_start
+
+    def _prepare_predictor(self, res: object, t_start: float) -> None:
+        """Accept the presolve's solution as the plan and make sure the gain fits its QP (T8)."""
+        eng, tr = self.engine, self.tr
+        nlp = tr.nlp
+        sv = self.settings.solver
+        solved = res.status is QPStatus.SOLVED  # type: ignore[attr-defined]
+        xs, ys = res.x, res.y  # type: ignore[attr-defined]
+        good = xs.shape == self._x.shape and ys.shape == self._y.shape and bool(K.accept_step(
+            self._xbar, eng.dx, xs, ys, sv.max_step, self._x, self._y, nlp.lo, nlp.hi, self._bnd_rows,
+            self._bnd_cols, self._bnd_coef, eng.asm.D, 1e-3 if solved else -1.0))
+        if not good:
+            return   # the feedback solves (and decides on the step itself)
+        pred = self.predictor
+        asm = eng.asm
+        if pred is None or not pred.observe(asm.l, asm.u, self._y, INF_THRESHOLD, eng.refreshes):
+            bud = self.settings.budget
+            fits = bud is None or (pred is not None and
+                                   time.perf_counter() - t_start + pred.t_compute <= bud.tick)
+            if not (fits and self._compute_gain(self._y)):
+                # a gain of other matrices or another active set: held (the presolve solved the QP at
+                # the prediction; only the response to the prediction error is approximate), or no
+                # predictor at this tick
+                self.predictor_stale += 1
+                assert self.settings.presolve is not None
+                if self.settings.presolve.stale_gain != "hold" or pred is None or pred.active is None:
+                    return
+        K.take_into(self._x, self._u_idx, self._pred_du)   # the presolve's first input
+        if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
+            self._pred_c = float(nlp.lo[nlp.rows.index("c_init")[0, 0]])
+        self._pred_ready = True
+
+    def _predictor_feedback(self, k: int, t: float, xv: FloatArray, t_start: float) -> FloatArray:
+        """The feedback of the tangential predictor: ``u = u_pred + G (x - x_pred)``, no QP solve (T8)."""
+        pred = self.predictor
+        assert pred is not None
+        nx = self._x0_idx.shape[0]
+        d = self._pred_d
+        np.subtract(xv, self._x_pred, out=d[:nx])
+        if self.tr.has_tube_state:
+            d[nx] = self._c0 - self._pred_c
+        plan = self._x
+        plan[self._u_idx] = self._pred_du + pred.G @ d
+        # the plan's first node is the measured state, and its input within its bounds
+        plan[self._x0_idx] = xv
+        nlp = self.tr.nlp
+        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, self.engine.asm.D, -1.0)
+        self._step_valid = True    # the presolve's step is the plan's last accepted QP step
+        self.predictor_ticks += 1
+        self._k = k
+        self.status = RTIStatus.OK
+        K.take_into(self._x, self._u_idx, self._u)
+        t_fb = time.perf_counter() - t_start
+        self.log.record(t, self._t_prepare, t_fb, 0, int(RTIStatus.OK), 0.0, 0.0,
+                        self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
+        self._refreshed = 0
+        self._presolved = False
+        self._pred_ready = False
+        self._iterate_ready = False
+        self._presolve_iter = 0
+        self._rho_updates = 0
+        self._ahead = False
+        return self._u_view
 
     def feedback(self, x: ArrayLike, t: float, *, c0: float | None = None) -> FloatArray:
         """Feedback phase: embed the measured ``x`` (and tube width ``c0``), solve, return ``u`` (read-only).
@@ -413,6 +518,8 @@ class RTIController:
             tr.set_tube_width(self._c0)
             if self.settings.presolve is not None:
                 self._c_err = self._c0 - float(self._xbar[self._c0_idx])
+        if self._pred_ready:
+            return self._predictor_feedback(k, t, xv, t_start)
         eng = self.engine
         eng.refresh_bounds()
         qp_iter = 0
@@ -438,11 +545,9 @@ class RTIController:
                 left = bud.tick - self._t_prepare - el
                 if bud.feedback is not None:
                     left = min(left, bud.feedback - el)
-                cap = max(bud.min_iter, int(left / self._t_iter)) if left > 0.0 else bud.min_iter
+                cap = self._iteration_cap(bud, left)
                 if fb_cap is not None:
                     cap = min(cap, fb_cap)
-                if bud.iterations_per_factorization is not None and self._t_fact > 0.0:
-                    cap = min(cap, max(bud.min_iter, int(bud.iterations_per_factorization * self._t_fact / self._t_iter)))
                 eng.backend.set_max_iter(cap)
             # after a presolve the backend continues from that solution (its own warm start)
             t_s = time.perf_counter()
@@ -482,6 +587,11 @@ class RTIController:
         self._k = k
         self.status = status
         K.take_into(self._x, self._u_idx, self._u)
+        if self._gain_pending and status is not RTIStatus.FAILED:
+            # the first solve after a reset (outside the loop when primed, else the activation tick that
+            # pays the reset anyway): the gain of its active set
+            self._gain_pending = False
+            self._compute_gain(self._y)
         t_fb = time.perf_counter() - t_start
         self.log.record(t, self._t_prepare, t_fb, qp_iter, int(status), solve_t, upd_t,
                         self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
@@ -492,6 +602,14 @@ class RTIController:
         self._rho_updates = 0
         self._ahead = False
         return self._u_view
+
+    def _iteration_cap(self, bud: BudgetSettings, left: float) -> int:
+        """The iterations of a budgeted solve with ``left`` seconds: those that fit, at least ``min_iter``, at
+        most ``iterations_per_factorization`` refactorizations' worth."""
+        cap = max(bud.min_iter, int(left / self._t_iter)) if left > 0.0 else bud.min_iter
+        if bud.iterations_per_factorization is not None and self._t_fact > 0.0:
+            cap = min(cap, max(bud.min_iter, int(bud.iterations_per_factorization * self._t_fact / self._t_iter)))
+        return cap
 
     def _calibrate_rho(self) -> None:
         """Fix the ADMM step size at OSQP's own estimate for this QP (``rho_from_estimate``; setup only).

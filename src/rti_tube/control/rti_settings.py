@@ -196,14 +196,31 @@ class PresolveSettings:
         the last prediction error* (measured minus predicted, previous tick): an unmodelled
         disturbance makes the plan's prediction miss the measurement by a nearly constant amount
         per tick, and the presolve's solution for the uncorrected prediction is then a poor start.
+    feedback : {"solve", "predictor"}
+        What the feedback phase does with the presolved QP. ``"solve"``: solve it again for the
+        measured state, starting from the presolve's solution. ``"predictor"``: no QP solve; the
+        presolve's solution is the plan, and its first input moves with the measured state along the
+        tangent of the QP's solution map, ``u = u_pred + G (x - x_pred)`` (the tangential predictor,
+        :class:`~rti_tube.qp.predictor.TangentialPredictor`, decision T8). ``G`` is computed for the
+        matrices the backend holds and the presolve's active set, at the controller's reset and when
+        either changes and the recomputation fits the tick's time budget (always without a budget).
+    stale_gain : {"hold", "solve"}
+        A gain computed for other matrices or another active set that cannot be recomputed in time:
+        ``"hold"`` uses it (the presolve still solves the QP at the prediction; only the first input's
+        response to the prediction error is approximate, as with a frozen Jacobian), ``"solve"``
+        solves the feedback QP at that tick instead.
     """
 
     max_iter: int | None = None
     correction: bool = False
+    feedback: Literal["solve", "predictor"] = "solve"
+    stale_gain: Literal["hold", "solve"] = "hold"
 
     def __post_init__(self) -> None:
         optional_integer(self.max_iter, "max_iter", lo=1, hi=10**9)
         boolean(self.correction, "correction")
+        one_of(self.feedback, "feedback", ("solve", "predictor"))
+        one_of(self.stale_gain, "stale_gain", ("hold", "solve"))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -360,7 +377,7 @@ class RTISettings:
     def realtime(cls, period: float, *, tick_share: float = 0.6, feedback_share: float = 0.2, min_iter: int = 3,
                  rho: float = 10.0, alpha: float = 1.0, eps: float = 1e-4,
                  iterations_per_factorization: float = 2.0, refresh_tol: float = 1.0,
-                 entry_cap: float = 1.0) -> RTISettings:
+                 entry_cap: float = 1.0, predictor: bool = True) -> RTISettings:
         """Settings for a fixed-rate loop of ``period`` [s], derived from the period alone (bench/README.md).
 
         * No OSQP equilibration at every matrix update: ``rows.equilibrate = 10`` Ruiz passes once
@@ -395,6 +412,16 @@ class RTISettings:
           diverges on the literal P3; the measures, the tolerances and their tracking are in
           bench/README.md.
 
+        * The feedback phase solves no QP (``predictor=True``, decision T8): the preparation solves
+          the QP for the measurement gate's prediction of the next sample (``min_iter`` iterations,
+          :class:`PresolveSettings`), and the feedback moves its first input with the measured state
+          along the tangent of the QP's solution map, ``u = u_pred + G (x - x_pred)``
+          (:class:`~rti_tube.qp.predictor.TangentialPredictor`). The gain ``G`` is computed at the
+          controller's reset and after its first solve, and again when the held matrices or the
+          active set change and the sparse factorization fits the tick's budget; otherwise it is
+          held (``stale_gain="hold"``). ``predictor=False``: the feedback solves the QP at the
+          measured state (capped by the budget), as before T8.
+
         The exact KKT refinement is off (``exact_kkt=False``: a factorization per tick outside the
         budget; a capped ADMM iterate is inexact anyway).
         Change a group with ``dataclasses.replace``.
@@ -407,10 +434,12 @@ class RTISettings:
         real(eps, "eps", lo=0.0, lo_open=True, hi=1.0)
         real(refresh_tol, "refresh_tol", lo=0.0)
         _cap(entry_cap)
+        boolean(predictor, "predictor")
         osqp = OSQPSettings(scaling=0, adaptive_rho=False, rho=rho, alpha=alpha, eps_abs=eps, eps_rel=eps)
         return cls(solver=SolverSettings(osqp=osqp, exact_kkt=False, rho_from_estimate=True),
                    iteration=IterationSettings(frozen_jacobian=FrozenJacobian(refresh_tol=refresh_tol, measure="step",
                                                                                    entry_cap=entry_cap)),
                    budget=BudgetSettings(tick=tick_share * period, feedback=feedback_share * period, min_iter=min_iter,
                                          iterations_per_factorization=iterations_per_factorization),
+                   presolve=PresolveSettings(max_iter=min_iter, feedback="predictor") if predictor else None,
                    rows=RowSettings(equilibrate=10, merge_terminal=True, stable_types=StableRows()))

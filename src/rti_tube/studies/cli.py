@@ -262,6 +262,12 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
         worst = max(ran)
         print(f"  activations      {len(sw)} MPC switch-ons (tick 0 included), compute of the slowest "
               f"{1e3 * worst:.3f} ms (period {1e3 * sc.h:.4g} ms)")
+    ctrl = sup.ctrl
+    pred = getattr(ctrl, "predictor", None)
+    if ctrl is not None and pred is not None:
+        print(f"  predictor        {ctrl.predictor_ticks} feedbacks without a QP solve (tangential predictor, T8), "
+              f"{ctrl.predictor_stale} with a held gain; {pred.computations} gain computations "
+              f"(the last {1e3 * pred.t_compute:.3g} ms)")
     e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
     e = e[np.all(np.isfinite(e), axis=1)]
     if e.size:
