@@ -361,6 +361,28 @@ class RTIController:
         tr.set_window(k)
         if dtil is not None:
             tr.set_estimate(dtil)
+        ps = st.presolve
+        if ps is not None and ps.feedback == "predictor" and not (
+                x_pred is not None and jump == 1 and all_finite(self._check_x(x_pred))):
+            # the tangential predictor needs a prediction of the sample (T8): the shifted plan's node is not
+            # one under a policy, Algorithm 1 or a disturbance, and a gain held for other matrices would then
+            # scale a large error. Without one, the feedback solves the QP at the measured state.
+            ps = None
+        if ps is not None:
+            # the presolve's state (the prediction, else the shifted plan's first node): set before the
+            # linearization, whose vector push then carries the bounds of x_init the presolve solves for
+            if x_pred is not None and jump == 1 and all_finite(xp := self._check_x(x_pred)):
+                np.copyto(self._x_pred, xp)
+            else:
+                K.take_into(self._xbar, self._x0_idx, self._x_pred)
+                if ps.correction and self._pred_valid and jump == 1:
+                    self._x_pred += self._pred_err
+            tr.set_state(self._x_pred)
+            if tr.has_tube_state:
+                c_pred = float(self._xbar[self._c0_idx])
+                if ps.correction and self._pred_valid and jump == 1:
+                    c_pred += self._c_err
+                tr.set_tube_width(c_pred)
         frozen = fj is not None
         self._since_refresh += 1
         force = (fj is not None and fj.refresh_every > 0 and self._since_refresh >= fj.refresh_every) or force_step
@@ -383,28 +405,7 @@ class RTIController:
         self._presolved = False
         self._presolve_iter = 0
         self._rho_updates = 0
-        ps = st.presolve
-        if ps is not None and ps.feedback == "predictor" and not (
-                x_pred is not None and jump == 1 and all_finite(self._check_x(x_pred))):
-            # the tangential predictor needs a prediction of the sample (T8): the shifted plan's node is not
-            # one under a policy, Algorithm 1 or a disturbance, and a gain held for other matrices would then
-            # scale a large error. Without one, the feedback solves the QP at the measured state.
-            ps = None
         if ps is not None:
-            # solve for the predicted state (the shifted plan's first node): bounds of x_init at 0
-            if x_pred is not None and jump == 1 and all_finite(xp := self._check_x(x_pred)):
-                np.copyto(self._x_pred, xp)
-            else:
-                K.take_into(self._xbar, self._x0_idx, self._x_pred)
-                if ps.correction and self._pred_valid and jump == 1:
-                    self._x_pred += self._pred_err
-            tr.set_state(self._x_pred)
-            if tr.has_tube_state:
-                c_pred = float(self._xbar[self._c0_idx])
-                if ps.correction and self._pred_valid and jump == 1:
-                    c_pred += self._c_err
-                tr.set_tube_width(c_pred)
-            self.engine.refresh_bounds()
             # every capped solve sets its own cap (a no-op when unchanged: OSQP's update_settings
             # costs ~15 us), so nothing is restored after a solve
             if ps.max_iter is not None:
