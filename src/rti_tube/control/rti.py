@@ -225,6 +225,10 @@ class RTIController:
         self._bnd_coef = np.ascontiguousarray(v[ok], dtype=np.float64)
         nb = self._bnd_rows.shape[0]
         self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x = (np.zeros(nb) for _ in range(5))
+        # the bound rows of the first input: all the tangential predictor's feedback may leave violated
+        u0 = np.isin(self._bnd_cols, self.tr.var.at("u", 0))
+        self._bnd_u_rows, self._bnd_u_cols, self._bnd_u_coef = (np.ascontiguousarray(a[u0]) for a in (
+            self._bnd_rows, self._bnd_cols, self._bnd_coef))
 
     # ------------------------------------------------------------- start
     @property
@@ -459,7 +463,7 @@ class RTIController:
                     return
         K.take_into(self._x, self._u_idx, self._pred_du)   # the presolve's first input
         if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
-            self._pred_c = float(nlp.lo[nlp.rows.index("c_init")[0, 0]])
+            self._pred_c = float(nlp.lo[self.predictor.rows[-1]])
         self._pred_ready = True
 
     def _predictor_feedback(self, k: int, t: float, xv: FloatArray, t_start: float) -> FloatArray:
@@ -473,10 +477,12 @@ class RTIController:
             d[nx] = self._c0 - self._pred_c
         plan = self._x
         plan[self._u_idx] = self._pred_du + pred.G @ d
-        # the plan's first node is the measured state, and its input within its bounds
+        # the plan's first node is the measured state (its bounds), and its input is clipped to its bounds:
+        # the rest of the plan is the presolve's, already projected by its acceptance
         plan[self._x0_idx] = xv
         nlp = self.tr.nlp
-        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_rows, self._bnd_cols, self._bnd_coef, self.engine.asm.D, -1.0)
+        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_u_rows, self._bnd_u_cols, self._bnd_u_coef,
+                         self.engine.asm.D, -1.0)
         self._step_valid = True    # the presolve's step is the plan's last accepted QP step
         self.predictor_ticks += 1
         self._k = k
