@@ -195,3 +195,35 @@ def test_realtime_loop_feedback_solves_no_qp_and_tracks_as_the_feedback_solve() 
     assert lg.qp_iter[-sc.n_intervals] > 0
     assert np.all(lg.qp_iter[-k:] == 0) and np.all(lg.presolve_iter[-k:] == 3)
     assert abs(e_pred - e_solve) <= 0.02 * e_solve
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stale", ["hold", "solve"])
+def test_a_stale_gain_is_held_or_replaced_by_a_feedback_solve(stale: str) -> None:
+    """A matrix refreshed at every tick (``refresh_every=1``) makes the gain stale at every tick, and the floor
+    budget never lets it be recomputed: ``"hold"`` keeps predicting with it, ``"solve"`` solves the feedback QP.
+    A restart of the controller keeps the gain (no new factorization)."""
+    import rti_tube as rt
+    from rti_tube.studies.experiment import build
+    from rti_tube.studies.realtime import run_realtime
+    from rti_tube.studies.scenarios import get_scenario
+
+    sc = dataclasses.replace(get_scenario("inertia_wheel"), N_receding=12)
+    setup = build(sc)
+    st = RTISettings.realtime(sc.h)
+    st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=1e-9),  # type: ignore[arg-type]
+                             presolve=dataclasses.replace(st.presolve, stale_gain=stale),  # type: ignore[arg-type]
+                             iteration=dataclasses.replace(st.iteration, frozen_jacobian=rt.FrozenJacobian(refresh_every=1)))
+    vc = rt.VirtualClock(step=1e-6)
+    res, sup = run_realtime(sc, "p3_tube", settings=rt.FixedRateSettings(period=sc.h, prepare_ahead=True), ticks=30,
+                            setup=setup, rti_settings=st, clock=vc, sleep=vc.sleep, prime=True, mpc_always=True)
+    c = sup.ctrl
+    assert res.summary.qp_failures == 0 and c.predictor_stale >= 28
+    lg = c.log
+    if stale == "hold":
+        assert c.predictor_ticks >= 28 and np.all(lg.qp_iter[-28:] == 0)   # (the last preparation has no feedback)
+    else:
+        assert c.predictor_ticks == 0 and np.all(lg.qp_iter[-28:] > 0)
+    n = c.predictor.computations  # type: ignore[union-attr]
+    c.reset(np.asarray(sc.x0, dtype=np.float64), 0.0, U=setup.feedforward.window(0, c.tr.N), dtil=np.zeros(c.tr.model.n))
+    assert c.predictor.computations == n  # type: ignore[union-attr]

@@ -293,8 +293,10 @@ class RTIController:
         self._iterate_ready = False
         self._pred_ready = False
         ps = self.settings.presolve
-        if ps is not None and ps.feedback == "predictor":
-            self._compute_gain(None)      # the equality rows' gain, until the first solve gives an active set
+        if ps is not None and ps.feedback == "predictor" and (self.predictor is None or self.predictor.active is None):
+            # the first start: the equality rows' gain, until the first solve gives an active set. A restart
+            # (Algorithm 1 switching the MPC on again) keeps the gain it has: a factorization costs milliseconds
+            self._compute_gain(None)
             self._gain_pending = True
         self._k = k
         self._prepared_k = k
