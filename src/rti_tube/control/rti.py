@@ -463,9 +463,12 @@ class RTIController:
                 assert self.settings.presolve is not None
                 if self.settings.presolve.stale_gain != "hold" or pred is None or pred.active is None:
                     return
+        pred = self.predictor
+        if pred is None or pred.active is None:
+            return
         K.take_into(self._x, self._u_idx, self._pred_du)   # the presolve's first input
         if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
-            self._pred_c = float(nlp.lo[self.predictor.rows[-1]])
+            self._pred_c = float(nlp.lo[pred.rows[-1]])
         self._pred_ready = True
 
     def _predictor_feedback(self, k: int, t: float, xv: FloatArray, t_start: float) -> FloatArray:
