@@ -227,3 +227,35 @@ def test_a_stale_gain_is_held_or_replaced_by_a_feedback_solve(stale: str) -> Non
     n = c.predictor.computations  # type: ignore[union-attr]
     c.reset(np.asarray(sc.x0, dtype=np.float64), 0.0, U=setup.feedforward.window(0, c.tr.N), dtil=np.zeros(c.tr.model.n))
     assert c.predictor.computations == n  # type: ignore[union-attr]
+
+
+def test_a_preparation_without_its_feedback_leaves_the_plan_and_the_predictor_unarmed() -> None:
+    """The presolve's solution becomes the plan only in the feedback that uses it: a tick prepared with a
+    prediction and then skipped leaves the plan of the last feedback (the next preparation shifts it by the
+    ticks elapsed), and a preparation without a prediction disarms the predictor (found by a stall on the
+    literal P3, where a skipped tick made the next preparation shift an already shifted plan)."""
+    import rti_tube as rt
+    from rti_tube.studies.experiment import build, wire
+    from rti_tube.studies.scenarios import get_scenario
+
+    sc = dataclasses.replace(get_scenario("inertia_wheel"), N_receding=12)
+    setup = build(sc)
+    st = RTISettings.realtime(sc.h)
+    st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=1e-9))  # type: ignore[arg-type]
+    c = wire(setup, "p3_tube", mpc_always=True, rti_settings=st).supervisor.ctrl
+    assert c is not None
+    x0 = np.asarray(sc.x0, dtype=np.float64)
+    c.reset(x0, 0.0, U=setup.feedforward.window(0, c.tr.N), dtil=np.zeros(c.tr.model.n))
+    c.feedback(x0, 0.0)
+    plan = np.array(c.plan)
+    xp = np.r_[c.tr.node_values(c.plan, "q")[1], c.tr.node_values(c.plan, "dq")[1]]
+    c.prepare(sc.h, x_pred=xp)
+    assert c._pred_ready and np.array_equal(np.array(c.plan), plan)   # armed; the plan is still tick 0's
+    c.prepare(3 * sc.h)                                                # ticks 1 and 2 skipped, no prediction
+    assert not c._pred_ready
+    # the linearization point is tick 0's plan moved by three nodes (not the presolve of tick 1 moved by three)
+    tr = c.tr
+    q0, q3 = tr.node_values(plan, "q"), tr.node_values(c._xbar, "q")
+    np.testing.assert_array_equal(q3[: tr.N - 3], q0[3:])
+    c.feedback(xp, 3 * sc.h)
+    assert c.log.qp_iter[-1] > 0 and c.status is not rt.RTIStatus.FAILED   # a feedback solve

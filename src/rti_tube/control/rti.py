@@ -208,6 +208,8 @@ class RTIController:
         self.predictor_ticks = 0
         self.predictor_stale = 0
         self._gain_pending = False    # the gain of the active set of the first solve after reset is due
+        self._x_pre = np.zeros(nv)    # the presolve's accepted solution (the plan once the feedback uses it)
+        self._y_pre = np.zeros(nc)
         self._zero_y = np.zeros(nc)
 
     def _init_bound_rows(self) -> None:
@@ -409,6 +411,7 @@ class RTIController:
         if self._carry:
             tr.carry_pseudo_acceleration(self.engine.asm.g)
         self._presolved = False
+        self._pred_ready = False      # a preparation replaces whatever an earlier one left for the predictor
         self._presolve_iter = 0
         self._rho_updates = 0
         if ps is not None:
@@ -425,7 +428,6 @@ class RTIController:
             self._rho_updates = res.rho_updates
             self._presolved = res.status is QPStatus.SOLVED or res.status is QPStatus.SOLVED_INACCURATE or (
                 ps.max_iter is not None and res.status is QPStatus.MAX_ITER)
-            self._pred_ready = False
             if ps.feedback == "predictor" and self._presolved:
                 self._prepare_predictor(res, t_start)
         if not self._presolved:
@@ -444,18 +446,20 @@ class RTIController:
         sv = self.settings.solver
         solved = res.status is QPStatus.SOLVED  # type: ignore[attr-defined]
         xs, ys = res.x, res.y  # type: ignore[attr-defined]
+        # into buffers of its own: the plan stays the last feedback's until the feedback of this tick (a
+        # tick that is skipped leaves it as it was, for the next preparation to shift)
         good = xs.shape == self._x.shape and ys.shape == self._y.shape and bool(K.accept_step(
-            self._xbar, eng.dx, xs, ys, sv.max_step, self._x, self._y, nlp.lo, nlp.hi, self._bnd_rows,
+            self._xbar, eng.dx, xs, ys, sv.max_step, self._x_pre, self._y_pre, nlp.lo, nlp.hi, self._bnd_rows,
             self._bnd_cols, self._bnd_coef, eng.asm.D, 1e-3 if solved else -1.0))
         if not good:
             return   # the feedback solves (and decides on the step itself)
         pred = self.predictor
         asm = eng.asm
-        if pred is None or not pred.observe(asm.l, asm.u, self._y, INF_THRESHOLD, eng.refreshes):
+        if pred is None or not pred.observe(asm.l, asm.u, self._y_pre, INF_THRESHOLD, eng.refreshes):
             bud = self.settings.budget
             fits = bud is None or (pred is not None and
                                    time.perf_counter() - t_start + pred.t_compute <= bud.tick)
-            if not (fits and self._compute_gain(self._y)):
+            if not (fits and self._compute_gain(self._y_pre)):
                 # a gain of other matrices or another active set: held (the presolve solved the QP at
                 # the prediction; only the response to the prediction error is approximate), or no
                 # predictor at this tick
@@ -466,7 +470,7 @@ class RTIController:
         pred = self.predictor
         if pred is None or pred.active is None:
             return
-        K.take_into(self._x, self._u_idx, self._pred_du)   # the presolve's first input
+        K.take_into(self._x_pre, self._u_idx, self._pred_du)   # the presolve's first input
         if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
             self._pred_c = float(nlp.lo[pred.rows[-1]])
         self._pred_ready = True
@@ -480,6 +484,8 @@ class RTIController:
         np.subtract(xv, self._x_pred, out=d[:nx])
         if self.tr.has_tube_state:
             d[nx] = self._c0 - self._pred_c
+        np.copyto(self._x, self._x_pre)    # the presolve's solution becomes the plan
+        np.copyto(self._y, self._y_pre)
         plan = self._x
         plan[self._u_idx] = self._pred_du + pred.G @ d
         # the plan's first node is the measured state (its bounds), and its input is clipped to its bounds:
