@@ -499,8 +499,13 @@ class RTIController:
         self._k = k
         self.status = RTIStatus.OK
         K.take_into(self._x, self._u_idx, self._u)
+        return self._close_feedback(t, t_start, 0, RTIStatus.OK, 0.0, 0.0)
+
+    def _close_feedback(self, t: float, t_start: float, qp_iter: int, status: RTIStatus, solve_t: float,
+                        upd_t: float) -> FloatArray:
+        """The feedback's record in the log; the tick's preparation is used up."""
         t_fb = time.perf_counter() - t_start
-        self.log.record(t, self._t_prepare, t_fb, 0, int(RTIStatus.OK), 0.0, 0.0,
+        self.log.record(t, self._t_prepare, t_fb, qp_iter, int(status), solve_t, upd_t,
                         self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
         self._refreshed = 0
         self._presolved = False
@@ -610,16 +615,7 @@ class RTIController:
             # pays the reset anyway): the gain of its active set
             self._gain_pending = False
             self._compute_gain(self._y)
-        t_fb = time.perf_counter() - t_start
-        self.log.record(t, self._t_prepare, t_fb, qp_iter, int(status), solve_t, upd_t,
-                        self._lin_cost, self._refreshed, self._presolve_iter, self._rho_updates, *self._since_mark())
-        self._refreshed = 0
-        self._presolved = False
-        self._iterate_ready = False
-        self._presolve_iter = 0
-        self._rho_updates = 0
-        self._ahead = False
-        return self._u_view
+        return self._close_feedback(t, t_start, qp_iter, status, solve_t, upd_t)
 
     def _iteration_cap(self, bud: BudgetSettings, left: float) -> int:
         """The iterations of a budgeted solve with ``left`` seconds: those that fit, at least ``min_iter``, at
