@@ -204,6 +204,8 @@ class RTIController:
         self._pred_c = 0.0            # the tube width the presolve used (P3 with the continuous tube)
         self._pred_d = np.zeros(self._x0_idx.shape[0] + (1 if tr.has_tube_state else 0))
         self._pred_du = np.zeros(tr.model.m)
+        self._pred_corr = np.zeros(tr.model.m)
+        self._pred_status = RTIStatus.OK
         #: ticks whose input came from the tangential predictor / whose gain was stale (a feedback solve)
         self.predictor_ticks = 0
         self.predictor_stale = 0
@@ -440,7 +442,8 @@ class RTIController:
         self._t_prepare = time.perf_counter() - t_start
 
     def _prepare_predictor(self, res: object, t_start: float) -> None:
-        """Accept the presolve's solution as the plan and make sure the gain fits its QP (T8)."""
+        """Accept the presolve's solution (into buffers of its own: the predictor's feedback makes it the plan)
+        and make sure the gain fits its QP (T8)."""
         eng, tr = self.engine, self.tr
         nlp = tr.nlp
         sv = self.settings.solver
@@ -471,6 +474,8 @@ class RTIController:
         if pred is None or pred.active is None:
             return
         K.take_into(self._x_pre, self._u_idx, self._pred_du)   # the presolve's first input
+        # the tick's status is the presolve's: a capped solve is inexact, as a capped feedback solve
+        self._pred_status = RTIStatus.OK if solved else RTIStatus.INACCURATE
         if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
             self._pred_c = float(nlp.lo[pred.rows[-1]])
         self._pred_ready = True
@@ -487,7 +492,9 @@ class RTIController:
         np.copyto(self._x, self._x_pre)    # the presolve's solution becomes the plan
         np.copyto(self._y, self._y_pre)
         plan = self._x
-        plan[self._u_idx] = self._pred_du + pred.G @ d
+        np.dot(pred.G, d, out=self._pred_corr)
+        self._pred_corr += self._pred_du
+        plan[self._u_idx] = self._pred_corr
         # the plan's first node is the measured state (its bounds), and its input is clipped to its bounds:
         # the rest of the plan is the presolve's, already projected by its acceptance
         plan[self._x0_idx] = xv
@@ -497,9 +504,9 @@ class RTIController:
         self._step_valid = True    # the presolve's step is the plan's last accepted QP step
         self.predictor_ticks += 1
         self._k = k
-        self.status = RTIStatus.OK
+        self.status = self._pred_status
         K.take_into(self._x, self._u_idx, self._u)
-        return self._close_feedback(t, t_start, 0, RTIStatus.OK, 0.0, 0.0)
+        return self._close_feedback(t, t_start, 0, self._pred_status, 0.0, 0.0)
 
     def _close_feedback(self, t: float, t_start: float, qp_iter: int, status: RTIStatus, solve_t: float,
                         upd_t: float) -> FloatArray:
