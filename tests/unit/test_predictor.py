@@ -167,9 +167,9 @@ def test_predictor_feedback_equals_an_accurate_feedback_solve(printed_setup) -> 
 @pytest.mark.slow
 def test_realtime_loop_feedback_solves_no_qp_and_tracks_as_the_feedback_solve() -> None:
     """The default inertia-wheel loop at 40 nodes, the MPC at every tick, on a virtual clock at the floor of
-    iterations: with the predictor every tick after the first embeds the sample without a QP solve
+    iterations: with the predictor every tick embeds the sample without a QP solve
     (``qp_iter == 0``, the presolve's 3 iterations), and the closed loop tracks as with the feedback solve
-    (measured: max |e| 1.0902e-4 against 1.0931e-4 rad)."""
+    (measured: max |e| 1.0565e-4 against 1.0931e-4 rad; 1.0902e-4 before the priming prepared tick 0 again)."""
     import rti_tube as rt
     from rti_tube.studies.experiment import build
     from rti_tube.studies.realtime import run_realtime
@@ -189,12 +189,11 @@ def test_realtime_loop_feedback_solves_no_qp_and_tracks_as_the_feedback_solve() 
     e_solve, _ = out[False]
     e_pred, c = out[True]
     lg = c.log
-    assert c.predictor_ticks == sc.n_intervals - 1      # the paced run (run_realtime counts it alone)
-    # tick 0 is the primed tick again (its QP was prepared by the activation, no presolve): a feedback solve
-    k = sc.n_intervals - 1
-    assert lg.qp_iter[-sc.n_intervals] > 0
+    # every paced tick, tick 0 included (the priming prepared it again with its state as the prediction)
+    k = sc.n_intervals
+    assert c.predictor_ticks == k                        # the paced run (run_realtime counts it alone)
     assert np.all(lg.qp_iter[-k:] == 0) and np.all(lg.presolve_iter[-k:] == 3)
-    assert abs(e_pred - e_solve) <= 0.02 * e_solve
+    assert e_pred <= 1.02 * e_solve        # not worse than the feedback solve by more than 2 %
 
 
 @pytest.mark.slow

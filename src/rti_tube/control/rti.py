@@ -373,7 +373,7 @@ class RTIController:
             tr.set_estimate(dtil)
         ps = st.presolve
         if ps is not None and ps.feedback == "predictor" and not (
-                x_pred is not None and jump == 1 and all_finite(self._check_x(x_pred))):
+                x_pred is not None and jump <= 1 and all_finite(self._check_x(x_pred))):
             # the tangential predictor needs a prediction of the sample (T8): the shifted plan's node is not
             # one under a policy, Algorithm 1 or a disturbance, and a gain held for other matrices would then
             # scale a large error. Without one, the feedback solves the QP at the measured state.
@@ -381,7 +381,7 @@ class RTIController:
         if ps is not None:
             # the presolve's state (the prediction, else the shifted plan's first node): set before the
             # linearization, whose vector push then carries the bounds of x_init the presolve solves for
-            if x_pred is not None and jump == 1 and all_finite(xp := self._check_x(x_pred)):
+            if x_pred is not None and jump <= 1 and all_finite(xp := self._check_x(x_pred)):
                 np.copyto(self._x_pred, xp)
             else:
                 K.take_into(self._xbar, self._x0_idx, self._x_pred)

@@ -1085,7 +1085,9 @@ class Supervisor:
 
     def prime(self, x: ArrayLike, t: float = 0.0) -> None:
         """Activate the controller at ``(x, t)`` as this supervisor's first MPC tick would (reset,
-        one feedback), ahead of a paced loop; the first MPC tick then steps the warm controller."""
+        one feedback), ahead of a paced loop; the first MPC tick then steps the warm controller. With
+        the tangential predictor (T8) the tick is then prepared again with ``x`` as the prediction of its
+        sample, so the first paced tick solves no QP."""
         if self.ctrl is None:
             raise SettingsError("prime() needs a controller (feed-forward only has nothing to prime).")
         xv = self.model.check_state(x, "x")
@@ -1097,6 +1099,11 @@ class Supervisor:
             c0 = min(max(self.design.H_d(xv, r=yd, dtil=dtil), self.settings.c_min), self._c_cap)
         ctrl.reset(xv, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0, dtil=dtil)
         ctrl.feedback(xv, t, c0=c0)
+        ps = ctrl.settings.presolve
+        if ps is not None and ps.feedback == "predictor":
+            # the same tick prepared again, for the sample the loop will measure at it (predicted: x itself),
+            # so that the first paced tick's feedback is the tangential predictor's (T8), not a second solve
+            ctrl.prepare(t, dtil=dtil, x_pred=xv)
         self._shadow_warm = True
 
     def inner_law(self, t: float, x: FloatArray) -> FloatArray:
