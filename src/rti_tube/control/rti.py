@@ -26,7 +26,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, is_real
 from ..errors import SettingsError, UsageError
-from ..qp.backend import QPBackend, QPStatus
+from ..qp.backend import QPBackend, QPResult, QPStatus
 from ..qp import kernels as K
 from ..qp.predictor import TangentialPredictor
 from ..transcription.nlp import INF_THRESHOLD
@@ -372,8 +372,9 @@ class RTIController:
         if dtil is not None:
             tr.set_estimate(dtil)
         ps = st.presolve
-        if ps is not None and ps.feedback == "predictor" and not (
-                x_pred is not None and jump <= 1 and all_finite(self._check_x(x_pred))):
+        xp = self._check_x(x_pred) if x_pred is not None else None
+        has_pred = xp is not None and jump <= 1 and all_finite(xp)
+        if ps is not None and ps.feedback == "predictor" and not has_pred:
             # the tangential predictor needs a prediction of the sample (T8): the shifted plan's node is not
             # one under a policy, Algorithm 1 or a disturbance, and a gain held for other matrices would then
             # scale a large error. Without one, the feedback solves the QP at the measured state.
@@ -381,7 +382,7 @@ class RTIController:
         if ps is not None:
             # the presolve's state (the prediction, else the shifted plan's first node): set before the
             # linearization, whose vector push then carries the bounds of x_init the presolve solves for
-            if x_pred is not None and jump <= 1 and all_finite(xp := self._check_x(x_pred)):
+            if xp is not None and has_pred:
                 np.copyto(self._x_pred, xp)
             else:
                 K.take_into(self._xbar, self._x0_idx, self._x_pred)
@@ -441,14 +442,14 @@ class RTIController:
         self._ahead = k != self._k
         self._t_prepare = time.perf_counter() - t_start
 
-    def _prepare_predictor(self, res: object, t_start: float) -> None:
+    def _prepare_predictor(self, res: QPResult, t_start: float) -> None:
         """Accept the presolve's solution (into buffers of its own: the predictor's feedback makes it the plan)
         and make sure the gain fits its QP (T8)."""
         eng, tr = self.engine, self.tr
         nlp = tr.nlp
         sv = self.settings.solver
-        solved = res.status is QPStatus.SOLVED  # type: ignore[attr-defined]
-        xs, ys = res.x, res.y  # type: ignore[attr-defined]
+        solved = res.status is QPStatus.SOLVED
+        xs, ys = res.x, res.y
         # into buffers of its own: the plan stays the last feedback's until the feedback of this tick (a
         # tick that is skipped leaves it as it was, for the next preparation to shift)
         good = xs.shape == self._x.shape and ys.shape == self._y.shape and bool(K.accept_step(
@@ -468,7 +469,7 @@ class RTIController:
                 # predictor at this tick
                 self.predictor_stale += 1
                 assert self.settings.presolve is not None
-                if self.settings.presolve.stale_gain != "hold" or pred is None or pred.active is None:
+                if self.settings.presolve.stale_gain != "hold":
                     return
         pred = self.predictor
         if pred is None or pred.active is None:

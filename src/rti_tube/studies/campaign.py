@@ -468,14 +468,11 @@ def _distributed() -> Any:
     """
     try:
         import distributed
-    except ModuleNotFoundError as exc:
-        if exc.name in ("distributed", "dask"):
+    except ImportError as exc:
+        if isinstance(exc, ModuleNotFoundError) and exc.name in ("distributed", "dask"):
             raise SettingsError("campaigns on several processes run on dask.distributed: "
                                 "pip install 'dask[distributed]' (or run in this process with workers=0 / --workers 0)."
                                 ) from None
-        raise SettingsError(f"dask.distributed is installed but does not import in this Python "
-                            f"({type(exc).__name__}: {exc}); run in this process with workers=0 / --workers 0.") from None
-    except ImportError as exc:
         raise SettingsError(f"dask.distributed is installed but does not import in this Python "
                             f"({type(exc).__name__}: {exc}); run in this process with workers=0 / --workers 0.") from None
     return distributed
