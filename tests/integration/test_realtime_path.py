@@ -242,11 +242,18 @@ def test_runner_two_phases_split_the_tick(two_mass) -> None:
     sup.prime(x, 0.0)
     c = rt.VirtualClock(step=1e-6)
     st = rt.FixedRateSettings(period=H_TM, prepare_ahead=True)
+    b = sup.ctrl.engine.backend
+    f0, tf0, ts0 = b.factorizations, b.t_factor, b.t_solve
     res = rt.FixedRateRunner(sup, plant, st, clock=c, sleep=c.sleep).run(x, 6, t0=0.0, u0=np.zeros(1))
     lg = res.log
     assert res.summary.misses == 0
     np.testing.assert_allclose(lg.compute[:6], lg.t_feedback[:6] + lg.t_prepare[:6], rtol=1e-12)
-    assert np.all(lg.factorizations[1:6] >= 1) and np.all(np.isfinite(lg.t_factor[:6]))
+    assert np.all(lg.factorizations[:5] >= 1) and np.all(np.isfinite(lg.t_factor[:6]))
+    # every factorization and solve of the run is in exactly one tick's split (the backend's own wall times:
+    # the loop clock here is virtual)
+    assert int(np.sum(lg.factorizations[:6])) == b.factorizations - f0
+    assert abs(float(np.sum(lg.t_factor[:6])) - (b.t_factor - tf0)) < 1e-12
+    assert abs(float(np.sum(lg.t_solve[:6])) - (b.t_solve - ts0)) < 1e-12
     s = str(res.summary)
     assert "OSQP factorization" in s and "our code" in s and "factorizations" in s
     assert math.isfinite(res.summary.ours_p50)

@@ -332,6 +332,57 @@ def test_phase_split_is_copied_from_the_controller_log() -> None:
     assert lg.status[:4].tolist() == [0, -1, 1, -1]
 
 
+class _Counting(FakeController):
+    """A two-phase controller with cumulative backend counters: each feedback solves (0.1 P), each
+    preparation after it refactorizes (once, 0.3 P) and solves (0.2 P); its log records the preparation
+    that came *before* the feedback, as the RTI log does."""
+
+    def __init__(self, clock: FakeClock, n: int) -> None:
+        super().__init__(clock, [0.5 * P] * n, with_log=True)
+        self.work = [0, 0.0, 0.0]
+
+    def work_counters(self) -> tuple[int, float, float]:
+        return self.work[0], self.work[1], self.work[2]
+
+    def step(self, x: np.ndarray, t: float) -> np.ndarray:
+        self.work[2] += 0.1 * P
+        return super().step(x, t)
+
+    def prepare_next(self) -> None:
+        self.clock.now += 0.5 * P
+        self.work[0] += 1
+        self.work[1] += 0.3 * P
+        self.work[2] += 0.2 * P
+
+
+def test_split_is_the_backend_work_within_each_ticks_compute() -> None:
+    """With prepare_ahead a tick's compute is its feedback plus the next preparation: the factorization of that
+    preparation belongs to it (read off the controller's counters), not to the next tick's record."""
+    clock = FakeClock()
+    ctrl = _Counting(clock, 4)
+    st = FixedRateSettings(period=P, spin=0.0, prepare_ahead=True, rate_scale=3.0)
+    res = FixedRateRunner(ctrl, FakePlant(clock), st, clock=clock, sleep=clock.sleep).run([0.0, 0.0], 4)
+    lg = res.log
+    assert lg.factorizations[:4].tolist() == [1, 1, 1, 1]
+    np.testing.assert_allclose(lg.t_factor[:4], 0.3 * P, rtol=1e-12)
+    np.testing.assert_allclose(lg.t_solve[:4], 0.3 * P, rtol=1e-12)
+    np.testing.assert_allclose(lg.compute[:4], 1.0 * P, atol=TOL)
+    sm = res.summary
+    assert sm.factor_ticks == 2                    # the ticks with a log record (qp_iter set): 0 and 2
+    assert abs(sm.factor_tick_factor_p50 - 0.3 * P) < TOL
+    assert abs(sm.ours_p50 - 0.4 * P) < 10 * TOL   # compute - factorization - solves
+    assert "2 ticks with one: compute p50" in str(sm)
+
+
+def test_split_without_preparation_covers_the_step_alone() -> None:
+    clock = FakeClock()
+    ctrl = _Counting(clock, 3)
+    res = FixedRateRunner(ctrl, FakePlant(clock), FixedRateSettings(period=P, spin=0.0), clock=clock,
+                          sleep=clock.sleep).run([0.0, 0.0], 3)
+    assert res.log.factorizations[:3].tolist() == [0, 0, 0]
+    np.testing.assert_allclose(res.log.t_solve[:3], 0.1 * P, rtol=1e-12)
+
+
 def test_summary_numbers() -> None:
     compute = [0.1 * P * (k + 1) for k in range(9)] + [1.5 * P]   # 0.1 P .. 0.9 P, then one overrun
     runner, *_ = make(compute, with_log=True)

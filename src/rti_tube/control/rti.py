@@ -661,10 +661,18 @@ class RTIController:
             set_rho(rho)
         self.rho = rho
 
+    def work_counters(self) -> tuple[int, float, float]:
+        """The backend's cumulative work: KKT factorizations, wall time [s] in matrix updates, in solves.
+
+        Differences of two readings attribute that work to a window of the caller's (the fixed-rate
+        runner's tick: a feedback and the preparation after it), whatever records the phases wrote.
+        """
+        b = self.engine.backend
+        return int(getattr(b, "factorizations", 0)), float(getattr(b, "t_factor", 0.0)), float(getattr(b, "t_solve", 0.0))
+
     def _since_mark(self) -> tuple[int, float, float]:
         """Backend factorizations and wall times [s] (matrix updates, solves) since the last record; moves the mark."""
-        b = self.engine.backend
-        now = (int(getattr(b, "factorizations", 0)), float(getattr(b, "t_factor", 0.0)), float(getattr(b, "t_solve", 0.0)))
+        now = self.work_counters()
         m = self._mark
         self._mark = now
         return now[0] - m[0], now[1] - m[1], now[2] - m[2]

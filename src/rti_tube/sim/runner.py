@@ -237,8 +237,11 @@ class TickLog:
     controller's log when the tick wrote a record there (``NaN`` / ``-1`` otherwise; ``status`` is
     the RTI code: 0 ok, 1 inaccurate, 2 failed). ``u`` is the input the plant received.
     ``t_factor`` and ``t_solve`` are the backend's wall time in matrix updates (the KKT
-    factorization) and in solve calls (the ADMM iterations) of the tick's record, ``factorizations``
-    its KKT factorizations (:attr:`RTILog.factorizations`).
+    factorization) and in solve calls (the ADMM iterations) within the tick's ``compute`` (the
+    feedback and, with ``prepare_ahead``, the preparation after it), ``factorizations`` its KKT
+    factorizations. They are read off the controller's cumulative counters around that window
+    (:meth:`RTIController.work_counters`); a controller without them gives the record's own
+    (:attr:`RTILog.factorizations`: its preparation and feedback).
     """
 
     FLOAT_FIELDS = ("t", "release", "start", "finish", "compute", "start_lateness", "lateness", "t_ancillary",
@@ -347,6 +350,10 @@ class RealtimeSummary:
     factorizations_mean: float = math.nan
     skipped: int = 0
     overrun: str = "catch_up"
+    #: ticks whose compute includes a KKT factorization, and their median compute and factorization time [s]
+    factor_ticks: int = 0
+    factor_tick_compute_p50: float = math.nan
+    factor_tick_factor_p50: float = math.nan
 
     @property
     def miss_rate(self) -> float:
@@ -377,7 +384,10 @@ class RealtimeSummary:
             lines.append(f"  split [ms] p50   OSQP factorization {_fmt_ms(self.factor_p50).strip()}, OSQP iterations "
                          f"{_fmt_ms(self.solve_p50).strip()}, our code {_fmt_ms(self.ours_p50).strip()} "
                          f"(p99 {_fmt_ms(self.ours_p99).strip()})")
-            lines.append(f"  factorizations   per tick max {self.factorizations_max}, mean {self.factorizations_mean:.3g}")
+            lines.append(f"  factorizations   per tick max {self.factorizations_max}, mean {self.factorizations_mean:.3g}"
+                         + (f"; {self.factor_ticks} ticks with one: compute p50 "
+                            f"{_fmt_ms(self.factor_tick_compute_p50).strip()}, of it factorization "
+                            f"{_fmt_ms(self.factor_tick_factor_p50).strip()}" if self.factor_ticks else ""))
         if self.faults or self.saturations:
             lines.append(f"  controller faults {self.faults} (fallback applied); input saturated {self.saturations}")
         if self.stop_reason:
@@ -396,6 +406,7 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
     fac, sol = log.t_factor[:n], log.t_solve[:n]
     ours = comp - fac - sol
     nf = log.factorizations[:n][has]
+    ft = has & (log.factorizations[:n] > 0) & np.isfinite(comp)
     return RealtimeSummary(
         ticks=n,
         misses=int(np.count_nonzero(log.missed[:n])),
@@ -426,6 +437,9 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
         factorizations_mean=float(np.mean(nf)) if nf.size else math.nan,
         skipped=int(np.count_nonzero(log.skipped[:n])),
         overrun=settings.overrun,
+        factor_ticks=int(np.count_nonzero(ft)),
+        factor_tick_compute_p50=_pct(comp[ft], 50) if ft.any() else math.nan,
+        factor_tick_factor_p50=_pct(fac[ft], 50) if ft.any() else math.nan,
     )
 
 
@@ -442,6 +456,15 @@ class RealtimeResult:
     settings: FixedRateSettings
     x: FloatArray
     stop_reason: str | None = None
+
+
+def _work_counters(controller: object) -> Callable[[], tuple[int, float, float]] | None:
+    """``work_counters`` of ``controller`` (an RTIController) or of ``controller.ctrl`` (a Supervisor), else None."""
+    for obj in (controller, getattr(controller, "ctrl", None)):
+        f = getattr(obj, "work_counters", None)
+        if callable(f):
+            return f  # type: ignore[no-any-return]
+    return None
 
 
 def _rti_log(controller: object) -> Any:
@@ -576,6 +599,10 @@ class FixedRateRunner:
         # the controller's per-tick records copied into the tick log (those its log has; its arrays are read
         # at every tick, since a growing log reallocates them)
         rec = [(f, getattr(log, f)) for f in _RECORDS if hasattr(rlog, f)] if rlog is not None else []
+        # the backend's work within each tick's compute window, from cumulative counters (the records above
+        # cover a preparation and the feedback after it: half a tick off with prepare_ahead)
+        counters = _work_counters(self.controller)
+        c0 = (0, 0.0, 0.0)
         clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
         told = getattr(ctrl, "input_applied", None)
         told = told if callable(told) else None
@@ -609,6 +636,8 @@ class FixedRateRunner:
             # overrun="skip": the input of a tick whose deadline has passed could never be applied
             skipped = skip_late and clock() - paused >= target + P
             if not skipped:
+                if counters is not None:
+                    c0 = counters()
                 try:
                     u = ctrl.step(x, tk)
                     uv = np.asarray(u, dtype=np.float64).reshape(-1)
@@ -652,6 +681,8 @@ class FixedRateRunner:
                 log.status[k] = rlog.status[j]
                 for f, dst in rec:
                     dst[k] = getattr(rlog, f)[j]
+            if counters is not None and not skipped and ahead is None:
+                self._work_into(log, k, counters(), c0)
             log.n = k + 1
             np.copyto(u_hold, u_apply)
             if told is not None:
@@ -704,7 +735,16 @@ class FixedRateRunner:
                         v = getattr(rlog, f)[j]
                         unset = dst[k] < 0 if dst.dtype.kind == "i" else not math.isfinite(dst[k])
                         dst[k] = v if unset else dst[k] + v
+                if counters is not None:
+                    self._work_into(log, k, counters(), c0)
         return RealtimeResult(log, summarize(log, s, stop_reason), s, xs, stop_reason)
+
+    @staticmethod
+    def _work_into(log: TickLog, k: int, now: tuple[int, float, float], c0: tuple[int, float, float]) -> None:
+        """The backend's work since ``c0`` as tick ``k``'s ``factorizations``, ``t_factor`` and ``t_solve``."""
+        log.factorizations[k] = now[0] - c0[0]
+        log.t_factor[k] = now[1] - c0[1]
+        log.t_solve[k] = now[2] - c0[2]
 
     def _fallback(self, t: float, x: FloatArray, n_done: int, out: FloatArray) -> bool:
         """``out = ancillary(t, x, n_done)``; False (``out`` untouched) if it raises or is not a finite input."""
