@@ -305,6 +305,36 @@ def test_the_runner_pauses_the_garbage_collector_and_restores_it() -> None:
         assert seen == [not pause] * 3 and gc.isenabled()
 
 
+def test_warm_up_runs_after_the_collection_and_before_the_first_tick() -> None:
+    import gc
+
+    events: list[tuple[str, bool, int]] = []
+
+    class Ctrl:
+        def step(self, x, t):  # type: ignore[no-untyped-def]
+            events.append(("step", gc.isenabled(), len(gc.get_freeze_count() and [1] or [])))
+            return np.zeros(1)
+
+    class Plant:
+        class model:
+            m = 1
+
+        def step(self, u, h):  # type: ignore[no-untyped-def]
+            return np.zeros(2)
+
+    def warm_up() -> None:
+        events.append(("warm_up", gc.isenabled(), len(gc.get_freeze_count() and [1] or [])))
+
+    c = rt.VirtualClock(step=1e-6)
+    for pause in (True, False):
+        events.clear()
+        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c,
+                           sleep=c.sleep).run(np.zeros(2), 2, warm_up=warm_up)
+        # once, first; with the pause inside it (collector off, the heap frozen), as the ticks
+        assert [e[0] for e in events] == ["warm_up", "step", "step"]
+        assert events[0][1:] == events[1][1:] == ((False, 1) if pause else (True, 0))
+
+
 def test_two_phase_bookkeeping_after_the_input_logs_the_same(two_mass) -> None:
     """The plan's fallback inputs and the promised width are written after the input in two phases: same log."""
     logs = {}

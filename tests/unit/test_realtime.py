@@ -651,3 +651,26 @@ def test_realtime_command_picks_the_scenarios_controller() -> None:
     assert default_controller(get_scenario("inertia_wheel")) == "p3_tube"   # the working tuning bounds its forces (F4)
     assert default_controller(get_scenario("inertia_wheel_printed")) == "p3"
     assert default_controller(get_scenario("two_mass")) == "p3"
+
+
+def test_run_realtime_primes_right_before_the_first_tick(two_mass_setup, monkeypatch) -> None:
+    """The priming runs inside the runner's collector pause, after its last collection (whose walk over the
+    heap would evict what the priming warmed)."""
+    import gc
+
+    import rti_tube as rt
+
+    sc, setup = two_mass_setup
+    seen: list[bool] = []
+    orig = rt.Supervisor.prime
+
+    def prime(self, *a, **k):  # type: ignore[no-untyped-def]
+        seen.append(gc.isenabled())
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(rt.Supervisor, "prime", prime)
+    vc = rt.VirtualClock(step=1e-6)
+    res, _ = rt.studies.run_realtime(sc, "p3", settings=rt.FixedRateSettings(period=sc.h, prepare_ahead=True),
+                                     setup=setup, ticks=3, warmup_ticks=2, prime=True, mpc_always=True, clock=vc,
+                                     sleep=vc.sleep)
+    assert seen == [False] and res.log.n == 3

@@ -519,7 +519,8 @@ class FixedRateRunner:
     def run(self, x0: ArrayLike, n_ticks: int, *, t0: float = 0.0, u0: ArrayLike | None = None,
             on_applied: Callable[[int, FloatArray, bool], None] | None = None,
             stop: Callable[[FloatArray], str | None] | None = None,
-            progress: Callable[[int, int], None] | None = None) -> RealtimeResult:
+            progress: Callable[[int, int], None] | None = None,
+            warm_up: Callable[[], None] | None = None) -> RealtimeResult:
         """Run ``n_ticks`` ticks from the measured state ``x0`` at simulated time ``t0``.
 
         Parameters
@@ -540,17 +541,27 @@ class FixedRateRunner:
         progress : callable, optional
             ``progress(k, n_ticks)`` after each tick.
 
+        warm_up : callable, optional
+            ``warm_up()`` right before the first release, after the garbage collector's last pass: the
+            controller's own last preparation (:meth:`Supervisor.prime`). Done earlier, the
+            collection's walk over every live object evicts what it warmed from the caches, and the
+            first tick pays for it (about 0.4 ms on the 121-node inertia wheel).
+
         ``on_applied``, ``stop``, ``progress`` and the plant step form the simulator section of a
         tick: with ``plant_time="excluded"`` the loop clock is paused over it. With
         ``settings.pause_gc`` Python's cyclic garbage collector does not run during the loop.
         """
         if not self.settings.pause_gc:
+            if warm_up is not None:
+                warm_up()
             return self._run(x0, n_ticks, t0=t0, u0=u0, on_applied=on_applied, stop=stop, progress=progress)
         was = gc.isenabled()
         gc.collect()
         gc.freeze()      # what exists now (models, kernels, the problem) is never traced again
         gc.disable()
         try:
+            if warm_up is not None:
+                warm_up()
             return self._run(x0, n_ticks, t0=t0, u0=u0, on_applied=on_applied, stop=stop, progress=progress)
         finally:
             gc.unfreeze()

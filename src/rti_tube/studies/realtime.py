@@ -163,12 +163,17 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     sup.reset(x)
     if obs is not None:
         obs.applied = None
-    if prime and ctrl is not None:
-        sup.prime(x, 0.0)
-    if ctrl is not None:   # the tangential predictor's counts of the paced run alone (not the warm-up's)
-        ctrl.predictor_ticks = ctrl.predictor_stale = 0
+    x_start = x
+
+    def warm_up() -> None:
+        # the controller's last preparation, right before the first release (after the runner's GC pass)
+        if prime and ctrl is not None:
+            sup.prime(x_start, 0.0)
+        if ctrl is not None:   # the tangential predictor's counts of the paced run alone (not the warm-up's)
+            ctrl.predictor_ticks = ctrl.predictor_stale = 0
+
     law = {"ancillary": sup.ancillary_fallback, "fallback": sup.fallback_law}.get(st.miss_policy)
     runner = FixedRateRunner(sup, wrapped, st, ancillary=law() if law is not None else None, clock=clock, sleep=sleep)
     res = runner.run(x, K, t0=0.0, u0=setup.feedforward.input_at(0.0), on_applied=wrapped.on_applied, stop=reason,
-                     progress=progress)
+                     progress=progress, warm_up=warm_up)
     return res, sup
