@@ -73,6 +73,28 @@ def test_gain_is_the_derivative_of_the_exact_solution(rng) -> None:
     assert np.max(np.abs(eq_only.G - tp.G)) > 1e-3 * np.max(np.abs(tp.G))
 
 
+def test_the_fixed_pattern_ldl_and_the_lu_give_the_same_gain(rng, monkeypatch) -> None:
+    """The first-choice factorization (the LDL^T on the pattern of all rows, T9) and the fallback (a sparse
+    LU of the active rows' matrix) give the same gain; with the fallback off, a failing LDL^T gives none."""
+    P, q, A, l, u = _qp(rng)
+    z, y = _solve(P, q, A, l, u)
+    args = (P, A, np.array([6, 7]), np.array([0, 1, 2]), np.array([2.0, 0.5]), np.array([1.0, 3.0, 0.25]))
+    a = TangentialPredictor(*args)
+    a.observe(l, u, y, BIG, version=0)
+    assert a.compute(P.data, A.data, a.observed, version=0) and a.method == "ldl" and a.t_expected > 0.0
+    b = TangentialPredictor(*args)
+    b._ldl_failed = True            # as if its pattern could not be built
+    b.observe(l, u, y, BIG, version=0)
+    assert b.compute(P.data, A.data, b.observed, version=0) and b.method == "lu"
+    np.testing.assert_allclose(a.G, b.G, rtol=1e-9, atol=1e-12)
+    c = TangentialPredictor(*args)
+    c.observe(l, u, y, BIG, version=0)
+    monkeypatch.setattr(TangentialPredictor, "_compute_ldl", lambda self, *a: None)
+    assert not c.compute(P.data, A.data, c.observed, version=0, lu_fallback=False) and c.active is None
+    assert c.compute(P.data, A.data, c.observed, version=0) and c.method == "lu"
+    np.testing.assert_allclose(c.G, b.G, rtol=0, atol=0)
+
+
 def _bump(l, u, j, d):  # type: ignore[no-untyped-def]
     l2, u2 = l.copy(), u.copy()
     l2[j] += d

@@ -307,9 +307,10 @@ class RTIController:
         self._ahead = False
         self.status = RTIStatus.OK
 
-    def _compute_gain(self, y: FloatArray | None) -> bool:
+    def _compute_gain(self, y: FloatArray | None, *, lu_fallback: bool = True) -> bool:
         """The tangential predictor's gain for the held matrices and the active set of the dual ``y``
-        (``None``: the equality rows alone), T8."""
+        (``None``: the equality rows alone), T8. ``lu_fallback=False`` inside a tick's budget
+        (:meth:`TangentialPredictor.compute`)."""
         eng, tr = self.engine, self.tr
         asm = eng.asm
         if self.predictor is None:
@@ -320,7 +321,7 @@ class RTIController:
             self.predictor = TangentialPredictor(asm.P, asm.A, self._u_idx, rows, asm.D[self._u_idx], asm.E[rows])
         pred = self.predictor
         pred.observe(asm.l, asm.u, self._zero_y if y is None else y, INF_THRESHOLD, eng.refreshes)
-        return pred.compute(eng.P_held, asm.A_ref, pred.observed, eng.refreshes)
+        return pred.compute(eng.P_held, asm.A_ref, pred.observed, eng.refreshes, lu_fallback=lu_fallback)
 
     # ------------------------------------------------------------- phases
     def prepare(self, t: float, *, dtil: ArrayLike | None = None, x_pred: FloatArray | None = None) -> None:
@@ -462,8 +463,8 @@ class RTIController:
         if pred is None or not pred.observe(asm.l, asm.u, self._y_pre, INF_THRESHOLD, eng.refreshes):
             bud = self.settings.budget
             fits = bud is None or (pred is not None and
-                                   time.perf_counter() - t_start + pred.t_compute <= bud.tick)
-            if not (fits and self._compute_gain(self._y_pre)):
+                                   time.perf_counter() - t_start + pred.t_expected <= bud.tick)
+            if not (fits and self._compute_gain(self._y_pre, lu_fallback=bud is None)):
                 # a gain of other matrices or another active set: held (the presolve solved the QP at
                 # the prediction; only the response to the prediction error is approximate), or no
                 # predictor at this tick

@@ -27,6 +27,7 @@ then solves the feedback QP as without the predictor.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -35,8 +36,25 @@ import scipy.sparse.linalg as spla
 from numba import njit
 
 from .._typing import FloatArray, IntArray
+from .ldl import QuasiDefiniteLDL, symmetric_matvec
 
 __all__ = ["TangentialPredictor"]
+
+
+@njit(cache=True, nogil=True)
+def _kkt_values(vals, P_data, posP, posPd, sigma, A_data, posA, rowA, posD, active, delta):  # pragma: no cover - numba
+    """The upper triangle of ``[[P + sigma I, A_S^T], [A_S, -delta I]]`` on the fixed pattern of all rows: an
+    inactive row keeps its place with zero coefficients and the diagonal ``-1`` (decoupled, dual zero)."""
+    for p in range(vals.shape[0]):
+        vals[p] = 0.0
+    for p in range(posP.shape[0]):
+        vals[posP[p]] = P_data[p]
+    for j in range(posPd.shape[0]):
+        vals[posPd[j]] += sigma
+    for p in range(posA.shape[0]):
+        vals[posA[p]] = A_data[p] if active[rowA[p]] else 0.0
+    for i in range(posD.shape[0]):
+        vals[posD[i]] = -delta if active[i] else -1.0
 
 
 @njit(cache=True, nogil=True)
@@ -98,6 +116,13 @@ class TangentialPredictor:
         self.computations = 0
         #: largest relative residual of the refined adjoint solves (a check of the factorization)
         self.residual = 0.0
+        #: the factorization of the last :meth:`compute`: ``"ldl"`` (the fixed-pattern LDL^T) or ``"lu"``
+        self.method = ""
+        #: wall time [s] of a usual :meth:`compute` (the last one by the first-choice factorization, after the
+        #: one that built its pattern): what a caller on a deadline should expect
+        self.t_expected = 0.0
+        self._ldl: QuasiDefiniteLDL | None = None
+        self._ldl_failed = False
 
     def observe(self, l: FloatArray, u: FloatArray, y: FloatArray, big: float, version: int) -> bool:
         """Record the active set of the QP with bounds ``(l, u)`` and dual ``y`` (:attr:`observed`, one
@@ -108,12 +133,18 @@ class TangentialPredictor:
         same = bool(_active_rows_into(l, u, y, big, ref, self.observed))
         return same and self.active is not None and self.version == version
 
-    def compute(self, P_data: FloatArray, A_data: FloatArray, active: np.ndarray, version: int) -> bool:
+    def compute(self, P_data: FloatArray, A_data: FloatArray, active: np.ndarray, version: int, *,
+                lu_fallback: bool = True) -> bool:
         """The gain for the matrices ``(P_data, A_data)`` on the pattern and the active rows ``active``
         (e.g. :attr:`observed`).
 
-        Returns False (the gain left as it was, :attr:`active` None) when a row of :attr:`rows` is not
-        active or the KKT matrix cannot be factorized.
+        Factorizes the regularized KKT matrix with :class:`~rti_tube.qp.ldl.QuasiDefiniteLDL` on the
+        pattern of all rows (its ordering and elimination tree computed at the first call) and refines
+        each adjoint solve against the unregularized matrix; where that factorization fails or the
+        refined residual stays above ``1e-9``, a sparse LU of the active rows' matrix (the first
+        implementation) computes it, unless ``lu_fallback`` is off (a caller on a deadline: the LU
+        costs about ten times more). Returns False (the gain left as it was, :attr:`active` None)
+        when a row of :attr:`rows` is not active or no factorization gives it.
         """
         t0 = time.perf_counter()
         self.computations += 1
@@ -124,6 +155,116 @@ class TangentialPredictor:
         if np.any(sr < 0) or not (np.all(np.isfinite(P_data)) and np.all(np.isfinite(A_data))):
             self.active = None
             return False
+        t1 = time.perf_counter()
+        built = self._ldl is not None
+        G = self._compute_ldl(P_data, A_data, active) if not self._ldl_failed else None
+        if G is not None:
+            self.method = "ldl"
+            if not built:   # the call that built the pattern is not a usual one: time a usual one now
+                t1 = time.perf_counter()
+                G = self._compute_ldl(P_data, A_data, active)
+            self.t_expected = time.perf_counter() - t1
+        elif lu_fallback:
+            G = self._compute_lu(P_data, A_data, S, sr)
+            self.method = "lu"
+            if self._ldl_failed:
+                self.t_expected = time.perf_counter() - t1
+        if G is None or not np.all(np.isfinite(G)):
+            self.active = None
+            self.t_compute = time.perf_counter() - t0
+            return False
+        self.G[:] = G
+        self.active = active.copy()
+        self.version = int(version)
+        self.t_compute = time.perf_counter() - t0
+        return True
+
+    def _build_ldl(self) -> QuasiDefiniteLDL:
+        """The fixed pattern of the KKT matrix over all rows and where each value goes (once)."""
+        n, m = self.n, self.m
+        N = n + m
+        Pu = sps.triu(self._P, format="coo")
+        Ac = sps.coo_matrix(self._A)
+        rr = np.r_[Pu.row, np.arange(n), Ac.col, n + np.arange(m)]
+        cc = np.r_[Pu.col, np.arange(n), n + Ac.row, n + np.arange(m)]
+        pattern = sps.csc_matrix((np.ones(rr.shape[0]), (rr, cc)), shape=(N, N))
+        ldl = QuasiDefiniteLDL(pattern + pattern.T)
+        U = ldl.upper
+        cols = np.repeat(np.arange(N), np.diff(U.indptr))
+        key = cols * N + U.indices
+
+        def where(r: np.ndarray, c: np.ndarray) -> IntArray:
+            k = np.maximum(r, c) * N + np.minimum(r, c)
+            at = np.searchsorted(key, k)
+            assert np.array_equal(key[at], k)
+            return at.astype(np.int64)
+
+        Pc = sps.csc_matrix(self._P)
+        Pc_col = np.repeat(np.arange(n), np.diff(Pc.indptr))
+        # the QP's own data orders: P's upper triangle (CSC data order) and A (CSC data order)
+        upper = Pc.indices <= Pc_col
+        self._P_upper = np.flatnonzero(upper).astype(np.int64)
+        self._posP = where(Pc.indices[upper], Pc_col[upper])
+        self._posPd = where(np.arange(n), np.arange(n))
+        A = sps.csc_matrix(self._A)
+        A_col = np.repeat(np.arange(n), np.diff(A.indptr))
+        self._posA = where(A_col, n + A.indices)
+        self._rowA = A.indices.astype(np.int64)
+        self._posD = where(n + np.arange(m), n + np.arange(m))
+        self._vals = np.zeros(U.nnz)
+        self._true = np.zeros(U.nnz)
+        self._Up = U.indptr.astype(np.int64)
+        self._Ui = U.indices.astype(np.int64)
+        self._w = np.zeros(N)
+        self._r = np.zeros(N)
+        self._d = np.zeros(N)
+        self._e = np.zeros(N)
+        return ldl
+
+    def _compute_ldl(self, P_data: FloatArray, A_data: FloatArray, active: np.ndarray) -> FloatArray | None:
+        if self._ldl is None:
+            try:
+                self._ldl = self._build_ldl()
+            except Exception:  # noqa: BLE001 - the LU path still computes the gain
+                self._ldl_failed = True
+                return None
+        ldl = self._ldl
+        n = self.n
+        scale = max(float(np.max(np.abs(P_data))) if P_data.size else 1.0, 1.0)
+        Pv = P_data[self._P_upper] if self._P_upper.shape[0] != P_data.shape[0] else P_data
+        act = np.ascontiguousarray(active, dtype=np.bool_)
+        _kkt_values(self._true, Pv, self._posP, self._posPd, 0.0, A_data, self._posA, self._rowA, self._posD, act, 0.0)
+        e, w, r, d = self._e, self._w, self._r, self._d
+        # the regularization (primal sigma = dual delta, relative to P) is refined away: small enough that a few
+        # refinement steps remove it, large enough for the pivots without pivoting (1e-10 failed both examples)
+        for reg in (1e-8, 1e-6):
+            _kkt_values(self._vals, Pv, self._posP, self._posPd, reg * scale, A_data, self._posA, self._rowA,
+                        self._posD, act, reg * scale)
+            if not ldl.factor(self._vals) or ldl.positive != n:
+                continue     # the inertia of a quasi-definite KKT matrix: n positive pivots
+            G = np.zeros_like(self.G)
+            worst = 0.0
+            for i, c in enumerate(self.u_cols):
+                e[:] = 0.0
+                e[c] = 1.0
+                ldl.solve(e, w)
+                res = math.inf
+                for _ in range(10):   # iterative refinement against the unregularized matrix
+                    symmetric_matvec(self._Up, self._Ui, self._true, w, r)
+                    np.subtract(e, r, out=r)
+                    res = float(np.max(np.abs(r)))
+                    if res <= 1e-10:
+                        break
+                    ldl.solve(r, d)
+                    w += d
+                worst = max(worst, res)
+                G[i] = self.u_scale[i] * w[n + self.rows] * self.row_scale
+            if worst <= 1e-9:
+                self.residual = worst
+                return G
+        return None
+
+    def _compute_lu(self, P_data: FloatArray, A_data: FloatArray, S: IntArray, sr: IntArray) -> FloatArray | None:
         Pu = sps.csc_matrix((P_data, self._P.indices, self._P.indptr), shape=self._P.shape)
         Pf = (Pu + sps.triu(Pu, 1).T).tocsc()
         As = sps.csc_matrix((A_data, self._A.indices, self._A.indptr), shape=self._A.shape).tocsr()[S].tocsc()
@@ -135,8 +276,7 @@ class TangentialPredictor:
         try:
             lu = spla.splu(Kd)
         except RuntimeError:   # exactly singular even with the regularization
-            self.active = None
-            return False
+            return None
         G = np.zeros_like(self.G)
         worst = 0.0
         for i, c in enumerate(self.u_cols):
@@ -147,12 +287,5 @@ class TangentialPredictor:
                 w += lu.solve(e - K0 @ w)
             worst = max(worst, float(np.max(np.abs(e - K0 @ w))))
             G[i] = self.u_scale[i] * w[self.n + sr] * self.row_scale
-        if not np.all(np.isfinite(G)):
-            self.active = None
-            return False
-        self.G[:] = G
-        self.active = active.copy()
-        self.version = int(version)
         self.residual = worst
-        self.t_compute = time.perf_counter() - t0
-        return True
+        return G

@@ -267,7 +267,7 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
     if ctrl is not None and pred is not None:
         print(f"  predictor        {ctrl.predictor_ticks} feedbacks without a QP solve (tangential predictor, T8), "
               f"{ctrl.predictor_stale} with a held gain; {pred.computations} gain computations "
-              f"(the last {1e3 * pred.t_compute:.3g} ms)")
+              f"(the last {1e3 * pred.t_compute:.3g} ms, {pred.method or '-'}; a usual one {1e3 * pred.t_expected:.3g} ms)")
     e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
     e = e[np.all(np.isfinite(e), axis=1)]
     if e.size:
