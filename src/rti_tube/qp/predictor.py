@@ -17,12 +17,13 @@ exactly while the active set does not change (the QP's solution is piecewise aff
 
 (``S`` the equality rows and the active inequality rows, ``r_j`` the initial-state row of state
 component ``j`` at position ``s_j`` in ``S``, ``D`` and ``E`` the variable and row scalings of the
-QP, :class:`~rti_tube.qp.assembly.QPAssembler`). The factorization is a sparse LU of the
-regularized matrix with two steps of iterative refinement against ``delta = 0``; it costs
-milliseconds on a 121-node horizon, so it is computed when the held matrices or the active set
-change and the time allows it, not per tick (:class:`~rti_tube.control.rti.RTIController`, decision
-T8 in docs/decisions.md). A gain of other matrices or another active set is *stale*; the controller
-then solves the feedback QP as without the predictor.
+QP, :class:`~rti_tube.qp.assembly.QPAssembler`). The factorization is an ``L D L^T`` of the
+regularized matrix over all rows on a pattern fixed once (:class:`~rti_tube.qp.ldl.QuasiDefiniteLDL`,
+decision T9), refined against the unregularized one, with a sparse LU of the active rows' matrix as
+the fallback; it costs about a millisecond on a 121-node horizon, so it is computed when the held
+matrices or the active set change and the time allows it, not per tick
+(:class:`~rti_tube.control.rti.RTIController`, decision T8 in docs/decisions.md). A gain of other
+matrices or another active set is *stale*; the controller then holds it or solves the feedback QP.
 """
 
 from __future__ import annotations
