@@ -279,60 +279,54 @@ def test_the_observers_half_update_ahead_is_the_same_update(two_mass) -> None:
     np.testing.assert_array_equal(d[True], d[False])
 
 
+class _TinyPlant:
+    class model:
+        m = 1
+
+    def step(self, u, h):  # type: ignore[no-untyped-def]
+        return np.zeros(2)
+
+
+class _GcRecorder:
+    """A controller that records, per step, whether the collector runs and whether the heap is frozen."""
+
+    def __init__(self, events: list[tuple[str, bool, bool]]) -> None:
+        self.events = events
+
+    def note(self, what: str) -> None:
+        import gc
+
+        self.events.append((what, gc.isenabled(), gc.get_freeze_count() > 0))
+
+    def step(self, x, t):  # type: ignore[no-untyped-def]
+        self.note("step")
+        return np.zeros(1)
+
+
 def test_the_runner_pauses_the_garbage_collector_and_restores_it() -> None:
     import gc
 
-    seen = []
-
-    class Ctrl:
-        def step(self, x, t):  # type: ignore[no-untyped-def]
-            seen.append(gc.isenabled())
-            return np.zeros(1)
-
-    class Plant:
-        class model:
-            m = 1
-
-        def step(self, u, h):  # type: ignore[no-untyped-def]
-            return np.zeros(2)
-
-    c = rt.VirtualClock(step=1e-6)
-    for pause in (True, False):
-        seen.clear()
-        assert gc.isenabled()
-        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c,
-                           sleep=c.sleep).run(np.zeros(2), 3)
-        assert seen == [not pause] * 3 and gc.isenabled()
-
-
-def test_warm_up_runs_after_the_collection_and_before_the_first_tick() -> None:
-    import gc
-
-    events: list[tuple[str, bool, int]] = []
-
-    class Ctrl:
-        def step(self, x, t):  # type: ignore[no-untyped-def]
-            events.append(("step", gc.isenabled(), len(gc.get_freeze_count() and [1] or [])))
-            return np.zeros(1)
-
-    class Plant:
-        class model:
-            m = 1
-
-        def step(self, u, h):  # type: ignore[no-untyped-def]
-            return np.zeros(2)
-
-    def warm_up() -> None:
-        events.append(("warm_up", gc.isenabled(), len(gc.get_freeze_count() and [1] or [])))
-
+    events: list[tuple[str, bool, bool]] = []
     c = rt.VirtualClock(step=1e-6)
     for pause in (True, False):
         events.clear()
-        rt.FixedRateRunner(Ctrl(), Plant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c,
-                           sleep=c.sleep).run(np.zeros(2), 2, warm_up=warm_up)
+        assert gc.isenabled()
+        rt.FixedRateRunner(_GcRecorder(events), _TinyPlant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause),
+                           clock=c, sleep=c.sleep).run(np.zeros(2), 3)
+        assert [e[1] for e in events] == [not pause] * 3 and gc.isenabled()
+
+
+def test_warm_up_runs_after_the_collection_and_before_the_first_tick() -> None:
+    events: list[tuple[str, bool, bool]] = []
+    ctrl = _GcRecorder(events)
+    c = rt.VirtualClock(step=1e-6)
+    for pause in (True, False):
+        events.clear()
+        rt.FixedRateRunner(ctrl, _TinyPlant(), rt.FixedRateSettings(period=1e-3, pause_gc=pause), clock=c,
+                           sleep=c.sleep).run(np.zeros(2), 2, warm_up=lambda: ctrl.note("warm_up"))
         # once, first; with the pause inside it (collector off, the heap frozen), as the ticks
         assert [e[0] for e in events] == ["warm_up", "step", "step"]
-        assert events[0][1:] == events[1][1:] == ((False, 1) if pause else (True, 0))
+        assert events[0][1:] == events[1][1:] == ((False, True) if pause else (True, False))
 
 
 def test_two_phase_bookkeeping_after_the_input_logs_the_same(two_mass) -> None:
