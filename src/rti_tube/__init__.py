@@ -43,6 +43,7 @@ from .control.feedforward import solve_feedforward as solve_feedforward
 from .control.rti import RTIController as RTIController
 from .control.rti import RTILog as RTILog
 from .control.rti import RTISettings as RTISettings
+from .qp.ldl import QuasiDefiniteLDL as QuasiDefiniteLDL
 from .qp.predictor import TangentialPredictor as TangentialPredictor
 from .control.rti_settings import BudgetSettings as BudgetSettings
 from .control.rti_settings import FrozenJacobian as FrozenJacobian
@@ -117,7 +118,7 @@ __all__ = [
     # the safety layer (docs/robustness.md)
     "GateSettings", "GateStatus", "MeasurementGate", "TickEvent", "tube_width_step",
     # QP backend
-    "QPBackend", "QPResult", "QPStatus", "OSQPSettings", "TangentialPredictor",
+    "QPBackend", "QPResult", "QPStatus", "OSQPSettings", "TangentialPredictor", "QuasiDefiniteLDL",
     # simulation
     "Plant", "FixedRateRunner", "VirtualClock", "FixedRateSettings", "RealtimeResult", "RealtimeSummary", "TickLog",
     # errors
