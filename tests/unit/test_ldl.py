@@ -80,3 +80,11 @@ def test_minimum_degree_is_a_permutation_and_beats_the_natural_order_on_an_arrow
 def test_a_non_square_pattern_is_refused() -> None:
     with pytest.raises(ValueError, match="square"):
         QuasiDefiniteLDL(sps.csc_matrix(np.ones((2, 3))))
+
+
+def test_explicit_zeros_stay_in_the_pattern_and_values_must_match_it() -> None:
+    K = sps.csc_matrix((np.array([2.0, 0.0, 0.0, -1.0]), (np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]))), shape=(2, 2))
+    ldl = QuasiDefiniteLDL(K)
+    assert ldl.upper.nnz == 3                      # (0,0), (0,1) and (1,1): the stored zero is a reserved entry
+    with pytest.raises(ValueError, match="3 entries"):
+        ldl.factor(np.ones(2))

@@ -91,8 +91,26 @@ def test_the_fixed_pattern_ldl_and_the_lu_give_the_same_gain(rng, monkeypatch) -
     c.observe(l, u, y, BIG, version=0)
     monkeypatch.setattr(TangentialPredictor, "_compute_ldl", lambda self, *a: None)
     assert not c.compute(P.data, A.data, c.observed, version=0, lu_fallback=False) and c.active is None
+    assert c.method == ""
     assert c.compute(P.data, A.data, c.observed, version=0) and c.method == "lu"
     np.testing.assert_allclose(c.G, b.G, rtol=0, atol=0)
+
+
+def test_a_gain_whose_solves_do_not_converge_is_refused(rng, monkeypatch) -> None:
+    """Neither path returns a gain whose refined residual is above the acceptance (a nearly singular
+    active set gives no gain rather than a wrong one); the gain held before stays."""
+    import rti_tube.qp.predictor as PR
+
+    P, q, A, l, u = _qp(rng)
+    z, y = _solve(P, q, A, l, u)
+    tp = TangentialPredictor(P, A, np.array([6, 7]), np.array([0, 1, 2]), np.array([2.0, 0.5]), np.ones(3))
+    tp.observe(l, u, y, BIG, version=0)
+    assert tp.compute(P.data, A.data, tp.observed, version=0)
+    G = tp.G.copy()
+    monkeypatch.setattr(PR, "_ACCEPTED", -1.0)
+    monkeypatch.setattr(PR, "_REFINED", -1.0)
+    assert not tp.compute(P.data, A.data, tp.observed, version=1) and tp.active is None and tp.method == ""
+    np.testing.assert_array_equal(tp.G, G)
 
 
 def _bump(l, u, j, d):  # type: ignore[no-untyped-def]

@@ -368,10 +368,10 @@ def test_split_is_the_backend_work_within_each_ticks_compute() -> None:
     np.testing.assert_allclose(lg.t_solve[:4], 0.3 * P, rtol=1e-12)
     np.testing.assert_allclose(lg.compute[:4], 1.0 * P, atol=TOL)
     sm = res.summary
-    assert sm.factor_ticks == 2                    # the ticks with a log record (qp_iter set): 0 and 2
+    assert sm.factor_ticks == 4
     assert abs(sm.factor_tick_factor_p50 - 0.3 * P) < TOL
     assert abs(sm.ours_p50 - 0.4 * P) < 10 * TOL   # compute - factorization - solves
-    assert "2 ticks with one: compute p50" in str(sm)
+    assert "4 ticks with one: compute p50" in str(sm)
 
 
 def test_split_without_preparation_covers_the_step_alone() -> None:

@@ -203,7 +203,9 @@ class QuasiDefiniteLDL:
             raise ValueError("the pattern must be square.")
         n = int(S.shape[0])
         self.n = n
-        sym = (abs(S) + abs(S).T).tocsc()
+        S = S.copy()
+        S.data[:] = 1.0       # every stored entry is part of the pattern, an explicit zero included
+        sym = (S + S.T).tocsc()
         sym.data[:] = 1.0
         #: the pattern's upper triangle with every diagonal entry: the order of :meth:`factor`'s values
         self.upper = _upper_with_diagonal(sym)
@@ -268,6 +270,8 @@ class QuasiDefiniteLDL:
     def factor(self, values: FloatArray) -> bool:
         """Factorize the matrix whose upper-triangle values (in :attr:`upper`'s order) are ``values``;
         False on a zero pivot (the matrix is not quasi-definite in this ordering)."""
+        if values.shape != (self.upper.nnz,):
+            raise ValueError(f"`values` must hold the {self.upper.nnz} entries of `upper`, got shape {values.shape}.")
         self._Ax[:] = 0.0
         _fill(self._Ax, self._pos, values, self._one)
         self.positive = int(_factor(self.n, self._Ap, self._Ai, self._Ax, self._Lp, self._Li, self._Lx, self.D,

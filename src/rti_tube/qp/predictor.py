@@ -41,6 +41,10 @@ from .ldl import QuasiDefiniteLDL, symmetric_matvec
 
 __all__ = ["TangentialPredictor"]
 
+#: the adjoint solves' residual (unit right-hand side) that ends the refinement, and the largest accepted
+_REFINED = 1e-12
+_ACCEPTED = 1e-9
+
 
 @njit(cache=True, nogil=True)
 def _kkt_values(vals, P_data, posP, posPd, sigma, A_data, posA, rowA, posD, active, delta):  # pragma: no cover - numba
@@ -88,7 +92,9 @@ class TangentialPredictor:
         ``D[u_cols]`` and ``E[rows]``: the physical input is ``D z`` and the physical bound of row ``r``
         enters the QP as ``E_r`` times it, so ``G`` maps physical state changes to physical inputs.
     delta : float
-        Regularization of the KKT matrix's dual block (relative to the largest entry of ``P``).
+        Regularization of the dual block of the sparse LU's KKT matrix (the fallback), relative to the
+        largest entry of ``P``. The ``L D L^T`` regularizes both blocks by ``1e-8`` (else ``1e-6``) of it
+        and refines that away (T9).
     """
 
     def __init__(self, P: sps.csc_matrix, A: sps.csc_matrix, u_cols: IntArray, rows: IntArray,
@@ -141,8 +147,8 @@ class TangentialPredictor:
 
         Factorizes the regularized KKT matrix with :class:`~rti_tube.qp.ldl.QuasiDefiniteLDL` on the
         pattern of all rows (its ordering and elimination tree computed at the first call) and refines
-        each adjoint solve against the unregularized matrix; where that factorization fails or the
-        refined residual stays above ``1e-9``, a sparse LU of the active rows' matrix (the first
+        each adjoint solve against the unregularized matrix (to a residual of ``1e-12``, or until it
+        stalls); where that factorization fails or the refined residual stays above ``1e-9``, a sparse LU of the active rows' matrix (the first
         implementation) computes it, unless ``lu_fallback`` is off (a caller on a deadline: the LU
         costs about ten times more). Returns False (the gain left as it was, :attr:`active` None)
         when a row of :attr:`rows` is not active or no factorization gives it.
@@ -159,19 +165,20 @@ class TangentialPredictor:
         t1 = time.perf_counter()
         built = self._ldl is not None
         G = self._compute_ldl(P_data, A_data, active) if not self._ldl_failed else None
-        if G is not None:
-            self.method = "ldl"
-            if not built:   # the call that built the pattern is not a usual one: time a usual one now
-                t1 = time.perf_counter()
-                G = self._compute_ldl(P_data, A_data, active)
-            self.t_expected = time.perf_counter() - t1
-        elif lu_fallback:
+        if not built and not self._ldl_failed:
+            # the call that built the pattern is not a usual one: time a usual one now (success or not)
+            t1 = time.perf_counter()
+            G = self._compute_ldl(P_data, A_data, active)
+        self.t_expected = time.perf_counter() - t1   # what a retry would cost (a failed one included)
+        self.method = "ldl" if G is not None else ""
+        if G is None and lu_fallback:
             G = self._compute_lu(P_data, A_data, S, sr)
-            self.method = "lu"
+            self.method = "lu" if G is not None else ""
             if self._ldl_failed:
                 self.t_expected = time.perf_counter() - t1
         if G is None or not np.all(np.isfinite(G)):
             self.active = None
+            self.method = ""
             self.t_compute = time.perf_counter() - t0
             return False
         self.G[:] = G
@@ -249,24 +256,30 @@ class TangentialPredictor:
                 e[:] = 0.0
                 e[c] = 1.0
                 ldl.solve(e, w)
-                res = math.inf
+                res = self._residual(e, w, r)
                 for _ in range(10):   # iterative refinement against the unregularized matrix
-                    symmetric_matvec(self._Up, self._Ui, self._true, w, r)
-                    np.subtract(e, r, out=r)
-                    res = float(np.max(np.abs(r)))
-                    if res <= 1e-10:
+                    if res <= _REFINED:
                         break
                     ldl.solve(r, d)
                     w += d
+                    last, res = res, self._residual(e, w, r)
+                    if res > 0.5 * last:
+                        break         # stalled (a nearly singular active set): not worth more solves
                 worst = max(worst, res)
                 G[i] = self.u_scale[i] * w[n + self.rows] * self.row_scale
-            if worst <= 1e-9:
+            if worst <= _ACCEPTED:
                 self.residual = worst
                 return G
         return None
 
+    def _residual(self, e: FloatArray, w: FloatArray, r: FloatArray) -> float:
+        """``r = e - K w`` with the unregularized matrix; its largest entry."""
+        symmetric_matvec(self._Up, self._Ui, self._true, w, r)
+        np.subtract(e, r, out=r)
+        return float(np.max(np.abs(r)))
+
     def _compute_lu(self, P_data: FloatArray, A_data: FloatArray, S: IntArray, sr: IntArray) -> FloatArray | None:
-        Pu = sps.csc_matrix((P_data, self._P.indices, self._P.indptr), shape=self._P.shape)
+        Pu = sps.triu(sps.csc_matrix((P_data, self._P.indices, self._P.indptr), shape=self._P.shape), format="csc")
         Pf = (Pu + sps.triu(Pu, 1).T).tocsc()
         As = sps.csc_matrix((A_data, self._A.indices, self._A.indptr), shape=self._A.shape).tocsr()[S].tocsc()
         ns = S.shape[0]
@@ -289,4 +302,4 @@ class TangentialPredictor:
             worst = max(worst, float(np.max(np.abs(e - K0 @ w))))
             G[i] = self.u_scale[i] * w[self.n + sr] * self.row_scale
         self.residual = worst
-        return G
+        return G if worst <= _ACCEPTED else None   # a nearly singular active set: no gain rather than a wrong one

@@ -406,7 +406,7 @@ def summarize(log: TickLog, settings: FixedRateSettings, stop_reason: str | None
     fac, sol = log.t_factor[:n], log.t_solve[:n]
     ours = comp - fac - sol
     nf = log.factorizations[:n][has]
-    ft = has & (log.factorizations[:n] > 0) & np.isfinite(comp)
+    ft = (log.factorizations[:n] > 0) & np.isfinite(comp)
     return RealtimeSummary(
         ticks=n,
         misses=int(np.count_nonzero(log.missed[:n])),
@@ -692,7 +692,9 @@ class FixedRateRunner:
                 log.status[k] = rlog.status[j]
                 for f, dst in rec:
                     dst[k] = getattr(rlog, f)[j]
-            if counters is not None and not skipped and ahead is None:
+            if counters is not None and not skipped:
+                # the step's own work (with prepare_ahead completed after the preparation below; a run that
+                # stops at this tick keeps this)
                 self._work_into(log, k, counters(), c0)
             log.n = k + 1
             np.copyto(u_hold, u_apply)
