@@ -376,7 +376,7 @@ def test_supervisor_prime_activates_once_and_the_first_tick_steps_the_warm_contr
     warm_ctrl = RTIController(two_mass_p3(two_mass.design, N=8))
     warm = Supervisor(ff, warm_ctrl, settings)
     warm.reset(X0_TM)
-    warm.prime(X0_TM, 0.0)
+    warm.prime(X0_TM, 0.0, iterations=0)
     assert warm_ctrl.log.n == 1 and warm_ctrl.engine.backend.setups == 1
     u_warm = warm.step(X0_TM, 0.0)
     assert warm_ctrl.log.n == 2 and warm_ctrl.engine.backend.setups == 1   # stepped, not reset again
@@ -384,6 +384,27 @@ def test_supervisor_prime_activates_once_and_the_first_tick_steps_the_warm_contr
     np.testing.assert_allclose(u_warm, u_cold, atol=1e-2 * max(1.0, float(np.abs(u_cold).max())))
     with pytest.raises(SettingsError):
         Supervisor(ff, None, SupervisorSettings(tolerance=0.12)).prime(X0_TM)
+    with pytest.raises(SettingsError, match="iterations"):
+        warm.prime(X0_TM, 0.0, iterations=-1)
+
+
+def test_prime_iterates_at_the_first_state_until_the_plan_stops_moving(two_mass):
+    """By default the priming runs real-time iterations at (x0, t0) until the plan is converged: one more
+    iteration at the same state then moves it by no more than the stopping rule's 1e-9."""
+    from engine_problems import two_mass_feedforward
+    from rti_tube.control.supervisor import Supervisor, SupervisorSettings
+
+    ff = two_mass_feedforward(two_mass.model)
+    settings = SupervisorSettings(tolerance=0.12, k_m=1.0, k_a=1.0, mpc_always=True)
+    ctrl = RTIController(two_mass_p3(two_mass.design, N=8))
+    sup = Supervisor(ff, ctrl, settings)
+    sup.reset(X0_TM)
+    sup.prime(X0_TM, 0.0, iterations=50)
+    assert 2 <= ctrl.log.n < 51 and ctrl.engine.backend.setups == 1     # stopped early, converged
+    plan = np.array(ctrl.plan)
+    ctrl.prepare(0.0)
+    ctrl.feedback(X0_TM, 0.0)
+    assert float(np.max(np.abs(ctrl.plan - plan))) <= 1e-9 * (1.0 + float(np.max(np.abs(plan))))
 
 
 @pytest.mark.parametrize("mode", ["plain", "merged", "stable"])

@@ -1083,13 +1083,19 @@ class Supervisor:
             self.log.plan_len[i] = 0
             self.last_fault = f"{type(exc).__name__}: {exc}"
 
-    def prime(self, x: ArrayLike, t: float = 0.0) -> None:
+    def prime(self, x: ArrayLike, t: float = 0.0, *, iterations: int = 10) -> None:
         """Activate the controller at ``(x, t)`` as this supervisor's first MPC tick would (reset,
-        one feedback), ahead of a paced loop; the first MPC tick then steps the warm controller. With
-        the tangential predictor (T8) the tick is then prepared again with ``x`` as the prediction of its
+        one feedback), ahead of a paced loop; the first MPC tick then steps the warm controller.
+
+        Then up to ``iterations`` more real-time iterations at the same ``(x, t)`` (a preparation and a
+        feedback each), until the plan stops moving: the loop starts from the converged solution of
+        its first QP sequence rather than from one iteration away from the feed-forward guess, as a
+        controller initialized before the loop closes would (``0``: the single feedback). With the
+        tangential predictor (T8) the tick is then prepared again with ``x`` as the prediction of its
         sample, so the first paced tick solves no QP."""
         if self.ctrl is None:
             raise SettingsError("prime() needs a controller (feed-forward only has nothing to prime).")
+        iterations = integer(iterations, "iterations", lo=0, hi=1000)
         xv = self.model.check_state(x, "x")
         ctrl = self.ctrl
         yd = self.y_ref(t)
@@ -1100,7 +1106,17 @@ class Supervisor:
         ctrl.reset(xv, t, U=self.ff.window(ctrl.tick_index(t), ctrl.tr.N), c0=c0, dtil=dtil)
         ctrl.feedback(xv, t, c0=c0)
         ps = ctrl.settings.presolve
-        if ps is not None and ps.feedback == "predictor":
+        pred = ps is not None and ps.feedback == "predictor"
+        last = np.array(ctrl.plan)
+        for _ in range(iterations):
+            ctrl.prepare(t, dtil=dtil, x_pred=xv if pred else None)
+            ctrl.feedback(xv, t, c0=c0)
+            plan = ctrl.plan
+            moved = float(np.max(np.abs(plan - last))) if plan.size else 0.0
+            if not moved > 1e-9 * (1.0 + float(np.max(np.abs(last)))):
+                break     # converged (or not finite: the paced loop's own checks take over)
+            np.copyto(last, plan)
+        if pred:
             # the same tick prepared again, for the sample the loop will measure at it (predicted: x itself),
             # so that the first paced tick's feedback is the tangential predictor's (T8), not a second solve
             ctrl.prepare(t, dtil=dtil, x_pred=xv)
