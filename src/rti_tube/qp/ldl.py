@@ -24,7 +24,7 @@ from numba import njit
 
 from .._typing import FloatArray, IntArray
 
-__all__ = ["QuasiDefiniteLDL", "symmetric_matvec"]
+__all__ = ["QuasiDefiniteLDL", "positions", "symmetric_matvec"]
 
 
 @njit(cache=True, nogil=True)
@@ -130,10 +130,10 @@ def _solve(n, Lp, Li, Lx, Dinv, x):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def _fill(dst, pos, src, scale):  # pragma: no cover - numba
-    """``dst[pos[p]] = scale[p] * src[p]``."""
+def _scatter(dst, pos, src):  # pragma: no cover - numba
+    """``dst[pos[p]] = src[p]``."""
     for p in range(pos.shape[0]):
-        dst[pos[p]] = scale[p] * src[p]
+        dst[pos[p]] = src[p]
 
 
 @njit(cache=True, nogil=True)
@@ -179,6 +179,18 @@ def _minimum_degree(sym: sps.spmatrix) -> IntArray:
             heapq.heappush(heap, (len(aj), j))
         adj[i] = set()
     return np.asarray(order, dtype=np.int64)
+
+
+def positions(U: sps.csc_matrix, rows: IntArray, cols: IntArray) -> IntArray:
+    """Where the entries ``(rows, cols)`` (either triangle: ``(i, j)`` means ``(min, max)``) sit in the data
+    of the upper-triangular CSC ``U`` with sorted indices; every entry must be in its pattern."""
+    n = U.shape[0]
+    key = np.repeat(np.arange(n, dtype=np.int64), np.diff(U.indptr)) * n + U.indices   # sorted: CSC order
+    want = np.maximum(rows, cols).astype(np.int64) * n + np.minimum(rows, cols)
+    at = np.searchsorted(key, want)
+    if not np.array_equal(key[np.minimum(at, key.shape[0] - 1)], want):
+        raise ValueError("an entry is not in the pattern of the upper triangle.")
+    return at.astype(np.int64)
 
 
 def _upper_with_diagonal(K: sps.spmatrix) -> sps.csc_matrix:
@@ -230,17 +242,10 @@ class QuasiDefiniteLDL:
         U = self.upper
         pinv = np.empty(n, dtype=np.int64)
         pinv[self.perm] = np.arange(n)
-        rows = np.repeat(np.arange(n), np.diff(U.indptr))   # column index of each entry of U
-        r, c = pinv[U.indices], pinv[rows]
-        lo, hi = np.minimum(r, c), np.maximum(r, c)
-        key_new = hi * n + lo
-        order = np.lexsort((Up.indices, np.repeat(np.arange(n), np.diff(Up.indptr))))
-        key_up = (np.repeat(np.arange(n), np.diff(Up.indptr)) * n + Up.indices)[order]
-        at = np.searchsorted(key_up, key_new)
-        if not np.array_equal(key_up[np.minimum(at, key_up.shape[0] - 1)], key_new):  # pragma: no cover - a bug
-            raise AssertionError("QuasiDefiniteLDL: an entry of the pattern is missing after the permutation.")
-        self._pos = order[at].astype(np.int64)
-        self._one = np.ones(U.nnz)
+        cols = np.repeat(np.arange(n), np.diff(U.indptr))
+        if Up.nnz != U.nnz:  # pragma: no cover - a permutation keeps the entries of a symmetric pattern
+            raise AssertionError("QuasiDefiniteLDL: the permuted pattern has another number of entries.")
+        self._pos = positions(Up, pinv[U.indices], pinv[cols])
         self.nnz_L = int(nnzL)
         self._Lp = np.zeros(n + 1, dtype=np.int64)
         self._Lp[1:] = np.cumsum(Lnz)
@@ -272,8 +277,7 @@ class QuasiDefiniteLDL:
         False on a zero pivot (the matrix is not quasi-definite in this ordering)."""
         if values.shape != (self.upper.nnz,):
             raise ValueError(f"`values` must hold the {self.upper.nnz} entries of `upper`, got shape {values.shape}.")
-        self._Ax[:] = 0.0
-        _fill(self._Ax, self._pos, values, self._one)
+        _scatter(self._Ax, self._pos, values)   # a bijection: the permuted triangle has the same entries
         self.positive = int(_factor(self.n, self._Ap, self._Ai, self._Ax, self._Lp, self._Li, self._Lx, self.D,
                                     self._Dinv, self.etree, self._y, self._mark, self._stack, self._reach, self._next))
         return self.positive >= 0

@@ -37,7 +37,7 @@ import scipy.sparse.linalg as spla
 from numba import njit
 
 from .._typing import FloatArray, IntArray
-from .ldl import QuasiDefiniteLDL, symmetric_matvec
+from .ldl import QuasiDefiniteLDL, positions, symmetric_matvec
 
 __all__ = ["TangentialPredictor"]
 
@@ -155,11 +155,7 @@ class TangentialPredictor:
         """
         t0 = time.perf_counter()
         self.computations += 1
-        S = np.flatnonzero(active)
-        pos = np.full(self.m, -1, dtype=np.int64)
-        pos[S] = np.arange(S.shape[0])
-        sr = pos[self.rows]
-        if np.any(sr < 0) or not (np.all(np.isfinite(P_data)) and np.all(np.isfinite(A_data))):
+        if not active[self.rows].all() or not (np.all(np.isfinite(P_data)) and np.all(np.isfinite(A_data))):
             self.active = None
             return False
         t1 = time.perf_counter()
@@ -172,7 +168,7 @@ class TangentialPredictor:
         self.t_expected = time.perf_counter() - t1   # what a retry would cost (a failed one included)
         self.method = "ldl" if G is not None else ""
         if G is None and lu_fallback:
-            G = self._compute_lu(P_data, A_data, S, sr)
+            G = self._compute_lu(P_data, A_data, active)
             self.method = "lu" if G is not None else ""
             if self._ldl_failed:
                 self.t_expected = time.perf_counter() - t1
@@ -191,34 +187,23 @@ class TangentialPredictor:
         """The fixed pattern of the KKT matrix over all rows and where each value goes (once)."""
         n, m = self.n, self.m
         N = n + m
-        Pu = sps.triu(self._P, format="coo")
-        Ac = sps.coo_matrix(self._A)
-        rr = np.r_[Pu.row, np.arange(n), Ac.col, n + np.arange(m)]
-        cc = np.r_[Pu.col, np.arange(n), n + Ac.row, n + np.arange(m)]
-        pattern = sps.csc_matrix((np.ones(rr.shape[0]), (rr, cc)), shape=(N, N))
-        ldl = QuasiDefiniteLDL(pattern + pattern.T)
-        U = ldl.upper
-        cols = np.repeat(np.arange(N), np.diff(U.indptr))
-        key = cols * N + U.indices
-
-        def where(r: np.ndarray, c: np.ndarray) -> IntArray:
-            k = np.maximum(r, c) * N + np.minimum(r, c)
-            at = np.searchsorted(key, k)
-            assert np.array_equal(key[at], k)
-            return at.astype(np.int64)
-
-        Pc = sps.csc_matrix(self._P)
-        Pc_col = np.repeat(np.arange(n), np.diff(Pc.indptr))
         # the QP's own data orders: P's upper triangle (CSC data order) and A (CSC data order)
-        upper = Pc.indices <= Pc_col
+        Pc, A = self._P, self._A
+        P_col = np.repeat(np.arange(n), np.diff(Pc.indptr))
+        upper = Pc.indices <= P_col
         self._P_upper = np.flatnonzero(upper).astype(np.int64)
-        self._posP = where(Pc.indices[upper], Pc_col[upper])
-        self._posPd = where(np.arange(n), np.arange(n))
-        A = sps.csc_matrix(self._A)
+        P_row, P_col = Pc.indices[upper], P_col[upper]
         A_col = np.repeat(np.arange(n), np.diff(A.indptr))
-        self._posA = where(A_col, n + A.indices)
+        diag_n, diag_m = np.arange(n), n + np.arange(m)
+        rr = np.r_[P_row, diag_n, A_col, diag_m]
+        cc = np.r_[P_col, diag_n, n + A.indices, diag_m]
+        ldl = QuasiDefiniteLDL(sps.csc_matrix((np.ones(rr.shape[0]), (rr, cc)), shape=(N, N)))
+        U = ldl.upper
+        self._posP = positions(U, P_row, P_col)
+        self._posPd = positions(U, diag_n, diag_n)
+        self._posA = positions(U, A_col, n + A.indices)
         self._rowA = A.indices.astype(np.int64)
-        self._posD = where(n + np.arange(m), n + np.arange(m))
+        self._posD = positions(U, diag_m, diag_m)
         self._vals = np.zeros(U.nnz)
         self._true = np.zeros(U.nnz)
         self._Up = U.indptr.astype(np.int64)
@@ -278,7 +263,11 @@ class TangentialPredictor:
         np.subtract(e, r, out=r)
         return float(np.max(np.abs(r)))
 
-    def _compute_lu(self, P_data: FloatArray, A_data: FloatArray, S: IntArray, sr: IntArray) -> FloatArray | None:
+    def _compute_lu(self, P_data: FloatArray, A_data: FloatArray, active: np.ndarray) -> FloatArray | None:
+        S = np.flatnonzero(active)
+        pos = np.full(self.m, -1, dtype=np.int64)
+        pos[S] = np.arange(S.shape[0])
+        sr = pos[self.rows]        # the feedback rows among the active ones (all active: checked by compute)
         Pu = sps.triu(sps.csc_matrix((P_data, self._P.indices, self._P.indptr), shape=self._P.shape), format="csc")
         Pf = (Pu + sps.triu(Pu, 1).T).tocsc()
         As = sps.csc_matrix((A_data, self._A.indices, self._A.indptr), shape=self._A.shape).tocsr()[S].tocsc()

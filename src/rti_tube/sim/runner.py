@@ -458,22 +458,25 @@ class RealtimeResult:
     stop_reason: str | None = None
 
 
-def _work_counters(controller: object) -> Callable[[], tuple[int, float, float]] | None:
-    """``work_counters`` of ``controller`` (an RTIController) or of ``controller.ctrl`` (a Supervisor), else None."""
+def _own_or_ctrl(controller: object, name: str, ok: Callable[[Any], bool]) -> Any:
+    """Attribute ``name`` of ``controller`` (an RTIController) or of ``controller.ctrl`` (a Supervisor) that
+    passes ``ok``, else None."""
     for obj in (controller, getattr(controller, "ctrl", None)):
-        f = getattr(obj, "work_counters", None)
-        if callable(f):
-            return f  # type: ignore[no-any-return]
+        v = getattr(obj, name, None)
+        if v is not None and ok(v):
+            return v
     return None
+
+
+def _work_counters(controller: object) -> Callable[[], tuple[int, float, float]] | None:
+    """``work_counters`` of the controller (:func:`_own_or_ctrl`), else None."""
+    return _own_or_ctrl(controller, "work_counters", callable)  # type: ignore[no-any-return]
 
 
 def _rti_log(controller: object) -> Any:
-    """The RTI log of ``controller`` (an RTIController) or of ``controller.ctrl`` (a Supervisor), else None."""
-    for obj in (controller, getattr(controller, "ctrl", None)):
-        log = getattr(obj, "log", None)
-        if log is not None and all(hasattr(log, f) for f in ("n", "t_prepare", "t_feedback", "qp_iter", "status")):
-            return log
-    return None
+    """The RTI log of the controller (:func:`_own_or_ctrl`), else None."""
+    return _own_or_ctrl(controller, "log", lambda log: all(
+        hasattr(log, f) for f in ("n", "t_prepare", "t_feedback", "qp_iter", "status")))
 
 
 class FixedRateRunner:
@@ -609,10 +612,11 @@ class FixedRateRunner:
         rlog = _rti_log(self.controller)
         # the controller's per-tick records copied into the tick log (those its log has; its arrays are read
         # at every tick, since a growing log reallocates them)
-        rec = [(f, getattr(log, f)) for f in _RECORDS if hasattr(rlog, f)] if rlog is not None else []
-        # the backend's work within each tick's compute window, from cumulative counters (the records above
-        # cover a preparation and the feedback after it: half a tick off with prepare_ahead)
+        # the backend's work within each tick's compute window, from cumulative counters; without them, from the
+        # records (which cover a preparation and the feedback after it: half a tick off with prepare_ahead)
         counters = _work_counters(self.controller)
+        rec = [(f, getattr(log, f)) for f in _RECORDS if hasattr(rlog, f)] if rlog is not None and counters is None \
+            else []
         c0 = (0, 0.0, 0.0)
         clock, sleep, ctrl, plant = self.clock, self.sleep, self.controller, self.plant
         told = getattr(ctrl, "input_applied", None)

@@ -163,12 +163,10 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     sup.reset(x)
     if obs is not None:
         obs.applied = None
-    x_start = x
-
     def warm_up() -> None:
         # the controller's last preparation, right before the first release (after the runner's GC pass)
         if prime and ctrl is not None:
-            sup.prime(x_start, 0.0)
+            sup.prime(x, 0.0)
         if ctrl is not None:   # the tangential predictor's counts of the paced run alone (not the warm-up's)
             ctrl.predictor_ticks = ctrl.predictor_stale = 0
 
