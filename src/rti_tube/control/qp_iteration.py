@@ -93,7 +93,10 @@ class QPIteration:
                 self._push_vectors(a.q_corrected, a.l, a.u)
                 return False
         push_P = a.P_changed or self._P_pending
-        self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data, q=a.q, l=a.l, u=a.u)
+        # the vectors through the tick's fused push, then the matrices (the refactorization): the same
+        # calls reach the solver in the same order as one update(P, A, q, l, u)
+        self._push_vectors(a.q, a.l, a.u)
+        self.backend.update(Px=a.P_data if push_P else None, Ax=a.A_data)
         self._P_pending = False
         a.freeze_matrix()
         if push_P:

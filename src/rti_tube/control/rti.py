@@ -361,13 +361,9 @@ class RTIController:
             # after a reset, a failed or refused step, a state that was not used, or skipped ticks: the entry
             # drift against refresh_tol and entry_cap
             force_step = self.status is RTIStatus.FAILED
-        np.copyto(self._xbar, self._x)
-        np.copyto(self._ybar, self._y)
-        for _ in range(min(jump, self.tr.N - 1)):  # one node per elapsed tick (skipped ticks included)
-            K.take_into(self._xbar, self._shift_x, self._x_tmp)
-            np.copyto(self._xbar, self._x_tmp)
-            K.take_into(self._ybar, self._shift_y, self._y_tmp)
-            np.copyto(self._ybar, self._y_tmp)
+        # one node per elapsed tick (skipped ticks included)
+        K.shift_plan(self._x, self._y, self._shift_x, self._shift_y, min(jump, self.tr.N - 1), self._xbar,
+                     self._ybar, self._x_tmp, self._y_tmp)
         tr = self.tr
         tr.set_window(k)
         if dtil is not None:
@@ -486,28 +482,21 @@ class RTIController:
         """The feedback of the tangential predictor: ``u = u_pred + G (x - x_pred)``, no QP solve (T8)."""
         pred = self.predictor
         assert pred is not None
-        nx = self._x0_idx.shape[0]
         d = self._pred_d
-        np.subtract(xv, self._x_pred, out=d[:nx])
+        # the presolve's solution becomes the plan; d = the prediction's error (and the width's)
+        K.predictor_offset(xv, self._x_pred, self._x_pre, self._y_pre, self._x, self._y, d)
         if self.tr.has_tube_state:
-            d[nx] = self._c0 - self._pred_c
-        np.copyto(self._x, self._x_pre)    # the presolve's solution becomes the plan
-        np.copyto(self._y, self._y_pre)
-        plan = self._x
+            d[self._x0_idx.shape[0]] = self._c0 - self._pred_c
         np.dot(pred.G, d, out=self._pred_corr)
-        self._pred_corr += self._pred_du
-        plan[self._u_idx] = self._pred_corr
         # the plan's first node is the measured state (its bounds), and its input is clipped to its bounds:
         # the rest of the plan is the presolve's, already projected by its acceptance
-        plan[self._x0_idx] = xv
         nlp = self.tr.nlp
-        K.project_bounds(self._x, nlp.lo, nlp.hi, self._bnd_u_rows, self._bnd_u_cols, self._bnd_u_coef,
-                         self.engine.asm.D, -1.0)
+        K.predictor_place(self._pred_corr, self._pred_du, self._u_idx, self._x0_idx, xv, self._x, nlp.lo, nlp.hi,
+                          self._bnd_u_rows, self._bnd_u_cols, self._bnd_u_coef, self.engine.asm.D, self._u)
         self._step_valid = True    # the presolve's step is the plan's last accepted QP step
         self.predictor_ticks += 1
         self._k = k
         self.status = self._pred_status
-        K.take_into(self._x, self._u_idx, self._u)
         return self._close_feedback(t, t_start, 0, self._pred_status, 0.0, 0.0)
 
     def _close_feedback(self, t: float, t_start: float, qp_iter: int, status: RTIStatus, solve_t: float,

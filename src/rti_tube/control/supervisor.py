@@ -430,15 +430,12 @@ class Supervisor:
         # the plan inputs kept per tick (R4, "plan")
         self._plan_idx_u = np.zeros(0, dtype=np.int64)
         self._plan_idx_aux = np.zeros(0, dtype=np.int64)
-        self._plan_buf = np.zeros(0)
-        self._plan_buf2 = np.zeros(0)
+        self._no_idx = np.zeros(0, dtype=np.int64)
         if controller is not None:
             L = min(PLAN_KEEP, controller.tr.N)
             self._plan_idx_u = np.ascontiguousarray(controller.tr.var.index("u")[:L].ravel(), dtype=np.int64)
             if controller.tr.kind == "P3":
                 self._plan_idx_aux = np.ascontiguousarray(controller.tr.var.index("u_aux")[:L].ravel(), dtype=np.int64)
-            self._plan_buf = np.zeros(L * m)
-            self._plan_buf2 = np.zeros(L * m)
         # time bookkeeping (R2)
         self._k_last: int | None = None      # tick served last
         self._k_state = 0                    # tick of the last state update (gate, observer, width)
@@ -898,18 +895,11 @@ class Supervisor:
         ctrl = self.ctrl
         if ctrl is None or self._plan_idx_u.shape[0] == 0:
             return
-        m = self._m
-        L = self._plan_idx_u.shape[0] // m
-        K.take_into(ctrl.plan, self._plan_idx_u, self._plan_buf)
-        if self.design is not None and self._plan_idx_aux.shape[0]:
-            s = self.settings
-            K.take_into(ctrl.plan, self._plan_idx_aux, self._plan_buf2)
-            self._plan_buf *= s.k_m
-            self._plan_buf2 *= s.k_a
-            self._plan_buf += self._plan_buf2
-        valid = min(L, ctrl.tr.terminal_node + 1)
-        self.log.u_plan[i, :L] = self._plan_buf.reshape(L, m)
-        self.log.plan_len[i] = valid if all_finite(self._plan_buf) else 0
+        L = self._plan_idx_u.shape[0] // self._m
+        s = self.settings
+        aux = self._plan_idx_aux if self.design is not None else self._no_idx
+        finite = K.keep_plan_inputs(ctrl.plan, self._plan_idx_u, aux, s.k_m, s.k_a, self.log.u_plan[i, :L])
+        self.log.plan_len[i] = min(L, ctrl.tr.terminal_node + 1) if finite else 0
 
     # ------------------------------------------------------------ the fallback (R4)
     def _fallback_now(self, t: float, x: FloatArray, i_now: int) -> FloatArray:

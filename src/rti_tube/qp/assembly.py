@@ -298,8 +298,7 @@ class QPAssembler:
 
     def freeze_matrix(self) -> None:
         """Record the current ``A`` as the matrix the backend holds."""
-        np.copyto(self.A_ref, self.A_data)
-        self._A_ref_max = float(np.max(np.abs(self.A_ref))) if self.A_ref.size else 0.0
+        self._A_ref_max = float(K.copy_abs_max(self.A_data, self.A_ref))
 
     def drift_and_adjoint(self, y: FloatArray, step: FloatArray | None = None) -> float:
         """The drift of the exact Jacobian from the one the backend holds (returned), and

@@ -78,6 +78,86 @@ def take_into(src, idx, out):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
+def shift_plan(x, y, shift_x, shift_y, times, xbar, ybar, x_tmp, y_tmp):  # pragma: no cover - numba
+    """``xbar``, ``ybar`` = the primal and dual plans ``x``, ``y`` shifted ``times`` times by their shift
+    maps (:func:`take_into` once per shift; ``times = 0`` copies): the preparation's shift, one call."""
+    for i in range(x.shape[0]):
+        xbar[i] = x[i]
+    for i in range(y.shape[0]):
+        ybar[i] = y[i]
+    for _ in range(times):
+        for i in range(shift_x.shape[0]):
+            j = shift_x[i]
+            x_tmp[i] = xbar[j] if j >= 0 else 0.0
+        for i in range(x_tmp.shape[0]):
+            xbar[i] = x_tmp[i]
+        for i in range(shift_y.shape[0]):
+            j = shift_y[i]
+            y_tmp[i] = ybar[j] if j >= 0 else 0.0
+        for i in range(y_tmp.shape[0]):
+            ybar[i] = y_tmp[i]
+
+
+@njit(cache=True, nogil=True)
+def predictor_offset(xv, x_pred, x_pre, y_pre, x, y, d):  # pragma: no cover - numba
+    """The tangential predictor's feedback, before its gain (T8): ``d[:n] = xv - x_pred`` (the prediction
+    error), and the presolve's solution ``x_pre, y_pre`` copied into the plan ``x, y``."""
+    for i in range(xv.shape[0]):
+        d[i] = xv[i] - x_pred[i]
+    for i in range(x.shape[0]):
+        x[i] = x_pre[i]
+    for i in range(y.shape[0]):
+        y[i] = y_pre[i]
+
+
+@njit(cache=True, nogil=True)
+def predictor_place(corr, du, u_idx, x0_idx, xv, x, lo, hi, rows, cols, coef, D, u):  # pragma: no cover - numba
+    """The tangential predictor's feedback, after its gain (T8): ``corr += du`` (the presolve's first input
+    moved by ``G d``) into the plan's first input, the measured ``xv`` into its first node, the input
+    clipped to its bound rows (:func:`project_bounds`, always), and that input into ``u``."""
+    for i in range(corr.shape[0]):
+        corr[i] += du[i]
+        x[u_idx[i]] = corr[i]
+    for i in range(x0_idx.shape[0]):
+        x[x0_idx[i]] = xv[i]
+    project_bounds(x, lo, hi, rows, cols, coef, D, -1.0)
+    for i in range(u_idx.shape[0]):
+        u[i] = x[u_idx[i]]
+
+
+@njit(cache=True, nogil=True)
+def keep_plan_inputs(plan, idx_u, idx_aux, k_m, k_a, out):  # pragma: no cover - numba
+    """The plan's applied inputs ``k_m u_i + k_a u_aux_i`` (``u_i`` alone when ``idx_aux`` is empty) into the
+    rows of ``out`` (shape ``(L, m)``, ``L m = len(idx_u)``); whether all of them are finite."""
+    m = out.shape[1]
+    aux = idx_aux.shape[0] > 0
+    finite = True
+    for k in range(idx_u.shape[0]):
+        v = plan[idx_u[k]]
+        if aux:
+            a = v * k_m
+            b = plan[idx_aux[k]] * k_a
+            v = a + b
+        out[k // m, k % m] = v
+        if not math.isfinite(v):
+            finite = False
+    return finite
+
+
+@njit(cache=True, nogil=True)
+def copy_abs_max(src, dst):  # pragma: no cover - numba
+    """``dst = src``; returns ``max |src|`` (0 for an empty array; NaN propagates, as ``np.max``)."""
+    mx = 0.0
+    for i in range(src.shape[0]):
+        v = src[i]
+        dst[i] = v
+        a = abs(v)
+        if a > mx or a != a:
+            mx = a
+    return mx
+
+
+@njit(cache=True, nogil=True)
 def scale_into(x, s, out):  # pragma: no cover - numba
     """``out = s * x`` elementwise."""
     for i in range(x.shape[0]):
