@@ -730,3 +730,91 @@ def test_the_step_measure_after_a_reset_an_unused_state_and_a_failed_step(two_ma
     ctrl._step_valid = False
     ctrl.step(x, 5 * H_TM)
     assert ctrl.log.refreshed[-1] == 1                # refreshed after the failure
+
+
+@pytest.mark.parametrize("times", [0, 1, 3])
+def test_the_fused_shift_equals_repeated_shifts(rng, times):
+    """The preparation's shift in one call (kernels.shift_plan) equals take_into once per elapsed tick."""
+    from rti_tube.qp import kernels as K
+
+    x, y = rng.standard_normal(20), rng.standard_normal(13)
+    sx = np.minimum(np.arange(20) + 4, 19).astype(np.int64)
+    sy = np.where(np.arange(13) + 3 < 13, np.arange(13) + 3, -1).astype(np.int64)   # -1: a row without successor
+    xr, yr = x.copy(), y.copy()
+    for _ in range(times):
+        t = np.zeros(20)
+        K.take_into(xr, sx, t)
+        xr = t
+        t = np.zeros(13)
+        K.take_into(yr, sy, t)
+        yr = t
+    xbar, ybar = np.full(20, 9.0), np.full(13, 9.0)
+    K.shift_plan(x, y, sx, sy, times, xbar, ybar, np.zeros(20), np.zeros(13))
+    np.testing.assert_array_equal(xbar, xr)
+    np.testing.assert_array_equal(ybar, yr)
+    if times:
+        assert np.all(ybar[-3:] == 0.0) and not np.array_equal(xbar, x)
+
+
+def test_the_fused_predictor_feedback_equals_the_numpy_steps(rng):
+    """The tangential predictor's feedback kernels (predictor_offset, predictor_place) equal the numpy steps."""
+    from rti_tube.qp import kernels as K
+
+    n, m, nu = 14, 9, 2
+    xv, x_pred = rng.standard_normal(4), rng.standard_normal(4)
+    x_pre, y_pre = rng.standard_normal(n), rng.standard_normal(m)
+    G, du = rng.standard_normal((nu, 5)), rng.standard_normal(nu)
+    u_idx, x0_idx = np.array([10, 11], dtype=np.int64), np.array([0, 1, 2, 3], dtype=np.int64)
+    rows, cols, coef = np.array([2, 5], dtype=np.int64), u_idx.copy(), np.array([1.0, -0.5])
+    lo, hi, D = np.full(m, -0.3), np.full(m, 0.3), np.full(n, 1.5)
+    # numpy reference (the code before the fusion)
+    d_ref = np.zeros(5)
+    np.subtract(xv, x_pred, out=d_ref[:4])
+    d_ref[4] = 0.25
+    x_ref = x_pre.copy()
+    corr_ref = G @ d_ref + du
+    x_ref[u_idx] = corr_ref
+    x_ref[x0_idx] = xv
+    K.project_bounds(x_ref, lo, hi, rows, cols, coef, D, -1.0)
+    # fused
+    x, y, d, u = np.zeros(n), np.zeros(m), np.zeros(5), np.zeros(nu)
+    K.predictor_offset(xv, x_pred, x_pre, y_pre, x, y, d)
+    d[4] = 0.25
+    np.testing.assert_array_equal(d, d_ref)
+    np.testing.assert_array_equal(y, y_pre)
+    corr = np.zeros(nu)
+    np.dot(G, d, out=corr)
+    K.predictor_place(corr, du, u_idx, x0_idx, xv, x, lo, hi, rows, cols, coef, D, u)
+    np.testing.assert_array_equal(x, x_ref)
+    np.testing.assert_array_equal(u, x_ref[u_idx])
+    assert np.any(x_ref[u_idx] != corr_ref)        # the clip acted on at least one input
+
+
+@pytest.mark.parametrize("aux", [False, True])
+def test_the_fused_plan_inputs_equal_the_numpy_policy(rng, aux):
+    """Supervisor._keep_plan's kernel (keep_plan_inputs): k_m u + k_a u_aux per row, and its finiteness."""
+    from rti_tube.qp import kernels as K
+
+    plan = rng.standard_normal(30)
+    iu = np.arange(0, 12, 2, dtype=np.int64)
+    ia = np.arange(1, 13, 2, dtype=np.int64) if aux else np.zeros(0, dtype=np.int64)
+    out = np.zeros((3, 2))
+    assert K.keep_plan_inputs(plan, iu, ia, 1.5, -0.25, out)
+    ref = plan[iu] * 1.5 + plan[ia] * -0.25 if aux else plan[iu]
+    np.testing.assert_array_equal(out, ref.reshape(3, 2))
+    plan[iu[4]] = math.nan
+    assert not K.keep_plan_inputs(plan, iu, ia, 1.5, -0.25, out)
+
+
+def test_copy_abs_max_equals_numpy():
+    from rti_tube.qp import kernels as K
+
+    a = np.array([0.5, -3.0, 2.0])
+    b = np.zeros(3)
+    assert K.copy_abs_max(a, b) == 3.0
+    np.testing.assert_array_equal(b, a)
+    assert K.copy_abs_max(np.zeros(0), np.zeros(0)) == 0.0
+    for i in range(3):
+        c = a.copy()
+        c[i] = math.nan
+        assert math.isnan(K.copy_abs_max(c, b)), i
