@@ -157,3 +157,22 @@ def test_estimate_uses_the_applied_input(inertia_wheel) -> None:
         est = obs.update(x, u + offset, x_next, H)
         x = x_next
     np.testing.assert_allclose(est - delta, [0.0, offset], atol=1e-3 * offset + 1e-6)
+
+
+def test_wrong_shapes_are_refused_before_the_compiled_packing(inertia_wheel) -> None:
+    """Every public entry that packs a state or an input checks its shape (the compiled packing reads blindly)."""
+    obs = rt.DisturbanceObserver(inertia_wheel.model, 5.0 * np.eye(2))
+    obs.reset(np.zeros(4))
+    good_x, good_u = np.zeros(4), np.zeros(1)
+    with pytest.raises(rt.UsageError, match="x_prev"):
+        obs.update(np.zeros(3), good_u, good_x, 1e-3)
+    with pytest.raises(rt.UsageError, match="u_applied"):
+        obs.update(good_x, np.zeros(2), good_x, 1e-3)
+    with pytest.raises(rt.UsageError, match="x_next"):
+        obs.update(good_x, good_u, np.zeros(5), 1e-3)
+    with pytest.raises(rt.UsageError, match="x_prev"):
+        obs.prepare_update(np.zeros(2), good_u)
+    with pytest.raises(rt.UsageError, match="`x`"):
+        obs.estimate(np.zeros(6))
+    # lists are vectors too, and the estimate does not move at rest without a disturbance
+    np.testing.assert_array_equal(obs.update([0.0] * 4, [0.0], [0.0] * 4, 1e-3), np.zeros(2))

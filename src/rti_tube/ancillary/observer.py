@@ -33,8 +33,18 @@ from numba import njit
 from .._typing import ArrayLike, FloatArray
 from .._vector import same_values
 from .._validate import as_matrix, as_vector, boolean, one_of, positive, real
-from ..errors import ModelError
+from ..errors import ModelError, UsageError
 from ..models.base import MechanicalModel
+
+
+@njit(cache=True, nogil=True)
+def _pack_into(z, x, n, q0, dq0, u, u0):  # pragma: no cover - numba
+    """``x = (q, dq)`` and ``u`` (when not empty) into their slots of the node point ``z``."""
+    for i in range(n):
+        z[q0 + i] = x[i]
+        z[dq0 + i] = x[n + i]
+    for i in range(u.shape[0]):
+        z[u0 + i] = u[i]
 
 
 @njit(cache=True, nogil=True)
@@ -83,6 +93,14 @@ def observer_gain(model: MechanicalModel, gamma: float, kind: Literal["identity"
     return g * np.linalg.det(M) * np.linalg.inv(M)
 
 
+def _vec(v: ArrayLike, size: int, name: str) -> FloatArray:
+    """``v`` as a float vector of length ``size`` (the compiled packing does not check)."""
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (size,):
+        raise UsageError(f"`{name}` must have shape ({size},), got {a.shape}.")
+    return a
+
+
 class DisturbanceObserver:
     """The I&I estimate ``dtil`` of a constant disturbance force ``delta``, carried by a controller.
 
@@ -108,6 +126,9 @@ class DisturbanceObserver:
         self.include_damping = boolean(include_damping, "include_damping", error=ModelError)
         self.delta_hat = np.zeros(n)
         self._z = np.zeros(model.layout.size)
+        lay = model.layout
+        self._n, self._q0, self._dq0, self._u0 = n, int(lay.q.start), int(lay.dq.start), int(lay.u.start)
+        self._no_u = np.zeros(0)
         self._F0 = np.zeros(n)
         self._F1 = np.zeros(n)
         self._p = np.zeros(n)
@@ -124,12 +145,8 @@ class DisturbanceObserver:
     # ---------------------------------------------------------------- pieces
     def _force(self, x: FloatArray, u: FloatArray, out: FloatArray) -> None:
         """``F = -grad_q H - D grad_p H + G u`` (or without the damping term) into ``out``."""
-        lay = self.model.layout
-        n = self.model.n
         z = self._z
-        z[lay.q] = x[:n]
-        z[lay.dq] = x[n:]
-        z[lay.u] = u
+        _pack_into(z, x, self._n, self._q0, self._dq0, u, self._u0)
         k = self.model.kernels
         k.momentum_rate.value_into(z, self.model.theta, out)
         if not self.include_damping:
@@ -137,10 +154,7 @@ class DisturbanceObserver:
             out += self._tmp
 
     def _momentum(self, x: FloatArray, out: FloatArray) -> None:
-        lay = self.model.layout
-        n = self.model.n
-        self._z[lay.q] = x[:n]
-        self._z[lay.dq] = x[n:]
+        _pack_into(self._z, x, self._n, self._q0, self._dq0, self._no_u, self._u0)
         self.model.kernels.momentum.value_into(self._z, self.model.theta, out)
 
     # ------------------------------------------------------------------- API
@@ -154,7 +168,7 @@ class DisturbanceObserver:
 
     def estimate(self, x: ArrayLike, out: FloatArray | None = None) -> FloatArray:
         """``dtil = dhat - Gamma p(x)`` at state ``x``."""
-        xv = np.asarray(x, dtype=np.float64)
+        xv = _vec(x, 2 * self._n, "x")
         self._momentum(xv, self._p)
         res = self._dtil if out is None else out
         np.dot(self.Gamma, self._p, out=self._tmp)
@@ -163,8 +177,9 @@ class DisturbanceObserver:
 
     def derivative(self, x: FloatArray, u_applied: FloatArray, delta_hat: FloatArray) -> FloatArray:
         """``d dhat/dt`` for the given observer state (continuous form, allocates its result)."""
-        self._force(np.asarray(x, dtype=np.float64), np.asarray(u_applied, dtype=np.float64), self._F0)
-        self._momentum(np.asarray(x, dtype=np.float64), self._p)
+        xv = _vec(x, 2 * self._n, "x")
+        self._force(xv, _vec(u_applied, self.model.m, "u_applied"), self._F0)
+        self._momentum(xv, self._p)
         dtil = delta_hat - self.Gamma @ self._p
         return self.Gamma @ (self._F0 - dtil)
 
@@ -180,8 +195,8 @@ class DisturbanceObserver:
         ``F(x_prev, u) + Gamma p(x_prev)`` depends on the last state and the held input only; an
         :meth:`update` with the same ``x_prev`` and ``u_applied`` reuses it (any other recomputes).
         """
-        xv = np.asarray(x_prev, dtype=np.float64)
-        uv = np.asarray(u_applied, dtype=np.float64)
+        xv = _vec(x_prev, 2 * self._n, "x_prev")
+        uv = _vec(u_applied, self.model.m, "u_applied")
         self._first_half(xv, uv, self._ahead_F)
         np.copyto(self._ahead_x, xv)
         np.copyto(self._ahead_u, uv)
@@ -200,14 +215,15 @@ class DisturbanceObserver:
             self._lhs_inv = np.ascontiguousarray(np.linalg.inv(np.eye(self.model.n) + 0.5 * h * self.Gamma))
             self._rhs_mat = np.ascontiguousarray(np.eye(self.model.n) - 0.5 * h * self.Gamma)
         G = self.Gamma
-        if self._ahead and same_values(np.asarray(x_prev, dtype=np.float64), self._ahead_x) and \
-                same_values(np.asarray(u_applied, dtype=np.float64), self._ahead_u):
+        xp = _vec(x_prev, 2 * self._n, "x_prev")
+        uv = _vec(u_applied, self.model.m, "u_applied")
+        if self._ahead and same_values(xp, self._ahead_x) and same_values(uv, self._ahead_u):
             np.copyto(self._F0, self._ahead_F)
         else:
-            self._first_half(x_prev, u_applied, self._F0)
+            self._first_half(xp, uv, self._F0)
         self._ahead = False
-        xn = np.asarray(x_next, dtype=np.float64)
-        self._force(xn, u_applied, self._F1)
+        xn = _vec(x_next, 2 * self._n, "x_next")
+        self._force(xn, uv, self._F1)
         self._momentum(xn, self._p)
         _advance(self._F0, self._F1, G, self._rhs_mat, self._lhs_inv, self.delta_hat, 0.5 * h, self._p, self._dtil,
                  self._tmp)
