@@ -51,7 +51,8 @@ def main() -> None:
         print(f"paced: compute p50 {np.nanmedian(c):.3f} p99 {np.nanpercentile(c, 99):.3f} ms; {int(f.sum())} ticks "
               f"refactorized, median {np.nanmedian(c[f]) if f.any() else float('nan'):.3f} ms; "
               f"max |e| {np.nanmax(np.abs(lg.e[:n])):.7g}; misses {res.summary.misses}")
-        # the same samples back to back, on a supervisor wired and warmed up as run_realtime does
+        # the same samples back to back, on a supervisor wired and warmed up as run_realtime does (a fresh one:
+        # the paced run's own, reset and primed again, keeps state that moves its inputs by ~1e-6)
         loop = rt.studies.wire(setup, ctrl, rti_settings=rti, capacity=n + 30, **kw)
         s2, plant = loop.supervisor, loop.plant
         x0 = np.asarray(sc.x0, dtype=float)
