@@ -1,10 +1,11 @@
 """Fault injection on both examples: nothing escapes, inputs stay finite and inside u_max, no run falls, runs recover.
 
 Each case of :mod:`rti_tube.studies.faults` (an outlier sample, NaN, a burst of 5 bad samples,
-solver failures, a negative-alpha "OK" solution, time jumps, a deadline overrun) runs 20 times
+solver failures, a negative-alpha "OK" solution, time jumps, a deadline overrun) runs ``RUNS`` times
 with random fault ticks, sizes and kinds, on both examples, in the three configurations
-(Algorithm 1, the MPC always on, Algorithm 1 with ``u_max``): 840 closed loops, each with a
-fresh loop. The same runs make the table of ``docs/robustness.md`` (``rti-tube faults``).
+(Algorithm 1, the MPC always on, Algorithm 1 with ``u_max``), each with a fresh loop. The table of
+``docs/robustness.md`` is the same code with 20 runs per case (``rti-tube faults --runs 20``); the
+suite runs fewer (the first seeds of the same sequence) to stay fast.
 
 The last tests show that the checks can fail: with the measurement gate disabled, one outlier
 drives the two-mass input to 1e5 N and the run does not recover.
@@ -20,7 +21,8 @@ import pytest
 import rti_tube as rt
 from rti_tube.studies import faults as F
 
-RUNS = 20
+#: randomized runs per example, configuration and case (the documented table has 20)
+RUNS = 6
 
 
 @pytest.fixture(scope="module", params=F.EXAMPLES)
@@ -30,7 +32,7 @@ def table(request: pytest.FixtureRequest) -> tuple[str, list[F.FaultRun], list[F
 
 
 @pytest.mark.slow
-def test_every_case_ran_twenty_randomized_runs_per_configuration(table) -> None:  # type: ignore[no-untyped-def]
+def test_every_case_ran_the_randomized_runs_per_configuration(table) -> None:  # type: ignore[no-untyped-def]
     example, runs, rows = table
     assert {(r.mode, r.case) for r in rows} == {(m, c) for m in F.MODES for c in F.CASES}
     for row in rows:

@@ -20,6 +20,9 @@ from rti_tube.studies import experiment
 from rti_tube.errors import SettingsError
 
 ROOT = Path(__file__).resolve().parents[2]
+#: Every wait on another process is a hang guard only, never what a test checks: generous, so that a
+#: loaded machine (a campaign on 2 busy cores) does not fail a test by its speed.
+HANG_GUARD = 900.0
 
 #: A small spec run by the local-cluster and the external-scheduler tests alike (the same text).
 SMALL_TOML = """
@@ -90,7 +93,7 @@ def _dask_import_error() -> str | None:
     failed there, so nothing of Dask can run and the tests that start clusters are skipped with that reason.
     """
     r = subprocess.run([sys.executable, "-c", "import distributed, distributed.comm.tcp"], capture_output=True,
-                       text=True, timeout=120)
+                       text=True, timeout=HANG_GUARD)
     return None if r.returncode == 0 else (r.stderr.strip().splitlines() or ["(no message)"])[-1]
 
 
@@ -100,7 +103,7 @@ def _needs_dask() -> None:
         pytest.skip(f"dask.distributed does not import in this Python: {err}")
 
 
-def _run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+def _run_cli(*args: str, timeout: float = HANG_GUARD) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "rti_tube.studies.cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
@@ -329,14 +332,14 @@ def test_killed_local_cluster_campaign_restarts_with_only_the_missing_cases(tmp_
                                  "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=errf,
                                 start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + HANG_GUARD
         while time.monotonic() < deadline and proc.poll() is None:
             if out.exists() and out.read_bytes().count(b"\n") >= 1 + 4:
                 break
             time.sleep(0.02)
         assert proc.poll() is None, f"campaign ended before the kill: {err.read_text()[-2000:]}"
         os.killpg(proc.pid, signal.SIGKILL)   # the CLI and its worker processes (one process group)
-        proc.wait(timeout=10)
+        proc.wait(timeout=HANG_GUARD)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -398,10 +401,10 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
 
     try:
         start("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard")
-        _wait_port(port, 60)
+        _wait_port(port, HANG_GUARD)
         for _ in range(2):  # each a nanny and its worker process, one thread
             start("worker", addr, "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1")
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + HANG_GUARD
         while time.monotonic() < deadline and sum(
                 (tmp_path / f"dask{i}.log").read_text().count("Registered to") for i in (1, 2)) < 2:
             time.sleep(0.1)
@@ -419,7 +422,7 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
             if p.poll() is None:
                 p.terminate()
             try:
-                p.wait(timeout=20)
+                p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()

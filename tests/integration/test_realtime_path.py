@@ -123,24 +123,36 @@ def test_the_preset_factorizes_once_per_tick_on_a_shrinking_horizon(two_mass) ->
 
 # ------------------------------------------------------------------ caps and rho
 def test_iterations_are_capped_by_the_measured_factorization_time(two_mass) -> None:
-    """A budget that never binds: the cap is ``f t_factorization / t_iteration`` (at least min_iter), not max_iter."""
+    """The cap is ``max(min_iter, floor(f t_factorization / t_iteration))`` (not max_iter), whatever the machine's speed.
+
+    The formula is checked on given times; the closed loop with a factor so small that the cap is
+    ``min_iter`` on any machine runs exactly ``min_iter`` iterations per tick, and without the cap more.
+    """
     st = rt.RTISettings.realtime(H_TM)
-    st = dataclasses.replace(st, budget=dataclasses.replace(st.budget, tick=10.0, feedback=None))
-    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=20), st)
+    bud = dataclasses.replace(st.budget, tick=10.0, feedback=None)
+    ctrl = rt.RTIController(two_mass_p3(two_mass.design, N=20), dataclasses.replace(st, budget=bud))
     ctrl.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
     assert ctrl._t_fact > 0.0          # timed at setup (a frozen Jacobian may never refactorize in the loop)
+    # the formula, on times given rather than measured
+    ctrl._t_fact, ctrl._t_iter = 1e-3, 1e-5
+    f = bud.iterations_per_factorization
+    assert ctrl._iteration_cap(bud, left=1.0) == max(bud.min_iter, int(f * 1e-3 / 1e-5))
+    assert ctrl._iteration_cap(bud, left=5.5e-5) == max(bud.min_iter, 5)               # the budget binds first
+    assert ctrl._iteration_cap(bud, left=-1.0) == bud.min_iter                        # nothing left: the floor
+    # closed loop: a factor that makes the cap min_iter on any machine (t_factorization / t_iteration < 1e9)
+    tiny = dataclasses.replace(st, budget=dataclasses.replace(bud, iterations_per_factorization=1e-9, min_iter=3))
+    c1 = rt.RTIController(two_mass_p3(two_mass.design, N=20), tiny)
+    c1.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
     for k in range(1, 12):
-        ctrl.step(X0_TM, k * H_TM)
-    it = ctrl.log.qp_iter[1:]
-    cap = max(3, int(2.0 * ctrl._t_fact / ctrl.iteration_time))
-    assert np.all(it >= 3) and it.max() <= max(cap + 10, 3 * cap)   # the running averages move a little
-    assert it.max() < st.osqp.max_iter
-    uncapped = dataclasses.replace(st, budget=dataclasses.replace(st.budget, iterations_per_factorization=None))
+        c1.step(X0_TM, k * H_TM)
+    assert np.all(c1.log.qp_iter[1:12] == 3)
+    uncapped = dataclasses.replace(st, budget=dataclasses.replace(bud, iterations_per_factorization=None, min_iter=3))
     c2 = rt.RTIController(two_mass_p3(two_mass.design, N=20), uncapped)
     c2.reset(X0_TM, 0.0, U=np.full((20, 1), 7.0))
     for k in range(1, 12):
         c2.step(X0_TM, k * H_TM)
-    assert c2.log.qp_iter[1:].sum() > it.sum()
+    it2 = c2.log.qp_iter[1:12]
+    assert np.all(it2 >= 3) and it2.max() > 3 and it2.max() < st.osqp.max_iter
 
 
 def test_a_feedback_budget_of_nothing_runs_the_floor(two_mass) -> None:

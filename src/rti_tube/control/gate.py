@@ -441,7 +441,7 @@ class MeasurementGate:
         else:
             v = np.asarray(given, dtype=np.float64)
         if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v <= 0.0):
-            raise SettingsError(f"`{name}` must be one bound or {size} bounds > 0, got {given if given is not None else default}.")
+            raise SettingsError(f"`{name}` must be one bound or {size} bounds > 0, got {given if given is not None else default!r}.")
         return v
 
     # ------------------------------------------------------------------ state

@@ -415,7 +415,7 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     e_f = e[finite]
     scale = float(np.max(np.abs(yd))) if np.max(np.abs(yd)) > 0 else 1.0
     pw = finite & (np.abs(yd) > 1e-12)
-    used = res.log["used_mpc"]
+    used = np.asarray(res.log["used_mpc"], dtype=bool)
     tk = res.log["t"]
     windows = _windows(tk, used, sc.h)
     tgrid = np.arange(e.shape[0]) * sc.h

@@ -435,7 +435,9 @@ def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: F
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
     sup.reset(x)
     st = FixedRateSettings(period=sc.h, miss_policy=policy, spin=0.0, u_max=sc.u_max)  # type: ignore[arg-type]
-    law = {"ancillary": sup.ancillary_fallback, "fallback": sup.fallback_law}.get(policy)
+    laws: dict[str, Callable[[], Callable[[float, FloatArray, int], FloatArray]]] = {
+        "ancillary": sup.ancillary_fallback, "fallback": sup.fallback_law}
+    law = laws.get(policy)
     runner = FixedRateRunner(Timed(), wrapped, st, ancillary=law() if law else None, clock=clock, sleep=clock.sleep)
     escaped: str | None = None
     try:

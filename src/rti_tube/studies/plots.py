@@ -265,7 +265,7 @@ def plot_tick_histogram(res: RealtimeResult, path: str | Path, *, title: str = "
     comp = 1e3 * log.compute[:n]
     resp = 1e3 * log.response
     late = 1e3 * log.start_lateness[:n]
-    miss = log.missed[:n]
+    miss = np.asarray(log.missed[:n], dtype=bool)
     k = np.arange(n)
     fig, axs = plt.subplots(1, 3, figsize=(17, 4.6), constrained_layout=True)
     ax = axs[0]

@@ -170,7 +170,9 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
         if ctrl is not None:   # the tangential predictor's counts of the paced run alone (not the warm-up's)
             ctrl.predictor_ticks = ctrl.predictor_stale = 0
 
-    law = {"ancillary": sup.ancillary_fallback, "fallback": sup.fallback_law}.get(st.miss_policy)
+    laws: dict[str, Callable[[], Callable[[float, FloatArray, int], FloatArray]]] = {
+        "ancillary": sup.ancillary_fallback, "fallback": sup.fallback_law}
+    law = laws.get(st.miss_policy)
     runner = FixedRateRunner(sup, wrapped, st, ancillary=law() if law is not None else None, clock=clock, sleep=sleep)
     res = runner.run(x, K, t0=0.0, u0=setup.feedforward.input_at(0.0), on_applied=wrapped.on_applied, stop=reason,
                      progress=progress, warm_up=warm_up)
