@@ -57,14 +57,14 @@ def main() -> None:
         s2, plant = loop.supervisor, loop.plant
         x0 = np.asarray(sc.x0, dtype=float)
         paced = s2.settings
-        s2.settings = dataclasses.replace(paced, mpc_always=True)
+        s2.reconfigure(dataclasses.replace(paced, mpc_always=True))
         x = plant.reset(x0)
         s2.reset(x)
         for k in range(20):
             u = s2.step(x, k * sc.h)
             s2.prepare_next()
             x = plant.step(u, sc.h)
-        s2.settings = dataclasses.replace(paced, max_time_skip=max(paced.max_time_skip, n))
+        s2.reconfigure(dataclasses.replace(paced, max_time_skip=max(paced.max_time_skip, n)))
         s2.reset(x0)
         gc.collect()
         gc.disable()

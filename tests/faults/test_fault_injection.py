@@ -111,7 +111,8 @@ def test_the_ancillary_law_is_a_fallback_only_where_it_is_zoh_stable() -> None:
             assert sup.ancillary_radius == pytest.approx(18.31, abs=0.01)
             with pytest.raises(rt.SettingsError, match="not stable under the zero-order hold"):
                 wire(setup, "p3", fallback="ancillary")
-            # the runner's "ancillary" policy then applies the shifted plan, never the unstable law
+            # the runner's "ancillary" policy then applies the shifted plan, never the unstable law, and
+            # within the recovery bound (3x the feed-forward's envelope: the paper's plan asks for -390 N m)
             x = np.asarray(sc.x0)
             loop = wire(setup, "p3", mpc_always=True)
             s2 = loop.supervisor
@@ -119,7 +120,10 @@ def test_the_ancillary_law_is_a_fallback_only_where_it_is_zoh_stable() -> None:
             s2.step(x, 0.0)
             law = s2.ancillary_fallback()
             u = law(sc.h, x, 1)
-            np.testing.assert_allclose(u, s2.log.u_plan[0, 1])
+            b = s2.recovery.bound
+            np.testing.assert_allclose(b, 3.0 * np.max(np.abs(setup.feedforward.u), axis=0))
+            assert np.all(np.abs(s2.log.u_plan[0, 1]) > b)
+            np.testing.assert_allclose(u, np.clip(s2.log.u_plan[0, 1], -b, b))
             u_ida = s2.design.u_ida(x, alpha=s2.log.alpha[0], c=s2.log.c[0], r=s2.y_ref(sc.h), dtil=s2.log.dtil[0])
             assert not np.allclose(u, u_ida)
 

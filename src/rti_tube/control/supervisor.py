@@ -74,6 +74,7 @@ from ..qp import kernels as K
 from .fastlaw import TickLaw, midpoint_into
 from .feedforward import Feedforward
 from .gate import GateSettings, GateStatus, MeasurementGate, all_finite, default_gate_bounds, default_substeps
+from .recovery import RecoveryLimiter, RecoverySettings
 from .rti import RTIController, RTIStatus
 
 __all__ = ["SupervisorSettings", "Supervisor", "SupervisorLog", "TickEvent", "tube_width_step", "FALLBACKS"]
@@ -118,20 +119,42 @@ class TickEvent(enum.IntFlag):
     FAULT = 1024
     #: the plan's ``alpha`` was below ``alpha_min`` (beyond :data:`ALPHA_TOL`) or NaN and was clamped (R3)
     ITERATE_CLAMPED = 2048
+    #: an MPC tick applied the shifted previous plan: its QP failed or did not run (RTI status FAILED,
+    #: BAD_STATE or BAD_TIME); the input was held to the recovery bound (R4)
+    PLAN_SHIFTED = 4096
+    #: the gate re-acquired the sensor after a rejection streak, the used state jumping beyond one period's
+    #: threshold of the prediction; the next inputs are blended in (R1, R4)
+    REACQUIRED = 8192
+    #: the sample disagreed with the model's prediction but agreed with the sensor's own history (a smooth
+    #: model error, not a sensor fault): used (R1)
+    MODEL_MISMATCH = 16384
+    #: the recovery bound or the blend after a re-acquisition changed the input (R4)
+    RECOVERY_LIMITED = 32768
+    #: the timestamp (or the supervisor's own count) was past the reference's last sample: served as the last tick (R2)
+    TIME_PAST_END = 65536
+    #: the sample was identical to the previous one while the model predicts motion (a stale sensor) (R1)
+    SAMPLE_STALE = 131072
 
     @classmethod
     def rejected_sample(cls) -> TickEvent:
         """The flags of a rejected sample."""
-        return cls.SAMPLE_NONFINITE | cls.SAMPLE_OUTSIDE_ENVELOPE | cls.SAMPLE_INCONSISTENT
+        return cls.SAMPLE_NONFINITE | cls.SAMPLE_OUTSIDE_ENVELOPE | cls.SAMPLE_INCONSISTENT | cls.SAMPLE_STALE
 
 
 #: the time events of R2 and the fault flags, as plain ints (TickEvent's ``|`` costs a call per tick)
 _TIME_EVENTS = int(TickEvent.TIME_OFF_GRID | TickEvent.TIME_SKIPPED | TickEvent.TIME_REJECTED | TickEvent.TIME_RESYNC)
 _FAULT_FALLBACK = int(TickEvent.FAULT | TickEvent.FALLBACK)
+_REACQUIRED = int(TickEvent.REACQUIRED)
+_MODEL_MISMATCH = int(TickEvent.MODEL_MISMATCH)
+_PLAN_SHIFTED = int(TickEvent.PLAN_SHIFTED)
+_RECOVERY_LIMITED = int(TickEvent.RECOVERY_LIMITED)
+_PAST_END = int(TickEvent.TIME_PAST_END)
+#: the RTI statuses of an accepted solve (its policy is applied as computed)
+_SOLVED = (RTIStatus.OK, RTIStatus.INACCURATE)
 
 _GATE_EVENT = {GateStatus.ACCEPTED: 0, GateStatus.NONFINITE: int(TickEvent.SAMPLE_NONFINITE),
                GateStatus.OUTSIDE_ENVELOPE: int(TickEvent.SAMPLE_OUTSIDE_ENVELOPE),
-               GateStatus.INCONSISTENT: int(TickEvent.SAMPLE_INCONSISTENT)}
+               GateStatus.INCONSISTENT: int(TickEvent.SAMPLE_INCONSISTENT), GateStatus.STALE: int(TickEvent.SAMPLE_STALE)}
 
 
 def tube_width_step(c: float, h: float, drive: float, alpha: float, w2: float, c_cap: float = math.inf) -> float:
@@ -192,6 +215,13 @@ class SupervisorSettings:
     time_confirm : int
         Consecutive untrusted timestamps, one tick apart, after which the caller's clock is
         adopted (>= 1).
+    time_jitter : float
+        Clock jitter tolerated, in periods, in ``[0, 1)``: a timestamp less than ``time_jitter h``
+        from the next tick's time is that tick (never a skip, never a re-sync, never a cold
+        restart), whichever grid point it is nearest to (R2).
+    recovery : RecoverySettings
+        The bound of every input that does not come from an accepted solve, and the blend after a
+        re-acquisition of the sensor (R4, :mod:`rti_tube.control.recovery`).
     """
 
     tolerance: float
@@ -207,6 +237,8 @@ class SupervisorSettings:
     time_tol: float = 0.01
     max_time_skip: int = 0
     time_confirm: int = 2
+    time_jitter: float = 0.75
+    recovery: RecoverySettings = field(default_factory=RecoverySettings)
 
     def __post_init__(self) -> None:
         real(self.tolerance, "tolerance", lo=0.0, lo_open=True)
@@ -223,6 +255,9 @@ class SupervisorSettings:
         real(self.time_tol, "time_tol", lo=0.0, hi=0.5)
         integer(self.max_time_skip, "max_time_skip", lo=0, hi=10**6)
         integer(self.time_confirm, "time_confirm", lo=1, hi=10**6)
+        real(self.time_jitter, "time_jitter", lo=0.0, hi=1.0, hi_open=True)
+        if not isinstance(self.recovery, RecoverySettings):
+            raise SettingsError(f"`recovery` must be a RecoverySettings, got {type(self.recovery).__name__}.")
 
 
 class SupervisorLog:
@@ -342,7 +377,6 @@ class Supervisor:
                  observer: DisturbanceObserver | None = None, capacity: int = 4096) -> None:
         self.ff = feedforward
         self.ctrl = controller
-        self.settings = settings
         self.observer = observer
         if not isinstance(feedforward, Feedforward):
             raise SettingsError(f"`feedforward` must be a Feedforward (solve_feedforward), got {type(feedforward).__name__}.")
@@ -395,12 +429,8 @@ class Supervisor:
         self._a_low = 0.0
         #: the sampled tube (F3): no tube state to propagate, the width is measured every tick
         self._sampled = controller is not None and controller.tr.tube_mode == "sampled"
+        self._prob = prob
         if controller is not None and self.design is not None:
-            # the policy prediction and the applied-input limit both model pi = k_m u + k_a u_aux
-            uses_gains = prob.prediction == "policy" or prob.u_max is not None  # type: ignore[union-attr]
-            if uses_gains and (prob.k_m, prob.k_a) != (settings.k_m, settings.k_a):  # type: ignore[union-attr]
-                raise SettingsError(f"the controller predicts with (k_m, k_a) = ({prob.k_m}, {prob.k_a}) "  # type: ignore[union-attr]
-                                    f"but the supervisor applies ({settings.k_m}, {settings.k_a}).")
             kv = float(np.min(np.linalg.eigvalsh(self.design.k_v_matrix())))
             a_low = prob.fixed_alpha if prob.fixed_alpha is not None else prob.alpha_min  # type: ignore[union-attr]
             # the sampled tube (F3) has no alpha: its law and the fallback run without the tube action
@@ -410,23 +440,16 @@ class Supervisor:
                 self._c_cap = min(self._c_cap, prob.c_max)  # type: ignore[union-attr]
         #: the law, energy, width and error evaluations of a tick, allocation-free (fused kernels)
         self._law = TickLaw(self.model, self.design, controller.tr if controller is not None else None)
-        # the actuator limit (R5)
-        limits = [v for v in (settings.u_max, getattr(prob, "u_max", None)) if v is not None]
-        self.u_max: float | None = float(min(limits)) if limits else None
-        # the measurement gate (R1), its default bounds from the nominal motion of P1
-        accel, noise = default_gate_bounds(feedforward.x, feedforward.h)
-        sub = settings.gate.substeps or default_substeps(self.model, feedforward.x[0], feedforward.u[0], feedforward.h)
-        self.gate = MeasurementGate(self.model, settings.gate, feedforward.h, accel_bound=accel, noise=noise,
-                                    substeps=sub)
         # the fallback (R4): the ancillary law alone only where the zero-order hold keeps it stable
         self.ancillary_radius = self._ancillary_radius()
-        stable = self.ancillary_radius < 1.0
-        if settings.fallback == "ancillary" and not stable:
-            raise SettingsError(f"`fallback` 'ancillary': the IDA-PBC law alone is not stable under the zero-order hold "
-                                f"at h = {feedforward.h:g} s (spectral radius {self.ancillary_radius:.4g}); "
-                                "use 'plan' or 'auto'.")
-        self.fallback_kind: str = {"ancillary": "ancillary", "plan": "plan",
-                                   "auto": "plan_then_ancillary" if stable else "plan"}[settings.fallback]
+        # the settings-dependent parts (the actuator limit R5, the gate R1, the fallback R4, the recovery
+        # bound), validated as reconfigure() validates them
+        self.u_max: float | None = None
+        self.fallback_kind: str = "plan"
+        self.gate: MeasurementGate
+        self.recovery: RecoveryLimiter
+        self._settings = settings
+        self._adopt(settings, initial=True)
         # the plan inputs kept per tick (R4, "plan")
         self._plan_idx_u = np.zeros(0, dtype=np.int64)
         self._plan_idx_aux = np.zeros(0, dtype=np.int64)
@@ -469,6 +492,97 @@ class Supervisor:
         self._pending_row = -1             # an MPC tick whose plan bookkeeping runs after the input
         self._pending_row_t = 0.0
 
+    # --------------------------------------------------------------- settings
+    @property
+    def settings(self) -> SupervisorSettings:
+        """The settings in force (read-only: :meth:`reconfigure` changes them, validated as the constructor does)."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, value: object) -> None:
+        raise UsageError("Supervisor.settings cannot be replaced: use sup.reconfigure(new_settings) or "
+                         "sup.reconfigure(field=value, ...), which validates the change as the constructor does.")
+
+    def reconfigure(self, settings: SupervisorSettings | None = None, /, **changes: object) -> SupervisorSettings:
+        """Replace the settings, validated as the constructor validates them; in force from the next :meth:`step`.
+
+        ``settings`` replaces them whole, ``changes`` replace fields (``dataclasses.replace``,
+        whose ``__post_init__`` checks each field); both at once apply the changes to
+        ``settings``. Everything the constructor checks is checked again: the policy gains against
+        the controller's prediction, the ancillary fallback against the ZOH stability of the law,
+        the gate's envelope and bounds. What depends on the settings is rebuilt: the actuator limit
+        (``u_max``), the fallback kind, the recovery bound and, when ``gate`` changed, the
+        measurement gate (it starts from the last state used, without a history). Turning
+        ``shadow`` off leaves the controller cold (its next MPC tick re-initializes it). Not for
+        use while another thread runs :meth:`step`.
+
+        Returns
+        -------
+        SupervisorSettings
+            The settings now in force.
+
+        Raises
+        ------
+        SettingsError
+            The new settings are refused (nothing changes).
+        """
+        import dataclasses
+
+        base = self._settings if settings is None else settings
+        if not isinstance(base, SupervisorSettings):
+            raise SettingsError(f"`settings` must be a SupervisorSettings, got {type(base).__name__}.")
+        if changes:
+            try:
+                base = dataclasses.replace(base, **changes)  # type: ignore[arg-type]
+            except TypeError as exc:
+                raise SettingsError(f"reconfigure: {exc}") from None
+        self._adopt(base, initial=False)
+        return self._settings
+
+    def _adopt(self, settings: SupervisorSettings, *, initial: bool) -> None:
+        """Validate ``settings`` against this supervisor and put them in force (the constructor and reconfigure)."""
+        if not isinstance(settings, SupervisorSettings):
+            raise SettingsError(f"`settings` must be a SupervisorSettings, got {type(settings).__name__}.")
+        prob = self._prob
+        ff = self.ff
+        if self.ctrl is not None and self.design is not None:
+            # the policy prediction and the applied-input limit both model pi = k_m u + k_a u_aux
+            uses_gains = prob.prediction == "policy" or prob.u_max is not None  # type: ignore[union-attr]
+            if uses_gains and (prob.k_m, prob.k_a) != (settings.k_m, settings.k_a):  # type: ignore[union-attr]
+                raise SettingsError(f"the controller predicts with (k_m, k_a) = ({prob.k_m}, {prob.k_a}) "  # type: ignore[union-attr]
+                                    f"but the supervisor applies ({settings.k_m}, {settings.k_a}).")
+        stable = self.ancillary_radius < 1.0
+        if settings.fallback == "ancillary" and not stable:
+            raise SettingsError(f"`fallback` 'ancillary': the IDA-PBC law alone is not stable under the zero-order hold "
+                                f"at h = {ff.h:g} s (spectral radius {self.ancillary_radius:.4g}); "
+                                "use 'plan' or 'auto'.")
+        # the actuator limit (R5)
+        limits = [v for v in (settings.u_max, getattr(prob, "u_max", None)) if v is not None]
+        u_max = float(min(limits)) if limits else None
+        gate = None
+        if initial or settings.gate != self._settings.gate:
+            # the measurement gate (R1), its default bounds from the nominal motion of P1
+            accel, noise = default_gate_bounds(ff.x, ff.h)
+            sub = settings.gate.substeps or default_substeps(self.model, ff.x[0], ff.u[0], ff.h)
+            gate = MeasurementGate(self.model, settings.gate, ff.h, accel_bound=accel, noise=noise, substeps=sub,
+                                   x_nominal=ff.x, u_nominal=ff.u)
+        recovery = RecoveryLimiter(settings.recovery, ff.u, u_max)
+        # everything validated: put it in force
+        if gate is not None:
+            if not initial:
+                gate.reset(np.asarray(self.gate.last))
+                gate.save()
+            self.gate = gate
+        self.recovery = recovery
+        self.recovery.save()
+        self.u_max = u_max
+        self.fallback_kind = {"ancillary": "ancillary", "plan": "plan",
+                              "auto": "plan_then_ancillary" if stable else "plan"}[settings.fallback]
+        if not initial and self._settings.shadow and not settings.shadow:
+            self._shadow_warm = False
+            self._pending_shadow = False
+        self._settings = settings
+
     def _ancillary_radius(self) -> float:
         """ZOH spectral radius of ``u = u_ida`` alone (no tube action) at h, worst over three reference samples."""
         if self.design is None:
@@ -509,6 +623,7 @@ class Supervisor:
         self._obs_ok = False
         self._u_prev[:] = self.ff.input_at(t0v)
         self.gate.reset(x)
+        self.recovery.reset()
         np.copyto(self._xg, x)
         if self.observer is not None:
             self._dtil[:] = self.observer.reset(x)
@@ -598,6 +713,7 @@ class Supervisor:
         if self.observer is not None:
             np.copyto(self._dhat_saved, self.observer.delta_hat)
         self.gate.save()
+        self.recovery.save()
 
     def _restore(self) -> None:
         self._pending_row = -1      # the tick's row is given back
@@ -618,6 +734,7 @@ class Supervisor:
         if self.observer is not None:
             np.copyto(self.observer.delta_hat, self._dhat_saved)
         self.gate.restore()
+        self.recovery.restore()
 
     def _fault(self, exc: BaseException, xv: FloatArray, t: float) -> FloatArray:
         """The tick failed and the state was restored: log it, apply the fallback (R4, R6)."""
@@ -628,7 +745,7 @@ class Supervisor:
         if self.last_fault is None or self.faults % 1000 == 1:
             _LOG.warning("Supervisor.step caught %s; the state was restored and the fallback applied", msg)
         self.last_fault = msg
-        k = (self._k_last + 1) if self._k_last is not None else self._k_reset
+        k = min((self._k_last + 1) if self._k_last is not None else self._k_reset, self.ff.t.shape[0] - 1)
         tk = float(self.ff.t[0]) + k * self.ff.h
         # the controller's own state may be half-updated: it is re-initialized at its next tick
         self._active = False
@@ -639,6 +756,7 @@ class Supervisor:
             u = self.fallback_input(tk, xs)
         except Exception:  # noqa: BLE001 - the last resort is the feed-forward
             u = np.array(self.ff.input_at(tk), dtype=np.float64)
+            self.recovery.clip(u)
         ev = _FAULT_FALLBACK
         if self._saturate(u):
             ev |= int(TickEvent.SATURATED)
@@ -669,17 +787,29 @@ class Supervisor:
         h = ff.h
         ev = 0
         kc: int | None = None
+        last = ff.t.shape[0] - 1                  # the reference's last sample: no tick beyond it
         r = (t - float(ff.t[0])) / h if math.isfinite(t) else math.nan
         if math.isfinite(r) and abs(r) < 1e15:
             kc = int(round(r))
+            expected = (self._k_last + 1) if self._k_last is not None else None
+            if expected is not None and abs(r - expected) < s.time_jitter:
+                kc = expected                     # jitter: the next tick, whichever grid point is nearer
             if abs(r - kc) > s.time_tol:
                 ev |= int(TickEvent.TIME_OFF_GRID)
+            if kc > last:
+                ev |= _PAST_END                   # past the reference: never trusted, never adopted
+                kc = None
         if self._k_last is None:                  # the first tick after reset sets the time base
             if kc is None or kc < 0:
                 ev |= int(TickEvent.TIME_REJECTED)
-                kc = self._k_reset if kc is None else 0
+                kc = min(self._k_reset, last) if kc is None else 0
             return kc, 1, ev
         expected = self._k_last + 1
+        if expected > last:
+            # the supervisor's own count reached the reference's end: the last tick is served again
+            ev |= _PAST_END
+            self._t_streak = 0
+            return last, max(last - self._k_state, 1), ev
         if kc is not None and 1 <= kc - self._k_last <= 1 + s.max_time_skip:
             self._t_streak = 0
             if kc > expected:
@@ -717,6 +847,10 @@ class Supervisor:
         was_lost = self.gate.lost
         status = self.gate.check(xv, self._u_prev, self._dtil if self.observer is not None else None, t_prev, J)
         ev |= _GATE_EVENT[status]
+        if self.gate.by_history:
+            ev |= _REACQUIRED if self.gate.since == 0 and self.gate.reacquired else _MODEL_MISMATCH
+        elif self.gate.reacquired:
+            ev |= _REACQUIRED
         np.copyto(self._xg, self.gate.x)
         xg = self._xg
         if self.gate.lost:
@@ -820,12 +954,22 @@ class Supervisor:
         self._shadow_warm = bool(s.shadow and ctrl is not None and (use_mpc or self._shadow_warm))
         self._active = bool(use_mpc)
         # ---- the fallback (R4) and the actuator limit (R5)
+        recovery = False
         if not all_finite(self._u) or self._fail_streak >= s.max_failures:
             if self._fail_streak < s.max_failures:
                 self._restart = True              # a non-finite policy: start the MPC afresh next time
             self._u[:] = self._fallback_now(t, xg, i)
             ev |= int(TickEvent.FALLBACK)
             self.fallbacks += 1
+            recovery = True
+        elif use_mpc and status_rti not in _SOLVED:
+            ev |= _PLAN_SHIFTED                   # the shifted previous plan, not an accepted solve
+            recovery = True
+        # ---- recovery inputs bounded, the jump of a re-acquisition blended in (R4)
+        if ev & _REACQUIRED:
+            self.recovery.start(self._u_prev)
+        if self.recovery.shape(self._u, recovery):
+            ev |= _RECOVERY_LIMITED
         if self._saturate(self._u):
             ev |= int(TickEvent.SATURATED)
             self.saturations += 1
@@ -946,6 +1090,7 @@ class Supervisor:
                     u = np.asarray(cand, dtype=np.float64)
             elif in_plan:
                 u = lg.u_plan[j, d].copy()
+        self.recovery.clip(u)      # every recovery input within the recovery bound (R4)
         self._saturate(u)
         return u
 
@@ -961,6 +1106,7 @@ class Supervisor:
                 return self.fallback_input(t, x, n_done, kind=kind)
             except Exception:  # noqa: BLE001 - R4: the fallback never raises
                 u = np.array(self.ff.input_at(0.0 if not math.isfinite(float(t)) else float(t)), dtype=np.float64)
+                self.recovery.clip(u)
                 self._saturate(u)
                 return u
 

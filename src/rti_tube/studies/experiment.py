@@ -227,7 +227,11 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
         # with an inner ancillary loop the plant's input is not held over the period: no
         # held-input consistency check there (docs/robustness.md R1)
         env = setup.system.envelope
-        gate = GateSettings(q_max=env.q_max, dq_max=env.dq_max, consistency=sc.inner_substeps == 1)
+        # the bounds the scenario declares for its true plant (the sampled tube's): the gate never rejects
+        # a sample they make possible (docs/robustness.md R1)
+        force = sc.tube_force if any(float(v) > 0.0 for v in sc.tube_force) else None
+        gate = GateSettings(q_max=env.q_max, dq_max=env.dq_max, consistency=sc.inner_substeps == 1, force=force,
+                            measurement=sc.tube_measurement or None, plant_params=sc.tube_plant_params)
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always, u_max=sc.u_max, gate=gate,
                                                                  fallback=fallback, shadow=shadow),  # type: ignore[arg-type]

@@ -136,7 +136,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     if st.overrun == "skip":
         # the runner skips the ticks it cannot compute in time, so its timestamps jump, and they are the
         # loop's own clock: the supervisor trusts a jump of any length in the run at once (R2)
-        sup.settings = replace(sup.settings, max_time_skip=max(sup.settings.max_time_skip, K))
+        sup.reconfigure(max_time_skip=max(sup.settings.max_time_skip, K))
     wrapped = _ScenarioPlant(plant, sup, sc.inner_substeps, obs)
     x0 = np.asarray(sc.x0, dtype=np.float64)
 
@@ -145,7 +145,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
 
     # unpaced warm-up with the MPC on (numba compilation, OSQP setup), then a fresh start
     paced_settings = sup.settings
-    sup.settings = replace(paced_settings, mpc_always=True)
+    sup.reconfigure(mpc_always=True)
     x = plant.reset(x0)
     sup.reset(x)
     for k in range(min(warmup_ticks, K)):
@@ -158,7 +158,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
             break
         if diverged(x, setup):
             break
-    sup.settings = paced_settings
+    sup.reconfigure(paced_settings)
     x = plant.reset(x0)
     sup.reset(x)
     if obs is not None:
