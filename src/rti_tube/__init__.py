@@ -65,6 +65,10 @@ from .control.supervisor import tube_width_step as tube_width_step
 from .control.gate import GateSettings as GateSettings
 from .control.gate import GateStatus as GateStatus
 from .control.gate import MeasurementGate as MeasurementGate
+from .control.gate import DeclaredBounds as DeclaredBounds
+from .control.gate import declared_bounds as declared_bounds
+from .control.recovery import RecoveryLimiter as RecoveryLimiter
+from .control.recovery import RecoverySettings as RecoverySettings
 from .errors import ModelError as ModelError
 from .errors import RtiTubeError as RtiTubeError
 from .errors import SettingsError as SettingsError
@@ -116,7 +120,8 @@ __all__ = [
     "RTISettings", "SolverSettings", "IterationSettings", "FrozenJacobian", "PresolveSettings", "BudgetSettings",
     "RowSettings", "StableRows", "RTIStatus", "RTILog", "RTIController", "SupervisorSettings", "SupervisorLog", "Supervisor",
     # the safety layer (docs/robustness.md)
-    "GateSettings", "GateStatus", "MeasurementGate", "TickEvent", "tube_width_step",
+    "GateSettings", "GateStatus", "MeasurementGate", "TickEvent", "tube_width_step", "DeclaredBounds", "declared_bounds",
+    "RecoverySettings", "RecoveryLimiter",
     # QP backend
     "QPBackend", "QPResult", "QPStatus", "OSQPSettings", "TangentialPredictor", "QuasiDefiniteLDL",
     # simulation

@@ -78,13 +78,15 @@ import math
 import os
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Mapping
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from .._validate import integer
 from . import experiment
 from .campaign_case import LIMIT_NAMES, Case, apply_overrides, run_case
 from .campaign_table import COLUMN_NAMES, COLUMNS, CampaignTable, read_table, summarize
@@ -92,7 +94,10 @@ from ..errors import SettingsError
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["Dimension", "Limits", "CampaignSpec", "Case", "CampaignReport", "COLUMNS", "COLUMN_NAMES", "load_spec",
-           "run_case", "run_campaign", "read_table", "summarize"]
+           "run_case", "run_campaign", "read_table", "summarize", "spec_rows", "MAX_LISTED"]
+
+#: The most cases (or samples) :meth:`CampaignSpec.cases` lists; above it, :meth:`CampaignSpec.iter_cases`.
+MAX_LISTED = 1_000_000
 
 #: The generic uncertainty dimensions and whether each is a state vector; ``param.NAME`` and the
 #: system's own perturbations are scalars.
@@ -265,6 +270,9 @@ class CampaignSpec:
     limits : Limits
     overrides : tuple of (field, value)
         Scenario fields changed for every case (e.g. ``tf``, ``n_intervals`` for short runs).
+    max_cases : int, optional
+        Refuse a spec with more cases than this (``None``: any size; the cases are generated one
+        at a time, so ``limit`` applies before anything is listed).
     """
 
     name: str
@@ -277,6 +285,7 @@ class CampaignSpec:
     seed: int = 0
     limits: Limits = field(default_factory=Limits)
     overrides: tuple[tuple[str, Any], ...] = ()
+    max_cases: int | None = None
     #: length of the state (q, dq) of the scenarios, for the state-vector dimensions (derived)
     _nx: int = field(default=0, init=False, repr=False, compare=False)
 
@@ -323,7 +332,10 @@ class CampaignSpec:
         for d in self.uncertainty:
             d.check_state(self._nx)
         if self.mode == "sample":
-            if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
+            ns = self.n_samples
+            if isinstance(ns, float) and math.isfinite(ns) and ns.is_integer():
+                object.__setattr__(self, "n_samples", int(ns))     # 1e12 from TOML or JSON
+            if isinstance(self.n_samples, bool) or not (isinstance(self.n_samples, int) and self.n_samples >= 1):
                 raise SettingsError(f"`n_samples` must be an integer >= 1 for mode = 'sample', got {self.n_samples!r}.")
         elif self.mode == "grid":
             if self.n_samples is not None:
@@ -335,6 +347,17 @@ class CampaignSpec:
             raise SettingsError(f"`mode` must be 'sample' or 'grid', got {self.mode!r}.")
         if not isinstance(self.seed, int):
             raise SettingsError(f"`seed` must be an integer, got {self.seed!r}.")
+        if self.mode == "grid":
+            # a repeated grid value gives the same case twice: refused here, without listing the cases
+            for d, axis in zip(sorted(self.uncertainty, key=lambda d: d.name), self._grid_axes()):
+                if len(set(axis)) != len(axis):
+                    raise SettingsError(f"the spec gives the same case twice: uncertainty `{d.name}` repeats a grid "
+                                        f"value ({list(d.values or ())}).")
+        if self.max_cases is not None:
+            integer(self.max_cases, "max_cases", lo=1)
+            if self.n_cases > self.max_cases:
+                raise SettingsError(f"campaign {self.name!r} has {self.n_cases} cases, more than its `max_cases` = "
+                                    f"{self.max_cases}; raise `max_cases` or shrink the spec.")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CampaignSpec:
@@ -367,42 +390,101 @@ class CampaignSpec:
         """The scenario with the spec's overrides (what the controllers are designed for)."""
         return apply_overrides(get_scenario(scenario), self.overrides)
 
-    def samples(self) -> list[dict[str, Any]]:
-        """The uncertainty samples, in order (a grid point or a random draw each)."""
-        dims = sorted(self.uncertainty, key=lambda d: d.name)
+    # ------------------------------------------------------------------ the cases, generated lazily
+    def _grid_axes(self) -> list[list[Any]]:
         nx = self._nx
-        out: list[dict[str, Any]] = []
-        if self.mode == "grid":
-            axes = [[_as_state(v, d.name, nx) if _is_vector(d.name) else v for v in d.values or ()] for d in dims]
-            for point in itertools.product(*axes):
-                s = dict(zip((d.name for d in dims), point))
-                s["noise_seed"] = _seed_from(("grid", self.seed, sorted(s.items())))
-                out.append(s)
-        else:
-            for i in range(int(self.n_samples)):  # type: ignore[arg-type]
-                s = {d.name: d.draw(np.random.default_rng([self.seed, i, _dimension_seed(d.name)]), nx)
-                     for d in dims}
-                s["noise_seed"] = _seed_from(("sample", self.seed, i))
-                out.append(s)
-        return out
+        return [[_as_state(v, d.name, nx) if _is_vector(d.name) else v for v in d.values or ()]
+                for d in sorted(self.uncertainty, key=lambda d: d.name)]
 
-    def cases(self) -> list[Case]:
-        """Every case; index ``(sample * n_scenarios + scenario) * n_controllers + controller``."""
-        out: list[Case] = []
+    @property
+    def n_samples_total(self) -> int:
+        """Uncertainty samples of the campaign: ``n_samples``, or the grid's points (computed, not listed)."""
+        if self.mode == "grid":
+            return math.prod(len(a) for a in self._grid_axes())
+        return int(self.n_samples)  # type: ignore[arg-type]
+
+    @property
+    def n_cases(self) -> int:
+        """Cases of the campaign: samples x scenarios x controllers (computed, not listed)."""
+        return self.n_samples_total * len(self.scenarios) * len(self.controllers)
+
+    def sample(self, i: int) -> dict[str, Any]:
+        """Uncertainty sample ``i`` (a grid point or a random draw), computed on its own."""
+        if not 0 <= i < self.n_samples_total:
+            raise SettingsError(f"sample {i} is outside the campaign's {self.n_samples_total} samples.")
+        dims = sorted(self.uncertainty, key=lambda d: d.name)
+        if self.mode == "grid":
+            axes = self._grid_axes()
+            point = []
+            rest = i
+            for a in reversed(axes):            # itertools.product order: the last axis varies fastest
+                rest, j = divmod(rest, len(a))
+                point.append(a[j])
+            s = dict(zip((d.name for d in dims), reversed(point)))
+            s["noise_seed"] = _seed_from(("grid", self.seed, sorted(s.items())))
+            return s
+        s = {d.name: d.draw(np.random.default_rng([self.seed, i, _dimension_seed(d.name)]), self._nx) for d in dims}
+        s["noise_seed"] = _seed_from(("sample", self.seed, i))
+        return s
+
+    def iter_samples(self) -> Iterator[dict[str, Any]]:
+        """The uncertainty samples, in order, one at a time."""
+        for i in range(self.n_samples_total):
+            yield self.sample(i)
+
+    def samples(self, *, max_listed: int = MAX_LISTED) -> list[dict[str, Any]]:
+        """The uncertainty samples as a list (refused above ``max_listed``: use :meth:`iter_samples`)."""
+        n = self.n_samples_total
+        if n > max_listed:
+            raise SettingsError(f"campaign {self.name!r} has {n} samples, more than the {max_listed} a list may hold; "
+                                "iterate with iter_samples().")
+        return list(self.iter_samples())
+
+    def _limits_key(self) -> tuple[tuple[str, Any], ...]:
         # limits added after the first campaigns enter a case (and its id) only when set, so the
         # ids of existing tables stay valid
-        lim = tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol")
-                    if k not in ("y_max", "y_min") or getattr(self.limits, k) is not None)
-        for i, s in enumerate(self.samples()):
+        return tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol")
+                     if k not in ("y_max", "y_min") or getattr(self.limits, k) is not None)
+
+    def _case(self, index: int, i: int, s: Mapping[str, Any], sc: str, c: str,
+              lim: tuple[tuple[str, Any], ...]) -> Case:
+        plant = tuple((k, float(v)) for k, v in s.items() if k not in GENERIC_DIMENSIONS and k != "noise_seed")
+        return Case(index=index, sample=i, scenario=sc, controller=c, plant=plant,
+                    disturbance_scale=s.get("disturbance_scale"),
+                    x0_offset=tuple(s.get("x0_offset", (0.0,) * self._nx)),
+                    noise_std=tuple(s.get("noise_std", (0.0,) * self._nx)),
+                    noise_seed=s["noise_seed"], overrides=self.overrides, limits=lim)
+
+    def case(self, index: int) -> Case:
+        """Case ``index`` = ``(sample * n_scenarios + scenario) * n_controllers + controller``, computed on its own."""
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_cases:
+            raise SettingsError(f"case {index!r} is outside the campaign's {self.n_cases} cases.")
+        nc, ns = len(self.controllers), len(self.scenarios)
+        i, rest = divmod(int(index), ns * nc)
+        j, k = divmod(rest, nc)
+        return self._case(int(index), i, self.sample(i), self.scenarios[j], self.controllers[k], self._limits_key())
+
+    def iter_cases(self) -> Iterator[Case]:
+        """Every case in index order, generated one at a time (a campaign of any size)."""
+        lim = self._limits_key()
+        index = 0
+        for i, s in enumerate(self.iter_samples()):
             for sc in self.scenarios:
                 for c in self.controllers:
-                    plant = tuple((k, float(v)) for k, v in s.items()
-                                  if k not in GENERIC_DIMENSIONS and k != "noise_seed")
-                    out.append(Case(index=len(out), sample=i, scenario=sc, controller=c, plant=plant,
-                                    disturbance_scale=s.get("disturbance_scale"),
-                                    x0_offset=tuple(s.get("x0_offset", (0.0,) * self._nx)),
-                                    noise_std=tuple(s.get("noise_std", (0.0,) * self._nx)),
-                                    noise_seed=s["noise_seed"], overrides=self.overrides, limits=lim))
+                    yield self._case(index, i, s, sc, c, lim)
+                    index += 1
+
+    def cases(self, *, max_listed: int = MAX_LISTED) -> list[Case]:
+        """Every case as a list; index ``(sample * n_scenarios + scenario) * n_controllers + controller``.
+
+        Refused above ``max_listed`` cases (a list of that size is the memory problem itself);
+        :meth:`iter_cases` and :func:`run_campaign` generate them one at a time.
+        """
+        n = self.n_cases
+        if n > max_listed:
+            raise SettingsError(f"campaign {self.name!r} has {n} cases, more than the {max_listed} a list may hold; "
+                                "iterate with iter_cases() (run_campaign does).")
+        out = list(self.iter_cases())
         ids = [c.id for c in out]
         if len(set(ids)) != len(ids):
             raise SettingsError("the spec gives the same case twice (a grid value repeated?).")
@@ -452,6 +534,7 @@ class CampaignReport:
     truncated_bytes: int          # cut off a truncated last CSV line on start
     lost: list[tuple[str, str]]   # (case id, message) of tasks the cluster could not run (retried next time)
     summary: str                  # markdown
+    duplicates: int = 0           # rows of the table that repeat a case id (merged: each case counted once)
 
     @property
     def throughput(self) -> float:
@@ -524,17 +607,21 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
             raise SettingsError("Parquet tables need pyarrow (pip install pyarrow); use a .csv table.") from None
     if workers < 0 or (limit is not None and limit < 0):
         raise SettingsError("`workers` and `limit` must be >= 0.")
-    cases = spec.cases()
+    n_cases = spec.n_cases
     table = CampaignTable(p)
     lost: list[tuple[str, str]] = []
     computed = 0
     t0 = time.perf_counter()
     try:
         done = table.case_ids
-        pending = [c for c in cases if c.id not in done]
-        n_skipped = len(cases) - len(pending)
+        mine, duplicates = spec_rows(spec, table.rows)
+        n_skipped = len(mine)
+        todo = n_cases - n_skipped if limit is None else min(limit, n_cases - n_skipped)
+        # the cases are generated one at a time and the limit applies before anything is listed:
+        # a campaign of any size (n_samples = 1e12) starts at once and in bounded memory
+        pending = (c for c in spec.iter_cases() if c.id not in done)
         if limit is not None:
-            pending = pending[:limit]
+            pending = itertools.islice(pending, limit)
 
         def write(row: dict[str, Any]) -> None:
             nonlocal computed
@@ -543,33 +630,76 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
             if on_row is not None:
                 on_row(row)
             if progress is not None:
-                progress(computed, len(pending), f"{row['scenario']}/{row['controller']}")
+                progress(computed, todo, f"{row['scenario']}/{row['controller']}")
 
-        if pending and workers == 0 and scheduler is None:
+        if todo > 0 and workers == 0 and scheduler is None:
             for c in pending:
                 write(run_case(c))
-        elif pending:
-            as_completed = _distributed().as_completed
+        elif todo > 0:
+            distributed = _distributed()
             with _client(workers, scheduler) as client:
-                futs = {client.submit(run_case, c, key=f"rti-tube-case-{c.id}", pure=False): c for c in pending}
-                for fut in as_completed(futs):
+                # a bounded window of tasks in flight, refilled as they finish (not every case submitted at once)
+                window = max(4 * max(workers, 1), 16)
+                futs: dict[Any, Case] = {}
+                ac = distributed.as_completed()
+
+                def submit_next() -> None:
+                    c = next(pending, None)
+                    if c is not None:
+                        f = client.submit(run_case, c, key=f"rti-tube-case-{c.id}", pure=False)
+                        futs[f] = c
+                        ac.add(f)
+
+                for _ in range(window):
+                    submit_next()
+                for fut in ac:
+                    c = futs.pop(fut)
                     try:
                         row = fut.result()
                     except Exception as exc:  # noqa: BLE001 - a lost worker: not written, so retried next time
-                        lost.append((futs[fut].id, f"{type(exc).__name__}: {exc}"))
+                        lost.append((c.id, f"{type(exc).__name__}: {exc}"))
+                        submit_next()
                         continue
                     finally:
                         fut.release()
                     write(row)
+                    submit_next()
         wall = time.perf_counter() - t0
     finally:
         table.close()
-    ids = {c.id for c in cases}
-    rows = [r for r in read_table(p) if r["case_id"] in ids]
-    remaining = len(ids - {r["case_id"] for r in rows})
-    text = summarize(rows, spec=spec, n_cases=len(cases), run_note=(
+    rows, duplicates = spec_rows(spec, read_table(p))
+    if duplicates:
+        warnings.warn(f"table {str(p)!r} holds {duplicates} duplicated row(s) (a case id written twice); each case "
+                      "is counted once, its first row", RuntimeWarning, stacklevel=2)
+    remaining = n_cases - len(rows)
+    text = summarize(rows, spec=spec, n_cases=n_cases, run_note=(
         f"This invocation: {computed} runs in {wall:.1f} s ({computed / wall if wall > 0 else 0:.2f} runs/s), "
-        f"{n_skipped} already in the table, {remaining} still missing."))
+        f"{n_skipped} already in the table, {remaining} still missing."
+        + (f" {duplicates} duplicated row(s) of the table merged." if duplicates else "")))
     sp = p.with_name(p.stem + ".summary.md")
     sp.write_text(text)
-    return CampaignReport(p, sp, len(cases), n_skipped, computed, remaining, wall, table.truncated_bytes, lost, text)
+    return CampaignReport(p, sp, n_cases, n_skipped, computed, remaining, wall, table.truncated_bytes, lost, text,
+                          duplicates)
+
+
+def spec_rows(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]]) -> tuple[list[Mapping[str, Any]], int]:
+    """The rows of a table that belong to ``spec``, each case once, and the number of duplicated rows merged.
+
+    A row belongs to the spec when the case at its ``case_index`` has its ``case_id`` (each row's case
+    is regenerated on its own: the spec's cases are never listed). A case id written twice (an
+    edited or concatenated table) counts once, its first row.
+    """
+    n = spec.n_cases
+    seen: set[str] = set()
+    out: list[Mapping[str, Any]] = []
+    dup = 0
+    for r in rows:
+        cid, idx = r.get("case_id"), r.get("case_index")
+        if not isinstance(idx, int) or not 0 <= idx < n or spec.case(idx).id != cid:
+            continue
+        if cid in seen:
+            dup += 1
+            continue
+        seen.add(cid)
+        out.append(r)
+    return out, dup

@@ -23,7 +23,9 @@ import dataclasses
 import json
 import os
 import sys
+import tempfile
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -74,6 +76,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rti-tube: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
+def _probe_dir(q: Path) -> str | None:
+    """Why a file cannot be created in the existing directory ``q`` (None: it can). Tried, not inferred from
+    the permission bits: ``os.access`` says yes to root on a read-only or virtual file system (/proc)."""
+    try:
+        with tempfile.TemporaryFile(dir=q):
+            return None
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+
+
 def _writable_dir(path: str, what: str) -> Path:
     """``path`` as a directory that exists or can be created, and is writable (checked now, before any run)."""
     p = Path(path)
@@ -81,8 +93,10 @@ def _writable_dir(path: str, what: str) -> Path:
         if q.exists():
             if not q.is_dir():
                 raise SettingsError(f"{what} {str(p)!r}: {str(q)!r} is a file, not a directory.")
-            if not os.access(q, os.W_OK | os.X_OK):
-                raise SettingsError(f"{what} {str(p)!r}: {str(q)!r} is not writable.")
+            why = None if os.access(q, os.W_OK | os.X_OK) else "permission denied"
+            why = why or _probe_dir(q)
+            if why:
+                raise SettingsError(f"{what} {str(p)!r}: {str(q)!r} is not writable ({why}).")
             break
     return p
 
@@ -94,8 +108,12 @@ def _writable_file(path: str, what: str, suffixes: tuple[str, ...] = ()) -> Path
         raise SettingsError(f"{what} {str(p)!r} must end in {' or '.join(suffixes)}.")
     if p.is_dir():
         raise SettingsError(f"{what} {str(p)!r} is a directory.")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise SettingsError(f"{what} {str(p)!r} is not writable.")
+    if p.exists():
+        try:
+            with open(p, "ab"):     # opened for appending and closed: nothing is changed
+                pass
+        except OSError as exc:
+            raise SettingsError(f"{what} {str(p)!r} is not writable ({exc.strerror or type(exc).__name__}).") from None
     _writable_dir(str(p.parent), f"the directory of {what}")
     return p
 
@@ -293,10 +311,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             raise SettingsError(f"--{name} must be >= 0, got {v}.")
     workers = 0 if args.scheduler else (args.workers if args.workers is not None else max(1, min(2, os.cpu_count() or 1)))
     where = args.scheduler or (f"a local Dask cluster of {workers} worker processes" if workers else "this process")
-    print(f"campaign {spec.name}: {len(spec.cases())} cases -> {out} on {where}", file=sys.stderr)
+    print(f"campaign {spec.name}: {spec.n_cases} cases -> {out} on {where}", file=sys.stderr)
     try:
-        rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
-                           progress=_Progress(f"campaign {spec.name}"))
+        with warnings.catch_warnings():   # a merged duplicate row is reported below, in one line
+            warnings.simplefilter("ignore", RuntimeWarning)
+            rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
+                               progress=_Progress(f"campaign {spec.name}"))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the rows written so far are in {out}; run the same command to resume", file=sys.stderr)
         return 130
@@ -306,6 +326,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
               "its case is run again", file=sys.stderr)
     for cid, msg in rep.lost[:5]:
         print(f"lost (rerun to retry): {cid}: {msg}", file=sys.stderr)
+    if getattr(rep, "duplicates", 0):
+        print(f"warning: {rep.table} holds {rep.duplicates} duplicated row(s) (a case id written twice); each case "
+              "was counted once", file=sys.stderr)
     print(f"{rep.n_computed} runs in {rep.wall_s:.1f} s ({rep.throughput:.2f} runs/s), {rep.n_skipped} already done, "
           f"{rep.n_remaining} missing; wrote {rep.table} and {rep.summary_path}")
     return 0

@@ -21,6 +21,7 @@ from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.gate import GateSettings
+from ..control.recovery import RecoverySettings
 from ..control.rti import RTIController, RTISettings, RTIStatus, SolverSettings
 from ..control.supervisor import Supervisor, SupervisorSettings
 from ..errors import SettingsError
@@ -232,9 +233,11 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
         force = sc.tube_force if any(float(v) > 0.0 for v in sc.tube_force) else None
         gate = GateSettings(q_max=env.q_max, dq_max=env.dq_max, consistency=sc.inner_substeps == 1, force=force,
                             measurement=sc.tube_measurement or None, plant_params=sc.tube_plant_params)
+    recovery = RecoverySettings(input_range=setup.system.input_range)   # recovery inputs never beyond it (R4)
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always, u_max=sc.u_max, gate=gate,
-                                                                 fallback=fallback, shadow=shadow),  # type: ignore[arg-type]
+                                                                 fallback=fallback, shadow=shadow,  # type: ignore[arg-type]
+                                                                 recovery=recovery),
                      observer=obs, capacity=capacity or sc.n_intervals + 1)
     plant = Plant(setup.plant_model, delta=setup.delta, integrator=sc.plant_integrator)
     return Loop(setup, controller, sup, plant, obs)

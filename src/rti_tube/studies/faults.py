@@ -36,6 +36,29 @@ The cases (each fault's tick, component, size and kind drawn from the run's seed
     following ticks miss while the backlog clears), with the ``"fallback"`` miss policy (the
     supervisor's fallback: the shifted plan, then the ancillary law where it is ZOH-stable).
 
+The after-fault cases (:data:`AFTER_CASES`; what happens once a fault ends, :func:`after_fault`):
+
+``stuck``
+    the sensor repeats one sample for ``stuck_ticks`` ticks (the table: 5 to 15; the
+    re-acquisition test: 50), then reads the plant again;
+``bias``
+    a bias on one random position coordinate (an encoder offset) drifts linearly over 8 to 15
+    ticks to ``U(1.5, 4)`` times the gate's one-period threshold (each tick's step is inside it,
+    so the gate follows), then vanishes at once;
+``mismatch``
+    for 3 ticks the actuator applies another input than the supervisor returned and assumes (the
+    input held before, or zero), and nobody tells the supervisor;
+``friction``
+    the plant's damping parameters are 10 times the model's for the whole run (a plant far
+    outside its declared set).
+
+Besides the columns above every run reports the longest streak of rejected samples after the
+fault ended (``reacquire_ticks``; the whole run for ``friction``), its largest input against the
+fault-free run's (``peak_ratio``), whether every recovery input (a fallback, a shifted plan, the
+ticks after a re-acquisition, a missed deadline's input) stayed inside the supervisor's recovery
+bound (``recovery_within``), and the ticks whose input did not come from an accepted solve but
+carry no :class:`~rti_tube.control.supervisor.TickEvent` flag (``unflagged``, always 0).
+
 The QP faults are injected at ticks where the fault-free run uses the MPC (Algorithm 1 switches
 it on only for a few ticks).
 """
@@ -52,17 +75,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._typing import FloatArray
-from ..control.rti import RTISettings
+from ..control.rti import RTISettings, RTIStatus
+from ..control.supervisor import TickEvent
 from ..qp.backend import QPResult, QPStatus
 from ..sim.plant import Plant
 from ..sim.runner import FixedRateRunner, FixedRateSettings, VirtualClock
 from .experiment import Loop, Setup, build, diverged, wire
 from .scenarios import get_scenario
 
-__all__ = ["CASES", "MODES", "EXAMPLES", "RECOVERY_TICKS", "FaultRun", "CaseSummary", "FaultyBackend", "run_fault",
-           "fault_free", "fault_table", "summarize_runs", "format_table", "write_table"]
+__all__ = ["CASES", "AFTER_CASES", "MODES", "EXAMPLES", "RECOVERY_TICKS", "FaultRun", "CaseSummary", "FaultyBackend",
+           "run_fault", "after_fault", "fault_free", "fault_table", "summarize_runs", "format_table", "write_table",
+           "damping_parameters"]
 
-CASES = ("outlier", "nan", "burst", "solver", "negative_alpha", "time", "overrun")
+#: The cases that test what happens after a fault ends (module docstring).
+AFTER_CASES = ("stuck", "bias", "mismatch", "friction")
+CASES = ("outlier", "nan", "burst", "solver", "negative_alpha", "time", "overrun", *AFTER_CASES)
 MODES = ("alg1", "mpc", "umax")
 EXAMPLES = ("two_mass", "inertia_wheel")
 #: Ticks after the end of a fault within which the run must be back within the fault-free envelope.
@@ -167,6 +194,15 @@ class FaultRun:
     recovered: bool = True
     recovery_tick: int | None = None
     max_abs_u: float = 0.0
+    #: the longest streak of rejected samples after the fault ended (the whole run for ``friction``)
+    reacquire_ticks: int = 0
+    #: ``max |u|`` of the run over the fault-free run's
+    peak_ratio: float = math.nan
+    #: every recovery input inside the supervisor's recovery bound; the largest ``|u| / bound`` among them
+    recovery_within: bool = True
+    recovery_max: float = 0.0
+    #: ticks whose input did not come from an accepted solve and that carry no event flag
+    unflagged: int = 0
     u: FloatArray = field(default_factory=lambda: np.zeros(0))
     error: FloatArray = field(default_factory=lambda: np.zeros(0))
     events: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -181,13 +217,16 @@ def _setup(example: str, mode: str) -> Setup:
 
 
 def _loop(setup: Setup, mode: str, rng: np.random.Generator, value: float = 0.05,
-          options: dict[str, Any] | None = None) -> tuple[Loop, FaultyBackend]:
+          options: dict[str, Any] | None = None, *, controller: str = "p3",
+          plant_model: Any = None) -> tuple[Loop, FaultyBackend]:
     """A fresh loop of the configuration, its QP backend wrapped in a :class:`FaultyBackend`."""
-    loop = wire(setup, "p3", mpc_always=(mode == "mpc"), rti_settings=RTISettings(), **(options or {}))
+    opts = dict(options or {})
+    rti = opts.pop("rti_settings", RTISettings() if controller != "p3_tube" else None)
+    loop = wire(setup, controller, mpc_always=(mode == "mpc"), rti_settings=rti, **opts)
     # the plant to 1e-8 (the scenarios integrate to 1e-10): ample for fault injection, and the
     # fault-free reference run uses the same plant
-    loop.plant = Plant(setup.plant_model, delta=setup.delta, integrator=setup.scenario.plant_integrator,
-                       rtol=1e-8, atol=1e-10)
+    loop.plant = Plant(setup.plant_model if plant_model is None else plant_model, delta=setup.delta,
+                       integrator=setup.scenario.plant_integrator, rtol=1e-8, atol=1e-10)
     ctrl = loop.supervisor.ctrl
     assert ctrl is not None
     fb = FaultyBackend(ctrl.engine.backend, rng)
@@ -207,10 +246,14 @@ def fault_free(example: str, mode: str) -> tuple[FloatArray, FloatArray, FloatAr
 
 def _closed_loop(setup: Setup, mode: str, rng: np.random.Generator,
                  inject: Callable[[int, FloatArray, float], tuple[FloatArray, float, str | None, int]], *,
-                 value: float = 0.05, options: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The offline loop of :func:`run_scenario` with a fault hook: ``inject(k, x, t) -> (x_meas, t_meas, qp_fault, stall)``."""
+                 value: float = 0.05, options: dict[str, Any] | None = None, controller: str = "p3",
+                 plant_model: Any = None,
+                 actuator: Callable[[int, FloatArray], FloatArray] | None = None) -> dict[str, Any]:
+    """The offline loop of :func:`run_scenario` with fault hooks: ``inject(k, x, t) -> (x_meas, t_meas, qp_fault,
+    stall)`` for the sensor, the clock and the QP; ``actuator(k, u) -> u_plant`` for what the plant receives
+    (the supervisor is not told); ``plant_model`` replaces the setup's plant."""
     sc = setup.scenario
-    loop, fb = _loop(setup, mode, rng, value, options)
+    loop, fb = _loop(setup, mode, rng, value, options, controller=controller, plant_model=plant_model)
     sup, plant, obs = loop.supervisor, loop.plant, loop.observer
     K = sc.n_intervals
     x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
@@ -252,17 +295,18 @@ def _closed_loop(setup: Setup, mode: str, rng: np.random.Generator,
         finally:
             fb.fault = None
         us[k] = u
+        u_plant = u if actuator is None else actuator(k, np.asarray(u, dtype=np.float64))
         try:
-            if not np.all(np.isfinite(u)):
+            if not np.all(np.isfinite(u_plant)):
                 raise ValueError("non-finite input")
-            x = plant.step(u, sc.h)
+            x = plant.step(u_plant, sc.h)
         except Exception:  # noqa: BLE001 - a plant that cannot integrate counts as diverged
             alive = False
             k += 1
             break
-        u_hold = np.asarray(u, dtype=np.float64).copy()
+        u_hold = np.asarray(u_plant, dtype=np.float64).copy()
         if obs is not None:
-            obs.applied = u_hold.copy()
+            obs.applied = np.asarray(u, dtype=np.float64).copy()   # what the supervisor assumes the plant received
         xs[k + 1] = x
         if diverged(x, setup):
             alive = False
@@ -322,6 +366,10 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
     if case not in CASES or mode not in MODES or example not in EXAMPLES:
         raise ValueError(f"unknown fault case/mode/example {case!r}/{mode!r}/{example!r}.")
     setup = _setup(example, mode)
+    if case in AFTER_CASES:
+        return after_fault(setup, case, seed, mode=mode, stuck_ticks=None, example=example,
+                           rng=np.random.default_rng([seed, CASES.index(case), MODES.index(mode),
+                                                      EXAMPLES.index(example)]), **options)
     sc = setup.scenario
     K = sc.n_intervals
     rng = np.random.default_rng([seed, CASES.index(case), MODES.index(mode), EXAMPLES.index(example)])
@@ -403,6 +451,106 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
     return run
 
 
+def damping_parameters(model: Any) -> tuple[str, ...]:
+    """The model parameters that enter its damping matrix ``D`` (the ``friction`` case scales them)."""
+    names = {str(v) for v in model.D_sym.free_symbols}
+    return tuple(p for p in model.params if p in names)
+
+
+_FREE: dict[tuple[int, str, str], dict[str, Any]] = {}
+
+
+def _fault_free_of(setup: Setup, mode: str, controller: str) -> dict[str, Any]:
+    """The fault-free run of a setup, configuration and controller (kept per setup object)."""
+    key = (id(setup), mode, controller)
+    rec = _FREE.get(key)
+    if rec is None or rec["setup"] is not setup:
+        rec = _closed_loop(setup, mode, np.random.default_rng(0), lambda k, x, t: (x, t, None, 0), controller=controller)
+        rec["setup"] = setup
+        g = rec["sup"].gate
+        n, h = setup.model.n, setup.scenario.h
+        # the gate's heuristic one-period threshold per component (the bias case's unit)
+        rec["threshold"] = np.concatenate([g.noise[:n] + g.accel * h * h / 2, g.noise[n:] + g.accel * h])
+        if len(_FREE) > 16:
+            _FREE.clear()
+        _FREE[key] = rec
+    return rec
+
+
+def after_fault(setup: Setup, case: str, seed: int, *, mode: str = "alg1", controller: str = "p3",
+                stuck_ticks: int | None = 50, example: str = "", rng: np.random.Generator | None = None,
+                **options: Any) -> FaultRun:
+    """One randomized run of an after-fault case (:data:`AFTER_CASES`, module docstring) on any setup.
+
+    ``setup`` is a built scenario (:func:`~rti_tube.studies.experiment.build`: a shipped example, the
+    flexible-joint arm, a user's system); ``mode`` one of :data:`MODES` (``"alg1"``: Algorithm 1,
+    ``"mpc"``: the MPC always on; the input limit of ``"umax"`` is the scenario's); ``stuck_ticks``
+    the length of a ``stuck`` fault (``None``: 5 to 15 ticks, drawn). The fault starts at a random
+    tick in the first quarter of the grid (at least tick 3). ``options`` go to
+    :func:`~rti_tube.studies.experiment.wire`.
+    """
+    if case not in AFTER_CASES or mode not in MODES:
+        raise ValueError(f"unknown after-fault case/mode {case!r}/{mode!r}.")
+    sc = setup.scenario
+    K = sc.n_intervals
+    rng = np.random.default_rng([seed, CASES.index(case), MODES.index(mode)]) if rng is None else rng
+    free = _fault_free_of(setup, mode, controller)
+    e_ff = free["error"]
+    n = setup.model.n
+    thr = free["threshold"]
+    k_f = int(rng.integers(3, max(4, K // 4)))
+    run = FaultRun(example or setup.system.name, mode, case, seed, "", k_f, k_f)
+    stuck = int(rng.integers(5, 16)) if stuck_ticks is None else int(stuck_ticks)
+    comp = int(rng.integers(n))                 # a position coordinate (a drifting encoder offset)
+    drift = int(rng.integers(8, 16))
+    rate = float(rng.uniform(1.5, 4.0)) / drift  # the bias ends at 1.5 to 4 one-period thresholds
+    zero = bool(rng.random() < 0.5)
+    held: list[FloatArray] = []
+    plant_model = None
+    actuator = None
+    if case == "stuck":
+        run.k_end = min(k_f + stuck - 1, K - 1)
+        run.kind = f"stuck {stuck} ticks"
+    elif case == "bias":
+        run.k_end = min(k_f + drift - 1, K - 1)
+        run.kind = f"bias on q[{comp}] to {rate * drift:.2f} thresholds over {drift} ticks"
+    elif case == "mismatch":
+        run.k_end = min(k_f + 2, K - 1)
+        run.kind = "3 ticks of " + ("zero input" if zero else "the input held before")
+    else:
+        names = damping_parameters(setup.model)
+        plant_model = setup.model.with_params(**{p: 10.0 * setup.model.params[p] for p in names})
+        run.k_fault, run.k_end = 0, -1
+        run.kind = "damping x10: " + ", ".join(names)
+    stuck_x: list[FloatArray] = []
+
+    def inject(k: int, x: FloatArray, t: float) -> tuple[FloatArray, float, str | None, int]:
+        if case == "stuck" and k_f <= k <= run.k_end:
+            if not stuck_x:
+                stuck_x.append(x.copy())
+            return stuck_x[0].copy(), t, None, 0
+        if case == "bias" and k_f <= k <= run.k_end:
+            y = x.copy()
+            y[comp] += rate * thr[comp] * (k - k_f + 1)
+            return y, t, None, 0
+        return x, t, None, 0
+
+    if case == "mismatch":
+        def act(k: int, u: FloatArray) -> FloatArray:
+            if k == k_f - 1:
+                held.append(u.copy())
+            if k_f <= k <= run.k_end:
+                return np.zeros_like(u) if zero or not held else held[0].copy()
+            return u
+        actuator = act
+    rec = _closed_loop(setup, mode, rng, inject, options=options, controller=controller, plant_model=plant_model,
+                       actuator=actuator)
+    _assess(run, rec, setup, e_ff, mode)
+    peak = float(np.max(np.abs(free["u"]))) if free["u"].size else math.nan
+    run.peak_ratio = run.max_abs_u / peak if peak > 0 else math.nan
+    return run
+
+
 def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: FaultRun, policy: str,
              options: dict[str, Any]) -> dict[str, Any]:
     """The fixed-rate runner on a fake clock: tick ``k_f`` computes for ``U(1.2, 6)`` periods."""
@@ -458,7 +606,7 @@ def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: F
             err[j] = float(np.max(np.abs(ref[min(j, ref.shape[0] - 1)] - setup.model.output(res.x[j, :n]))))
     return {"u": lg.u[: lg.n].copy(), "x": res.x, "error": err, "used_mpc": sup.log.used_mpc[: sup.log.n].copy(),
             "escaped": escaped, "alive": res.stop_reason is None, "events": sup.log.events[: sup.log.n].copy(),
-            "sup": sup}
+            "sup": sup, "missed_u": lg.u[: lg.n][lg.missed[: lg.n]].copy()}
 
 
 def _assess(run: FaultRun, rec: dict[str, Any], setup: Setup, e_ff: FloatArray, mode: str) -> None:
@@ -480,6 +628,41 @@ def _assess(run: FaultRun, rec: dict[str, Any], setup: Setup, e_ff: FloatArray, 
     bad = np.nonzero(~(err <= band))[0]
     bad = bad[bad > run.k_end]
     run.recovery_tick = (int(bad.max()) + 1 - run.k_end - 1 if bad.size else 0) if run.survived else None
+    sup = rec.get("sup")
+    if sup is not None:
+        _assess_recovery(run, rec, sup)
+
+
+#: the flags of a tick whose input is a recovery input (R4) and of an MPC tick that used no accepted solve
+_RECOVERY_FLAGS = int(TickEvent.FALLBACK | TickEvent.FAULT | TickEvent.PLAN_SHIFTED | TickEvent.REACQUIRED
+                      | TickEvent.RECOVERY_LIMITED)
+_NOT_SOLVED_FLAGS = int(TickEvent.FALLBACK | TickEvent.FAULT | TickEvent.PLAN_SHIFTED)
+_SOLVED = (int(RTIStatus.OK), int(RTIStatus.INACCURATE))
+
+
+def _assess_recovery(run: FaultRun, rec: dict[str, Any], sup: Any) -> None:
+    """The after-fault measures of :class:`FaultRun`: re-acquisition, recovery inputs, unflagged ticks."""
+    lg = sup.log
+    nrow = lg.n
+    ev = lg.events[:nrow]
+    rej = (ev & int(TickEvent.rejected_sample())) != 0
+    streak = longest = 0
+    for k in range(max(run.k_end + 1, 0), nrow):
+        streak = streak + 1 if rej[k] else 0
+        longest = max(longest, streak)
+    run.reacquire_ticks = longest
+    bound = sup.recovery.bound
+    rows = np.nonzero(ev & _RECOVERY_FLAGS)[0]
+    u_rec = [lg.u_applied[rows]] + ([rec["missed_u"]] if rec.get("missed_u") is not None else [])
+    U = np.concatenate(u_rec, axis=0) if u_rec else np.zeros((0, bound.shape[0]))
+    ratio = np.abs(U) / bound if U.size else np.zeros((0, bound.shape[0]))
+    run.recovery_max = float(np.max(ratio)) if ratio.size and np.all(np.isfinite(ratio)) else (
+        0.0 if not ratio.size else math.inf)
+    run.recovery_within = run.recovery_max <= 1.0 + 1e-12
+    used = lg.used_mpc[:nrow]
+    st = lg.status[:nrow]
+    not_solved = used & ~np.isin(st, _SOLVED)
+    run.unflagged = int(np.sum(not_solved & ((ev & _NOT_SOLVED_FLAGS) == 0)))
 
 
 # ------------------------------------------------------------------------------------------ the table

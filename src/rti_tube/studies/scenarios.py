@@ -23,7 +23,7 @@ from .._validate import as_vector, integer, is_real, one_of, optional_real, real
 from ..errors import SettingsError
 from ..systems import inertia_wheel as iwp
 from ..transcription.problems import Reference, check_output_limits
-from .system import INERTIA_WHEEL, TWO_MASS, System, import_object, resolve_system
+from .system import INERTIA_WHEEL, TWO_MASS, System, call_user, import_object, resolve_system
 
 __all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names"]
 
@@ -437,7 +437,7 @@ def get_scenario(name: str) -> Scenario:
 def _import_scenario(ref: str) -> Scenario:
     obj = import_object(ref)
     if callable(obj) and not isinstance(obj, (Scenario, System)):
-        obj = obj()
+        obj = call_user(obj, ref)
     if isinstance(obj, System):
         object.__setattr__(obj, "_ref", ref)
         obj = obj.scenario()

@@ -146,6 +146,11 @@ class System:
         Named plant perturbations for robustness campaigns, beyond the generic ones (a parameter
         offset ``param.NAME``, the disturbance scale, initial-state offsets, sensor noise):
         ``perturb(plant_model, value, nominal_model) -> plant_model``, applied in this order.
+    input_range : tuple of float, optional
+        The actuator's range ``|u_i| <= input_range[i]`` [input units], one value or one per
+        input: no recovery input (a fallback, a shifted plan, the blend after a re-acquisition of
+        the sensor) exceeds it (:class:`~rti_tube.control.recovery.RecoverySettings`). ``None``:
+        not declared (the recovery bound is 3x the feed-forward's envelope).
     defaults : mapping
         Default fields of a :class:`~rti_tube.studies.scenarios.Scenario` of this system
         (``x0``, ``tf``, ``n_intervals``, ``reference``, ``tolerance``, weights, ...):
@@ -161,6 +166,7 @@ class System:
     envelope: Envelope = field(default_factory=Envelope)
     tube_width_limit: Callable[[IdaPbcDesign], float] | None = None
     perturbations: Mapping[str, Callable[[Any, float, Any], Any]] = field(default_factory=dict)
+    input_range: tuple[float, ...] | None = None
     defaults: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
 
@@ -189,6 +195,12 @@ class System:
         if self.tube_width_limit is not None and not callable(self.tube_width_limit):
             raise SettingsError("`System.tube_width_limit` must be a function limit(design) -> c_max, or None.")
         text(self.description, "System.description")
+        if self.input_range is not None:
+            r = (self.input_range,) if is_real(self.input_range) else self.input_range
+            if not isinstance(r, (tuple, list)) or not r or not all(
+                    is_real(v) and math.isfinite(float(v)) and float(v) > 0.0 for v in r):
+                raise SettingsError(f"`System.input_range` must be one or more numbers > 0, got {self.input_range!r}.")
+            object.__setattr__(self, "input_range", tuple(float(v) for v in r))
 
     # ------------------------------------------------------------------ building
     def build_model(self, **options: Any) -> SymbolicModel:
@@ -385,6 +397,7 @@ def import_object(ref: str) -> Any:
     mod_name, _, attr = ref.rpartition(":")
     if not mod_name or not attr:
         raise SettingsError(f"expected 'package.module:attr' or 'file.py:attr', got {ref!r}.")
+    where = mod_name
     try:
         if mod_name.endswith(".py"):
             path = Path(mod_name)
@@ -395,11 +408,23 @@ def import_object(ref: str) -> Any:
                 raise SettingsError(f"cannot load {mod_name!r} as a Python module.")
             mod = importlib.util.module_from_spec(spec)
             sys.modules[spec.name] = mod
-            spec.loader.exec_module(mod)
+            try:
+                spec.loader.exec_module(mod)
+            except BaseException:
+                sys.modules.pop(spec.name, None)
+                raise
         else:
+            where = _module_file(mod_name)
             mod = importlib.import_module(mod_name)
+    except SettingsError:
+        raise
     except ImportError as exc:
         raise SettingsError(f"cannot import the module of {ref!r}: {exc}") from None
+    except SystemExit as exc:
+        # a module that exits while it is imported must not end the command silently with its own code
+        raise SettingsError(f"importing {where!r} (for {ref!r}) called sys.exit({exc.code!r})") from None
+    except Exception as exc:  # noqa: BLE001 - the user's module: its error is named, in one line
+        raise SettingsError(f"importing {where!r} (for {ref!r}) raised {type(exc).__name__}: {exc}") from None
     obj: Any = mod
     for part in attr.split("."):
         if not hasattr(obj, part):
@@ -408,11 +433,32 @@ def import_object(ref: str) -> Any:
     return obj
 
 
+def _module_file(mod_name: str) -> str:
+    """The file a module would be imported from (its name when it cannot be found)."""
+    try:
+        spec = importlib.util.find_spec(mod_name)
+    except (ImportError, ValueError):
+        return mod_name
+    return str(spec.origin) if spec is not None and spec.origin else mod_name
+
+
+def call_user(obj: Any, ref: str) -> Any:
+    """``obj()`` for a factory named by ``ref``; what it raises (or a ``sys.exit``) as one ``SettingsError``."""
+    try:
+        return obj()
+    except SettingsError:
+        raise
+    except SystemExit as exc:
+        raise SettingsError(f"calling {ref!r} called sys.exit({exc.code!r})") from None
+    except Exception as exc:  # noqa: BLE001 - the user's factory: its error is named, in one line
+        raise SettingsError(f"calling {ref!r} raised {type(exc).__name__}: {exc}") from None
+
+
 @functools.lru_cache(maxsize=64)
 def _import_system(ref: str) -> System:
     obj = import_object(ref)
     if callable(obj) and not isinstance(obj, System):
-        obj = obj()
+        obj = call_user(obj, ref)
     if not isinstance(obj, System):
         raise SettingsError(f"{ref!r} is a {type(obj).__name__}, not an rti_tube System.")
     object.__setattr__(obj, "_ref", ref)

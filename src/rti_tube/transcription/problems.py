@@ -87,8 +87,9 @@ class Reference:
             raise SettingsError(f"`values` of the reference must be numeric, got {values!r}.") from None
         if v.ndim == 1:
             v = v[:, None]
-        if v.ndim != 2 or v.shape[0] < 2:
-            raise SettingsError(f"`values` must have shape (K,) or (K, ny) with K >= 2, got {np.shape(values)}.")
+        if v.ndim != 2 or v.shape[0] < 2 or v.shape[1] < 1:
+            raise SettingsError(f"`values` must have shape (K,) or (K, ny) with K >= 2 and ny >= 1, got "
+                                f"{np.shape(values)}.")
         if not np.all(np.isfinite(v)):
             raise SettingsError("`values` of the reference must be finite.")
         self.values = np.ascontiguousarray(v)
