@@ -21,14 +21,19 @@ import pytest
 import rti_tube as rt
 from rti_tube.studies import faults as F
 
-#: randomized runs per example, configuration and case (the documented table has 20)
+#: randomized runs per example, configuration and case (the documented table has 20); fewer for the
+#: after-fault cases, which tests/faults/test_after_the_fault.py runs on longer grids and four systems
 RUNS = 6
+RUNS_AFTER = 3
+BEFORE = tuple(c for c in F.CASES if c not in F.AFTER_CASES)
 
 
 @pytest.fixture(scope="module", params=F.EXAMPLES)
 def table(request: pytest.FixtureRequest) -> tuple[str, list[F.FaultRun], list[F.CaseSummary]]:
-    runs, rows = F.fault_table(RUNS, examples=(request.param,))
-    return request.param, runs, rows
+    runs, _ = F.fault_table(RUNS, examples=(request.param,), cases=BEFORE)
+    after, _ = F.fault_table(RUNS_AFTER, examples=(request.param,), cases=F.AFTER_CASES)
+    runs = runs + after
+    return request.param, runs, F.summarize_runs(runs)
 
 
 @pytest.mark.slow
@@ -36,11 +41,12 @@ def test_every_case_ran_the_randomized_runs_per_configuration(table) -> None:  #
     example, runs, rows = table
     assert {(r.mode, r.case) for r in rows} == {(m, c) for m in F.MODES for c in F.CASES}
     for row in rows:
-        assert row.runs == RUNS
+        assert row.runs == (RUNS_AFTER if row.case in F.AFTER_CASES else RUNS)
         mine = [r for r in runs if (r.mode, r.case) == (row.mode, row.case)]
-        # randomized: the fault ticks (and, for the sample faults, their kinds or sizes) differ between runs
-        assert len({r.k_fault for r in mine}) > 1 or row.case in ("solver", "negative_alpha")
-        assert len({r.kind for r in mine}) > 1 or row.case == "burst"
+        # randomized: the fault ticks (and, for the sample faults, their kinds or sizes) differ between runs;
+        # the friction case is one plant for the whole run
+        assert len({r.k_fault for r in mine}) > 1 or row.case in ("solver", "negative_alpha", "friction")
+        assert len({r.kind for r in mine}) > 1 or row.case in ("burst", "friction", "mismatch")
 
 
 @pytest.mark.slow
@@ -69,8 +75,42 @@ def test_no_run_falls_or_diverges(table) -> None:  # type: ignore[no-untyped-def
 
 
 @pytest.mark.slow
+def test_every_recovery_input_is_bounded_and_every_unsolved_tick_flagged(table) -> None:  # type: ignore[no-untyped-def]
+    """Without u_max too: every fallback, shifted plan, re-acquisition and missed deadline's input is inside the
+    recovery bound (3x the feed-forward's envelope), and every tick whose input is not an accepted solve's is flagged."""
+    _, runs, _ = table
+    assert not [(r.mode, r.case, r.seed, r.recovery_max) for r in runs if not r.recovery_within]
+    assert not [(r.mode, r.case, r.seed, r.unflagged) for r in runs if r.unflagged]
+    # the recovery paths ran: fallbacks and shifted plans in the solver runs, re-acquisitions after the faults
+    ev = np.concatenate([r.events for r in runs if r.case == "solver"])
+    assert np.any(ev & int(rt.TickEvent.PLAN_SHIFTED)) and np.any(ev & int(rt.TickEvent.FALLBACK))
+    ev = np.concatenate([r.events for r in runs if r.case in ("stuck", "bias")])
+    assert np.any(ev & int(rt.TickEvent.REACQUIRED))
+    # and the re-acquisition bound holds on the short grids too
+    assert max(r.reacquire_ticks for r in runs if r.case in F.AFTER_CASES) <= 3
+
+
+def test_the_unflagged_count_sees_a_missing_flag() -> None:
+    """The flag check can fail: a run with one failed QP (tick 10, MPC always on) has its shifted-plan tick flagged;
+    with the flags erased from its log, the same check counts it as unflagged."""
+    setup = F._setup("two_mass", "mpc")
+    rec = F._closed_loop(setup, "mpc", np.random.default_rng(0),
+                         lambda k, x, t: (x, t, "status" if k == 10 else None, 0))
+    sup = rec["sup"]
+    run = F.FaultRun("two_mass", "mpc", "solver", 0, "one failed QP", 10, 10)
+    F._assess_recovery(run, rec, sup)
+    assert run.unflagged == 0 and sup.log.events[10] & int(rt.TickEvent.PLAN_SHIFTED)
+    sup.log.events[: sup.log.n] &= ~int(rt.TickEvent.PLAN_SHIFTED | rt.TickEvent.FALLBACK)
+    F._assess_recovery(run, rec, sup)
+    assert run.unflagged == 1
+
+
+@pytest.mark.slow
 def test_at_least_95_percent_recover_within_20_ticks(table) -> None:  # type: ignore[no-untyped-def]
     _, runs, rows = table
+    # tracking recovery is the measure of the faults that end; the after-fault cases are measured by their
+    # re-acquisition and input bounds (a 10x friction plant does not track as the model's plant does)
+    runs = [r for r in runs if r.case in BEFORE]
     rate = sum(r.recovered for r in runs) / len(runs)
     assert rate >= 0.95, F.format_table(rows)
     # and no single-sample fault leaves a run off the fault-free envelope

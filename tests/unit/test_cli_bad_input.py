@@ -47,6 +47,11 @@ def files(tmp_path: Path) -> dict[str, str]:
     (tmp_path / "table_dir.csv").mkdir()
     (tmp_path / "hist_dir.png").mkdir()
     (tmp_path / "docs.md").mkdir()
+    # user systems that fail while they are imported or built
+    (tmp_path / "raising_sys.py").write_text("raise RuntimeError('the lab PC is not connected')\n")
+    (tmp_path / "exiting_sys.py").write_text("import sys\nsys.exit(3)\n")
+    (tmp_path / "raising_mod.py").write_text("import math\nX = math.sqrt(-1)\n")
+    (tmp_path / "factory_sys.py").write_text("def make():\n    raise KeyError('k_p')\n")
     return {"reg": str(reg), "tmp": str(tmp_path), "bad_json": str(tmp_path / "bad.json"),
             "list_json": str(tmp_path / "list.json"), "types_json": str(tmp_path / "types.json"),
             "bad_toml": str(tmp_path / "bad.toml"), "unknown_toml": str(tmp_path / "unknown.toml"),
@@ -69,6 +74,12 @@ BAD = [
     ["run", "--system", "rti_tube:not_there"],
     ["run", "--system", "rti_tube:__version__"],
     ["run", "--system", "no_colon"],
+    ["run", "--system", "raising_sys.py:SYSTEM"],
+    ["run", "--system", "exiting_sys.py:SYSTEM"],
+    ["run", "--system", "raising_mod:SYSTEM"],
+    ["run", "--system", "factory_sys.py:make"],
+    ["run", "exiting_sys.py:SCENARIO"],
+    ["realtime", "--system", "exiting_sys.py:SYSTEM"],
     ["run", "two_mass", "--controller", "p9"],
     # the tolerance
     ["run", "two_mass", "--tolerance", "-1"],
@@ -131,6 +142,8 @@ BAD = [
     ["realtime", "two_mass", "--hist", "{hist_dir}"],
     ["realtime", "two_mass", "--hist", "ticks.txt"],
     ["realtime", "two_mass", "--hist", "{reg}/ticks.png"],
+    ["realtime", "two_mass", "--hist", "/proc/rti_tube_ticks.png"],
+    ["realtime", "two_mass", "--hist", "/proc/no_such_dir/ticks.png"],
     ["realtime", "unknown_scenario"],
     ["realtime", "two_mass", "--set", "no_such_field=1"],
     ["realtime", "two_mass", "--set", "N_receding"],
@@ -155,6 +168,9 @@ BAD = [
     ["faults", "--case", "nope"],
     ["faults", "--out", "table.txt"],
     ["faults", "--out", "{reg}/table.md"],
+    ["faults", "--out", "/proc/rti_tube_table.md"],
+    ["campaign", "{good}", "--out", "/proc/rti_tube_table.csv"],
+    ["run", "two_mass", "--out", "/proc/rti_tube_out"],
 ]
 
 
@@ -174,8 +190,25 @@ def test_bad_input_is_one_line_and_exit_2(argv: list[str], files: dict[str, str]
     assert "Traceback" not in err
 
 
+@pytest.mark.parametrize(("argv", "words"), [
+    (["run", "--system", "raising_sys.py:SYSTEM"], ["raising_sys.py", "RuntimeError", "the lab PC is not connected"]),
+    (["run", "--system", "exiting_sys.py:SYSTEM"], ["exiting_sys.py", "sys.exit(3)"]),
+    (["run", "--system", "raising_mod:SYSTEM"], ["raising_mod.py", "ValueError", "math domain error"]),
+    (["run", "--system", "factory_sys.py:make"], ["factory_sys.py:make", "KeyError", "k_p"]),
+    (["faults", "--out", "/proc/rti_tube_table.md"], ["/proc", "not writable"]),
+])
+def test_a_failing_user_module_or_output_is_named(argv: list[str], words: list[str], files: dict[str, str],
+                                                capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The one line names the file and the exception (or the exit code), before anything runs."""
+    monkeypatch.chdir(files["tmp"])
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and all(w in err for w in words), err
+
+
 @pytest.mark.parametrize("argv", [["run", "two_mass", "--set", "reference=abc"], ["run", "two_mass", "--out", "{out}"],
-                                  ["campaign", "{good}", "--out", "{reg}/table.csv"], ["realtime", "two_mass", "--ticks", "0"]])
+                                  ["campaign", "{good}", "--out", "{reg}/table.csv"], ["realtime", "two_mass", "--ticks", "0"],
+                                  ["run", "--system", "exiting_sys.py:SYSTEM"], ["faults", "--out", "/proc/t.md"]])
 def test_bad_input_through_the_entry_point(argv: list[str], files: dict[str, str]) -> None:
     """The same through ``python -m rti_tube.studies.cli``: no traceback, one line, exit 2, nothing written."""
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))

@@ -373,3 +373,21 @@ def test_a_state_of_another_system_is_named_in_the_scenario_error() -> None:
     (a property test found the message naming only ``tube_force``, a field the caller never gave)."""
     with pytest.raises(rt.SettingsError, match="`x0`"):
         rt.studies.get_scenario("two_mass").with_(x0=[0.0, 0.0])
+
+
+@pytest.mark.parametrize("values", [np.ones((5, 0)), np.ones((0,)), np.ones((0, 1)), np.ones((1, 2)), np.ones((5, 1, 1))])
+def test_an_empty_or_misshapen_reference_is_refused_at_construction(values: np.ndarray) -> None:
+    """``Reference(np.ones((5, 0)), 0.25)`` used to be accepted and to fail later inside numpy: no output is an error."""
+    with pytest.raises(rt.SettingsError, match="`values` must have shape"):
+        rt.Reference(values, 0.25)
+
+
+def test_the_recovery_and_gate_bounds_are_refused_at_construction() -> None:
+    for make in (lambda: rt.GateSettings(force=()), lambda: rt.GateSettings(force=(-1.0,)),
+                 lambda: rt.GateSettings(measurement=(math.nan,)), lambda: rt.GateSettings(reacquire=0),
+                 lambda: rt.GateSettings(plant_params=((("b", "soft"),),)), lambda: rt.GateSettings(stale=1),
+                 lambda: rt.RecoverySettings(input_scale=0.9), lambda: rt.SupervisorSettings(tolerance=0.1, time_jitter=1.0),
+                 lambda: rt.SupervisorSettings(tolerance=0.1, recovery="x"),
+                 lambda: rt.System(name="s", model=lambda: None, design=lambda m: None, input_range=(0.0,))):
+        with pytest.raises(rt.SettingsError):
+            make()

@@ -791,9 +791,11 @@ class Supervisor:
         r = (t - float(ff.t[0])) / h if math.isfinite(t) else math.nan
         if math.isfinite(r) and abs(r) < 1e15:
             kc = int(round(r))
-            expected = (self._k_last + 1) if self._k_last is not None else None
-            if expected is not None and abs(r - expected) < s.time_jitter:
-                kc = expected                     # jitter: the next tick, whichever grid point is nearer
+            # the next tick (after reset: the tick of reset's t0); within time_jitter of it, a timestamp
+            # is that tick, whichever grid point is nearer (clock jitter, R2)
+            expected = (self._k_last + 1) if self._k_last is not None else self._k_reset
+            if abs(r - expected) < s.time_jitter:
+                kc = expected
             if abs(r - kc) > s.time_tol:
                 ev |= int(TickEvent.TIME_OFF_GRID)
             if kc > last:

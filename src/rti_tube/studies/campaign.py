@@ -619,7 +619,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         todo = n_cases - n_skipped if limit is None else min(limit, n_cases - n_skipped)
         # the cases are generated one at a time and the limit applies before anything is listed:
         # a campaign of any size (n_samples = 1e12) starts at once and in bounded memory
-        pending = (c for c in spec.iter_cases() if c.id not in done)
+        pending: Iterator[Case] = (c for c in spec.iter_cases() if c.id not in done)
         if limit is not None:
             pending = itertools.islice(pending, limit)
 

@@ -606,7 +606,7 @@ def _overrun(setup: Setup, mode: str, rng: np.random.Generator, k_f: int, run: F
             err[j] = float(np.max(np.abs(ref[min(j, ref.shape[0] - 1)] - setup.model.output(res.x[j, :n]))))
     return {"u": lg.u[: lg.n].copy(), "x": res.x, "error": err, "used_mpc": sup.log.used_mpc[: sup.log.n].copy(),
             "escaped": escaped, "alive": res.stop_reason is None, "events": sup.log.events[: sup.log.n].copy(),
-            "sup": sup, "missed_u": lg.u[: lg.n][lg.missed[: lg.n]].copy()}
+            "sup": sup, "missed_u": lg.u[: lg.n][np.asarray(lg.missed[: lg.n], dtype=bool)].copy()}
 
 
 def _assess(run: FaultRun, rec: dict[str, Any], setup: Setup, e_ff: FloatArray, mode: str) -> None:

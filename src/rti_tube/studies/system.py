@@ -196,7 +196,7 @@ class System:
             raise SettingsError("`System.tube_width_limit` must be a function limit(design) -> c_max, or None.")
         text(self.description, "System.description")
         if self.input_range is not None:
-            r = (self.input_range,) if is_real(self.input_range) else self.input_range
+            r: Any = (self.input_range,) if is_real(self.input_range) else self.input_range
             if not isinstance(r, (tuple, list)) or not r or not all(
                     is_real(v) and math.isfinite(float(v)) and float(v) > 0.0 for v in r):
                 raise SettingsError(f"`System.input_range` must be one or more numbers > 0, got {self.input_range!r}.")
