@@ -402,6 +402,7 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
     elif case == "time":
         kinds[k_f] = ("ahead", "behind", "off_grid", "nan", "inf", "stall")[int(rng.integers(6))]
     run = FaultRun(example, mode, case, seed, label, k_f, k_f + length - 1)
+    free_u = _fault_free_of(setup, mode, "p3")["u"]
     if case == "overrun":
         rec = _overrun(setup, mode, rng, k_f, run, miss_policy, options)
     else:
@@ -448,6 +449,8 @@ def run_fault(example: str, mode: str, case: str, seed: int, *, miss_policy: str
             run.kind = f"{length} ticks, alpha = c = -{fb_value:.3g}"
         rec = _closed_loop(setup, mode, rng, inject, value=fb_value, options=options)
     _assess(run, rec, setup, e_ff, mode)
+    peak = float(np.max(np.abs(free_u))) if free_u.size else math.nan
+    run.peak_ratio = run.max_abs_u / peak if peak > 0 else math.nan
     return run
 
 
@@ -680,12 +683,20 @@ class CaseSummary:
     recovered: int
     escaped: int
     recovery_p95: float
+    #: the longest streak of rejected samples after a fault over the runs; the largest max |u| over the fault-free
+    #: run's; runs whose recovery inputs all stayed in the recovery bound; unflagged ticks (summed)
+    reacquire_max: int = 0
+    peak_ratio_max: float = math.nan
+    recovery_within: int = 0
+    unflagged: int = 0
 
     def cells(self) -> list[str]:
         um = "n/a" if self.within_u_max is None else f"{self.within_u_max}/{self.runs}"
         return [self.example, MODE_LABELS[self.mode], self.case, str(self.runs), f"{self.survived}/{self.runs}",
                 f"{self.finite}/{self.runs}", um, f"{self.recovered}/{self.runs}", str(self.escaped),
-                "-" if not math.isfinite(self.recovery_p95) else f"{self.recovery_p95:.0f}"]
+                "-" if not math.isfinite(self.recovery_p95) else f"{self.recovery_p95:.0f}",
+                str(self.reacquire_max), "-" if not math.isfinite(self.peak_ratio_max) else f"{self.peak_ratio_max:.2f}",
+                f"{self.recovery_within}/{self.runs}", str(self.unflagged)]
 
 
 def summarize_runs(runs: Sequence[FaultRun]) -> list[CaseSummary]:
@@ -696,15 +707,19 @@ def summarize_runs(runs: Sequence[FaultRun]) -> list[CaseSummary]:
     out = []
     for (ex, md, case), rs in groups.items():
         rec = [r.recovery_tick for r in rs if r.recovery_tick is not None]
+        ratios = [r.peak_ratio for r in rs if math.isfinite(r.peak_ratio)]
         out.append(CaseSummary(ex, md, case, len(rs), sum(r.survived for r in rs), sum(r.finite for r in rs),
                                sum(r.within_u_max for r in rs) if md == "umax" else None,
                                sum(r.recovered for r in rs), sum(r.escaped is not None for r in rs),
-                               float(np.percentile(rec, 95)) if rec else math.nan))
+                               float(np.percentile(rec, 95)) if rec else math.nan,
+                               max(r.reacquire_ticks for r in rs), max(ratios) if ratios else math.nan,
+                               sum(r.recovery_within for r in rs), sum(r.unflagged for r in rs)))
     return out
 
 
 HEADER = ["example", "configuration", "case", "runs", "survived", "finite", "within u_max", "recovered", "escaped",
-          "recovery p95 [ticks]"]
+          "recovery p95 [ticks]", "rejected after [ticks]", "max abs(u) / fault-free", "recovery inputs in bound",
+          "unflagged"]
 
 
 def format_table(rows: Sequence[CaseSummary]) -> str:
@@ -716,7 +731,10 @@ def format_table(rows: Sequence[CaseSummary]) -> str:
     lines.append("")
     lines.append(f"{tot} runs: {sum(r.survived for r in rows)} survived, {sum(r.finite for r in rows)} with finite "
                  f"inputs, {rec} recovered ({100.0 * rec / max(tot, 1):.1f} %), "
-                 f"{sum(r.escaped for r in rows)} exceptions escaped.")
+                 f"{sum(r.escaped for r in rows)} exceptions escaped; "
+                 f"{sum(r.recovery_within for r in rows)} with every recovery input inside the recovery bound, "
+                 f"{sum(r.unflagged for r in rows)} unflagged ticks; at most {max((r.reacquire_max for r in rows), default=0)} "
+                 "samples rejected in a row after a fault.")
     return "\n".join(lines)
 
 
