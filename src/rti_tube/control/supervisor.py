@@ -26,15 +26,18 @@ given, is updated every tick with the input actually applied (seed-math 5.1).
 
 A controller you can leave running (docs/robustness.md, R1-R6)
 ---------------------------------------------------------------
-* **Time (R2).** The supervisor keeps its own tick count. A timestamp is snapped to the nearest
-  grid point (``TIME_OFF_GRID`` when it is more than ``time_tol h`` off); one that is not the next
+* **Time (R2).** The supervisor keeps its own tick count. A timestamp within ``time_jitter h`` of
+  the next tick is that tick; otherwise it is snapped to the nearest
+  grid point (``TIME_OFF_GRID`` when it is more than ``time_tol h`` off); one past the reference's
+  end is never adopted (``TIME_PAST_END``); one that is not the next
   tick (behind, repeated, non-finite, or more than ``1 + max_time_skip`` ticks ahead) is not
   trusted: the tick is served as the next one (``TIME_REJECTED``). ``time_confirm`` consecutive
   timestamps that agree with each other (one tick apart) but not with the count make the
   supervisor adopt the caller's clock (``TIME_RESYNC``; a backward move restarts the MPC).
 * **Measurements (R1).** Every sample passes the :mod:`~rti_tube.control.gate`: a non-finite,
-  implausible (outside the envelope) or inconsistent sample is replaced by the model's
-  prediction, and the observer is not updated from it.
+  implausible (outside the envelope), inconsistent or stale sample is replaced by the model's
+  prediction, and the observer is not updated from it; the sensor is re-acquired from its own
+  history (``REACQUIRED``).
 * **Iterates (R3).** ``alpha`` read from a plan is clamped to ``alpha_min`` when it is below it by
   more than the QP's tolerance; the width is the supervisor's own state, kept in ``[0, c_cap]`` by
   an update that never raises (:func:`tube_width_step`).
@@ -44,8 +47,13 @@ A controller you can leave running (docs/robustness.md, R1-R6)
   while the plan lasts, then the *ancillary law alone* -- but the law only where it is stable
   under the zero-order hold at ``h`` (decided at construction from the linearization,
   :attr:`Supervisor.ancillary_radius`); :attr:`Supervisor.fallback_kind` says which.
+* **Recovery inputs (R4).** Every input that does not come from an accepted solve (the fallback,
+  the shifted plan of a failed QP, ``PLAN_SHIFTED``, and the ticks after a re-acquisition, blended
+  in) stays within the recovery bound of :mod:`~rti_tube.control.recovery`.
 * **Actuator (R5).** The returned input is saturated to ``u_max`` (the settings' or the
   problem's, the smaller); ``SATURATED`` marks the ticks where it bites.
+* **Settings (R7).** :attr:`Supervisor.settings` is read-only; :meth:`Supervisor.reconfigure`
+  validates a change as the constructor does.
 * **Transactions (R6).** :meth:`Supervisor.step` either completes, or restores its state (tube
   width, rate, observer, gate, activation) and returns the fallback (``FAULT``); the controller
   is then re-initialized at the next MPC tick. Only a :class:`~rti_tube.errors.UsageError` (a
