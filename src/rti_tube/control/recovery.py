@@ -20,14 +20,15 @@ design was made for) and ``input_range`` the actuator range a system declares
 (:attr:`RecoverySettings.input_range`; ``System.input_range``). An input the feed-forward
 never uses (``max |u_ff,i| = 0``) is bounded by the declared range only.
 
-After a re-acquisition the next ``window_ticks`` inputs stay within ``U``, and the first
+After a re-acquisition the next ``window_ticks`` inputs stay within ``U``; optionally the first
 ``ramp_ticks`` of them blend from the input the plant held before the jump, ``u_0``, to the
 policy ``pi``::
 
     u_(k_r + j) = u_0 + (j + 1) / ramp_ticks (pi - u_0),   j = 0 .. ramp_ticks - 1
 
-so the re-acquiring tick moves the input by at most ``1 / ramp_ticks`` of what the policy asks
-and never beyond ``U``. The supervisor's actuator limit ``u_max`` (R5) applies on top.
+so that the re-acquiring tick moves the input by at most ``1 / ramp_ticks`` of what the policy
+asks (the default ``ramp_ticks = 1`` applies the policy clipped to ``U``). The supervisor's
+actuator limit ``u_max`` (R5) applies on top.
 :class:`RecoveryLimiter` does the bookkeeping without allocating.
 """
 
@@ -59,14 +60,16 @@ class RecoverySettings:
         (``System.input_range``); the recovery bound never exceeds it. ``None``: not declared.
     ramp_ticks : int
         Ticks over which the input blends from the held input to the policy after a
-        re-acquisition (1: no blend, the policy clipped to ``U``).
+        re-acquisition (1, the default: no blend, the policy clipped to ``U``; on the inertia wheel
+        under Algorithm 1 a blend over 3 ticks delays the correction after a burst of bad samples
+        and 5 of 20 runs recover only after 54 to 64 ticks instead of at once).
     window_ticks : int
         Ticks after a re-acquisition whose input stays within ``U`` (>= ``ramp_ticks``).
     """
 
     input_scale: float = 3.0
     input_range: tuple[float, ...] | None = None
-    ramp_ticks: int = 3
+    ramp_ticks: int = 1
     window_ticks: int = 20
 
     def __post_init__(self) -> None:

@@ -48,8 +48,7 @@ A controller you can leave running (docs/robustness.md, R1-R6)
   under the zero-order hold at ``h`` (decided at construction from the linearization,
   :attr:`Supervisor.ancillary_radius`); :attr:`Supervisor.fallback_kind` says which.
 * **Recovery inputs (R4).** Every input that does not come from an accepted solve (the fallback,
-  the shifted plan of a failed QP, ``PLAN_SHIFTED``, and the ticks after a re-acquisition, blended
-  in) stays within the recovery bound of :mod:`~rti_tube.control.recovery`.
+  the shifted plan of a failed QP, ``PLAN_SHIFTED``, and the ticks after a re-acquisition) stays within the recovery bound of :mod:`~rti_tube.control.recovery`.
 * **Actuator (R5).** The returned input is saturated to ``u_max`` (the settings' or the
   problem's, the smaller); ``SATURATED`` marks the ticks where it bites.
 * **Settings (R7).** :attr:`Supervisor.settings` is read-only; :meth:`Supervisor.reconfigure`
@@ -131,7 +130,7 @@ class TickEvent(enum.IntFlag):
     #: BAD_STATE or BAD_TIME); the input was held to the recovery bound (R4)
     PLAN_SHIFTED = 4096
     #: the gate re-acquired the sensor after a rejection streak, the used state jumping beyond one period's
-    #: threshold of the prediction; the next inputs are blended in (R1, R4)
+    #: threshold of the prediction; the next inputs are held to the recovery bound (R1, R4)
     REACQUIRED = 8192
     #: the sample disagreed with the model's prediction but agreed with the sensor's own history (a smooth
     #: model error, not a sensor fault): used (R1)
@@ -975,7 +974,7 @@ class Supervisor:
         elif use_mpc and status_rti not in _SOLVED:
             ev |= _PLAN_SHIFTED                   # the shifted previous plan, not an accepted solve
             recovery = True
-        # ---- recovery inputs bounded, the jump of a re-acquisition blended in (R4)
+        # ---- recovery inputs bounded, also the ticks after a re-acquisition (R4)
         if ev & _REACQUIRED:
             self.recovery.start(self._u_prev)
         if self.recovery.shape(self._u, recovery):

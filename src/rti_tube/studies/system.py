@@ -148,7 +148,7 @@ class System:
         ``perturb(plant_model, value, nominal_model) -> plant_model``, applied in this order.
     input_range : tuple of float, optional
         The actuator's range ``|u_i| <= input_range[i]`` [input units], one value or one per
-        input: no recovery input (a fallback, a shifted plan, the blend after a re-acquisition of
+        input: no recovery input (a fallback, a shifted plan, the inputs after a re-acquisition of
         the sensor) exceeds it (:class:`~rti_tube.control.recovery.RecoverySettings`). ``None``:
         not declared (the recovery bound is 3x the feed-forward's envelope).
     defaults : mapping
