@@ -4,7 +4,8 @@ Everything a user's own loop needs is here, ``import rti_tube as rt``:
 
 * models and designs: :class:`SymbolicModel`, :class:`MechanicalModel`, :class:`IdaPbcDesign`,
   :class:`TubeSettings`, the sampled-data tube (:class:`TubeBounds`, :func:`sampled_tube`,
-  :func:`sampled_tightening`; docs/decisions.md F2, F3), the observer, the condition checks; the paper's examples in
+  :func:`sampled_tightening`; docs/decisions.md F2, F3), the dynamic sampled tube (:class:`TubeGain`,
+  :func:`gain_directions`, :func:`tube_window`, :func:`evaluate_tightening`; D1-D4), the observer, the condition checks; the paper's examples in
   :mod:`rti_tube.systems`;
 * problems P1-P3 (:class:`FeedforwardProblem`, :class:`BaselineMPCProblem`,
   :class:`TubeMPCProblem`) on a :class:`Horizon` with a :class:`Reference` and a :class:`Scaling`;
@@ -34,6 +35,10 @@ from .ancillary.observer import observer_gain as observer_gain
 from .ancillary.sampled_tube import SampledTightening as SampledTightening
 from .ancillary.sampled_tube import SampledTube as SampledTube
 from .ancillary.sampled_tube import TubeBounds as TubeBounds
+from .ancillary.dynamic_tube import TubeGain as TubeGain
+from .ancillary.dynamic_tube import evaluate_tightening as evaluate_tightening
+from .ancillary.dynamic_tube import gain_directions as gain_directions
+from .ancillary.dynamic_tube import tube_window as tube_window
 from .ancillary.sampled_tube import sampled_tightening as sampled_tightening
 from .ancillary.sampled_tube import sampled_tube as sampled_tube
 from .ancillary.tube import TubeSettings as TubeSettings
@@ -107,7 +112,7 @@ __all__ = [
     # models and designs
     "MechanicalModel", "SymbolicModel", "ParameterSet", "PointLayout", "IdaPbcDesign", "TubeSettings",
     "DisturbanceObserver", "observer_gain", "backward_euler_width",
-    "TubeBounds", "SampledTube", "SampledTightening", "sampled_tube", "sampled_tightening", "ConditionsReport", "check_conditions",
+    "TubeBounds", "TubeGain", "gain_directions", "tube_window", "evaluate_tightening", "SampledTube", "SampledTightening", "sampled_tube", "sampled_tightening", "ConditionsReport", "check_conditions",
     "linearize_closed_loop", "zoh_spectral_radius", "GeneralizedAlpha", "GeneralizedAlphaStepper", "systems",
     # problems
     "Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem",

@@ -150,6 +150,7 @@ class QPAssembler:
         self.obj_scale = 1.0
         self._qscale = self.D.copy()
         self._pscale = self._pscale_unit.copy()
+        self._prox = np.ascontiguousarray(2.0 * nlp.var_prox * self.D**2)
         self.P_changed = True
         self._scaled = False
         self.A = pat.matrix(self.A_data)
@@ -174,6 +175,8 @@ class QPAssembler:
             b.set_targets(mult=np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0))
         self._pscale = self.obj_scale * self._pscale_unit
         self._qscale = self.obj_scale * self.D
+        # the NLP's proximal weights (1/2 mu |dx_j|^2 in its own units) on the scaled diagonal
+        self._prox = np.ascontiguousarray(2.0 * self.obj_scale * self.nlp.var_prox * self.D**2)
 
     def equilibrate(self, iterations: int, *, min_scaling: float = 1e-4, max_scaling: float = 1e4) -> None:
         """Modified Ruiz equilibration of the current QP, folded into ``D``, ``E`` and the objective factor.
@@ -292,7 +295,7 @@ class QPAssembler:
         rho *= nlp.res_weight
         K.weight_entries(self._J, self._J_rows, nlp.res_weight)
         K.gauss_newton_hessian(self._J, self._pa, self._pb, self._ppos, self._pscale, self._reg_pos, self.reg,
-                               self._P_new)
+                               self._P_new, self._prox)
         self.P_changed = bool(K.copy_if_changed(self._P_new, self.P_data))
         K.gauss_newton_gradient(self._J_rows, self._J_cols, self._J, rho, self._qscale, self.q)
 

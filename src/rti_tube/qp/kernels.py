@@ -30,14 +30,15 @@ def bounds_delta(lo, hi, g, row_scale, big, l, u):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def gauss_newton_hessian(Jdata, pa, pb, ppos, pscale, reg_pos, reg, Pdata):  # pragma: no cover - numba
-    """``P = 2 J^T J`` on a fixed pattern (``P[ppos[k]] += 2 pscale[k] J[pa[k]] J[pb[k]]``) plus ``reg`` on the diagonal."""
+def gauss_newton_hessian(Jdata, pa, pb, ppos, pscale, reg_pos, reg, Pdata, prox):  # pragma: no cover - numba
+    """``P = 2 J^T J`` on a fixed pattern (``P[ppos[k]] += 2 pscale[k] J[pa[k]] J[pb[k]]``) plus ``reg + prox[j]`` on
+    the diagonal entry ``reg_pos[j]`` of variable ``j``."""
     for k in range(Pdata.shape[0]):
         Pdata[k] = 0.0
     for k in range(ppos.shape[0]):
         Pdata[ppos[k]] += 2.0 * pscale[k] * Jdata[pa[k]] * Jdata[pb[k]]
     for k in range(reg_pos.shape[0]):
-        Pdata[reg_pos[k]] += reg
+        Pdata[reg_pos[k]] += reg + prox[k]
 
 
 @njit(cache=True, nogil=True)

@@ -17,6 +17,7 @@ import numpy as np
 from .._typing import FloatArray
 from .._validate import one_of
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.dynamic_tube import TubeGain
 from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
@@ -35,9 +36,11 @@ from .system import SCALE_KINDS, System, Units, derive_scale
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "Loop", "build", "make_controller", "wire", "run_scenario",
            "compute_metrics", "diverged", "output_trajectory", "PlantInputObserver"]
 
-CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube")
+CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube", "p3_dynamic")
 #: The P3 variants (an IDA-PBC ancillary law in the policy).
-P3_KINDS = ("p3", "p3_fixed_alpha", "p3_coupled", "p3_tube")
+P3_KINDS = ("p3", "p3_fixed_alpha", "p3_coupled", "p3_tube", "p3_dynamic")
+#: The P3 variants with the sampled tube about the plan (static and dynamic).
+SAMPLED_KINDS = ("p3_tube", "p3_dynamic")
 
 
 @dataclass
@@ -159,7 +162,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     if kind == "p2":
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
                                   scaling=setup.scaling, terminal=sc.terminal, **limits)
-    elif kind == "p3_tube":
+    elif kind in SAMPLED_KINDS:
         n = setup.model.n
         bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement,
                             prediction=sc.tube_prediction)
@@ -171,6 +174,8 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                               tube="sampled", prediction="policy", terminal="soft",
                               tracking_Q=sc.p2_Q if sc.tube_Q is None else sc.tube_Q,
                               tube_bounds=bounds, tube_plants=plants, predict_disturbance=sc.observer_gamma > 0.0,
+                              tube_gain=TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step)
+                              if kind == "p3_dynamic" else None,
                               k_m=k_m, k_a=k_a, **limits)
     else:
         lim = setup.system.tube_width_limit
@@ -184,7 +189,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                               gamma_obj=sc.gamma_obj, alpha_min=sc.alpha_min, scaling=setup.scaling,
                               fixed_alpha=sc.fixed_alpha if kind == "p3_fixed_alpha" else None, c_max=c_max,
                               k_m=k_m, k_a=k_a, **coupled, **limits)
-    if settings is None and kind == "p3_tube":
+    if settings is None and kind in SAMPLED_KINDS:
         # the exact KKT refinement (T5) re-factorizes many times per tick on the sampled tube's
         # degenerate |dq| rows at the same closed loop (docs/decisions.md F3 has the numbers);
         # the sampled tube has no alpha for ADMM's error to bias
@@ -236,7 +241,8 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     return Loop(setup, controller, sup, plant, obs)
 
 
-def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"] = "p3", *,
+def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube",
+                                                  "p3_dynamic"] = "p3", *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, progress: Any = None,
                  measure: Callable[[FloatArray], FloatArray] | None = None) -> RunResult:

@@ -163,6 +163,11 @@ class Scenario:
     tube_plant_params : tuple of parameter sets
         ``"p3_tube"``: the true plants the tube must hold for, each as ``(name, value)`` pairs of
         the model's parameters (e.g. the ends of a damping range).
+    tube_gain_weight : float
+        ``"p3_dynamic"``: the cost of the tube's gain, ``weight sum_i kappa_i^2 h`` (``TubeGain.weight``)
+        [1/s].
+    tube_gain_step : float
+        ``"p3_dynamic"``: the proximal weight of a gain's change per tick (``TubeGain.step_weight``).
     """
 
     name: str
@@ -208,6 +213,8 @@ class Scenario:
     tube_prediction: tuple[float, ...] = ()
     tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
+    tube_gain_weight: float = 1e-2
+    tube_gain_step: float = 1.0
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -246,7 +253,7 @@ class Scenario:
             optional_real(getattr(self, name), name, lo=0.0, lo_open=True, hi=1e12)
         for name in ("k_m", "k_a"):
             real(getattr(self, name), name, lo=-1e6, hi=1e6)
-        for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R"):
+        for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R", "tube_gain_weight", "tube_gain_step"):
             real(getattr(self, name), name, lo=0.0, hi=1e12)
         real(self.alpha_min, "alpha_min", lo=0.0, lo_open=True, hi=1e6)
         real(self.fixed_alpha, "fixed_alpha", lo=0.0, lo_open=True, hi=1e6)

@@ -161,6 +161,9 @@ class SparseNLP:
         Square-root weight of each residual (data).
     var_scale : ndarray, shape (n_var,)
         Typical magnitude of each variable: the QP solves for ``x / var_scale``.
+    var_prox : ndarray, shape (n_var,)
+        Proximal weight ``mu_j`` of each variable: the QP of a linearization adds ``mu_j dx_j^2`` to its
+        cost (a step penalty that leaves the fixed points of the iteration unchanged; 0: none).
     row_kind_scale : dict kind -> float or None
         Fixed row scale per constraint kind (``None``: automatic at setup).
     objective_scale : float or None
@@ -180,6 +183,7 @@ class SparseNLP:
         self.res_offset = np.zeros(res_rows.size)
         self.res_weight = np.ones(res_rows.size)
         self.var_scale = np.ones(var.size)
+        self.var_prox = np.zeros(var.size)
         self.row_kind_scale: dict[str, float | None] = {k: None for k in rows.kinds}
         self.objective_scale: float | None = None
 

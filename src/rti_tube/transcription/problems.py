@@ -22,6 +22,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, boolean, in_closed_interval, integer, one_of, real
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.dynamic_tube import TubeGain
 from ..ancillary.sampled_tube import TubeBounds
 from .kernels import window_rows_into
 from ..errors import SettingsError
@@ -496,6 +497,13 @@ class TubeMPCProblem:
     tube_plants : tuple of MechanicalModel
         ``tube="sampled"``: the true plants the tube must hold for (e.g. the ends of a damping
         range; the design's model is always included): ``beta`` is the worst over them.
+    tube_gain : TubeGain, optional
+        ``tube="sampled"``: the dynamic tube (docs/decisions.md D1-D4). Every node gets a gain
+        ``kappa_i`` in ``[0, kappa_max]`` (a decision, cost ``tube_gain.weight kappa_i^2 h``) of the
+        feedback the tube assumes on the error, ``K_0 + kappa_i K_1``, and the limits are tightened by
+        the exact worst case along the chosen gains, ``beta_i(kappa)``; with ``u_max`` the input keeps
+        the worst-case ancillary action in reserve. ``None``: the static sampled tube (``kappa = 0``,
+        the tightening is data).
     input_hold, substeps : as in :class:`FeedforwardProblem`.
     rho_inf : float
     scaling : Scaling
@@ -526,6 +534,7 @@ class TubeMPCProblem:
     tube: Literal["continuous", "sampled"] = "continuous"
     tube_bounds: TubeBounds | None = None
     tube_plants: tuple[MechanicalModel, ...] = ()
+    tube_gain: TubeGain | None = None
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
     rho_inf: float = 0.9
@@ -571,10 +580,12 @@ class TubeMPCProblem:
         plants = tuple(self.tube_plants)
         object.__setattr__(self, "tube_plants", plants)
         if self.tube != "sampled":
-            if self.tube_bounds is not None or plants:
-                raise SettingsError("`tube_bounds` and `tube_plants` belong to tube='sampled'; the continuous "
-                                    "tube (eq. 25/36) takes its bound from the design.")
+            if self.tube_bounds is not None or plants or self.tube_gain is not None:
+                raise SettingsError("`tube_bounds`, `tube_plants` and `tube_gain` belong to tube='sampled'; the "
+                                    "continuous tube (eq. 25/36) takes its bound from the design.")
             return
+        if self.tube_gain is not None and not isinstance(self.tube_gain, TubeGain):
+            raise SettingsError(f"`tube_gain` must be a TubeGain, got {type(self.tube_gain).__name__}.")
         if self.prediction != "policy":
             raise SettingsError("tube='sampled' is the tube of the loop the plant receives: give prediction='policy' "
                                 f"(got prediction={self.prediction!r}).")

@@ -29,6 +29,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray, IntArray
 from .._validate import as_vector
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.dynamic_tube import GainDirections, TubeWindow, gain_directions, mismatch_basis, tube_window
 from ..ancillary.sampled_tube import SampledTightening, TubeBounds, sampled_tightening
 from ..codegen import KernelSpec, compile_kernels
 from ..errors import SettingsError
@@ -37,6 +38,7 @@ from ..models.base import MechanicalModel
 from .layout import RowLayout, VariableLayout
 from .nlp import INF, KernelBlock, SparseNLP
 from .problems import BaselineMPCProblem, FeedforwardProblem, Reference, TubeMPCProblem
+from .tube_block import TighteningKernel
 
 __all__ = ["Transcription", "transcribe"]
 
@@ -124,8 +126,14 @@ class Transcription:
         #: P3's tube: "continuous" (eq. 25/36, the c/alpha variables) or "sampled" (F3); None for P1/P2
         self.tube_mode: str | None = str(problem.tube) if isinstance(problem, TubeMPCProblem) else None
         self.sampled: SampledTightening | None = None
+        #: the dynamic tube (P3 with tube="sampled" and a tube_gain, D1-D4): the gains' directions and the
+        #: tightening block; None otherwise
+        self.gains: GainDirections | None = None
+        self.tube_window: TubeWindow | None = None
+        self.tight_kernel: TighteningKernel | None = None
         self._n_zeta = 0
         self.N, self.h = int(N), float(h)
+        self.dynamic = False
         if self.kind != "P1" and self.N > self.reference.K and problem.horizon.mode == "shrinking":  # type: ignore[union-attr]
             raise SettingsError(f"a shrinking horizon of N={self.N} nodes exceeds the reference ({self.reference.K}).")
         self.mode = "shrinking" if self.kind == "P1" else problem.horizon.mode  # type: ignore[union-attr]
@@ -149,13 +157,24 @@ class Transcription:
             bounds = prob3.tube_bounds if prob3.tube_bounds is not None else TubeBounds(force=(0.0,) * n)
             self.sampled = sampled_tightening(self.design, h, self.N, bounds, plants=prob3.tube_plants,
                                               k_a=float(prob3.k_a), r=self.reference.values[0])
-            self._n_zeta = int(self.sampled.mismatch_cols.size) if prob3.y_limits is not None else 0
+            self.dynamic = prob3.tube_gain is not None
+            tightened = prob3.y_limits is not None or (self.dynamic and prob3.u_max is not None)
+            if self.dynamic:
+                # the states through which the damping set acts (one column for a damper range, D2)
+                self._mis_basis = mismatch_basis(self.design, prob3.tube_plants, k_a=float(prob3.k_a),
+                                                 r=self.reference.values[0])
+                self._n_zeta = int(self._mis_basis.shape[1]) if tightened else 0
+            else:
+                self._n_zeta = int(self.sampled.mismatch_cols.size) if tightened else 0
+            if self.dynamic:
+                kinds += [("kappa", 1)]   # the gain of each interval (D1)
             if self._n_zeta:
                 # zeta_i >= |dq_k| of the plan over interval i, for the damping a plant changes (F3.4);
-                # lags below L exactly, the tail through a geometric accumulator sigma (banded)
+                # static tube: lags below L exactly, the tail through a geometric accumulator sigma (banded);
+                # dynamic tube: every lag exactly, through the tightening block (D2)
                 self._zeta_L = min(ZETA_LAGS, self.N - 1)
                 kinds += [("zeta", self._n_zeta)]
-                if self._zeta_L < self.N - 1:
+                if self._zeta_L < self.N - 1 and not self.dynamic:
                     kinds += [("sigma", self._n_zeta)]
         else:
             kinds += [("u", m)]
@@ -186,7 +205,16 @@ class Transcription:
         elif self.tube_mode == "sampled":
             row_kinds += [("c_aux", m, nodes)]
             if problem.u_max is not None:  # type: ignore[union-attr]
-                row_kinds += [("u_applied", m, nodes)]
+                # the dynamic tube tightens the two sides apart (upper rows, then lower rows; D2)
+                row_kinds += [("u_applied", 2 * m if self.dynamic else m, nodes)]
+            if self.dynamic:
+                row_kinds += [("kappa_bound", 1, nodes)]
+                res_kinds += [("kappa", 1, nodes)]
+                blk = problem.tube_gain.blocks(self.N)  # type: ignore[union-attr]
+                self._kappa_blocks = blk
+                tied = nodes[1:][blk[1:] == blk[:-1]]    # nodes that share the gain of the node before
+                if tied.size:
+                    row_kinds += [("kappa_tie", 1, tied)]
             if limits:
                 row_kinds += [("y_lim", 2 * ny, nodes)]   # plain output rows, bounds tightened by beta (F3)
             if self._n_zeta:
@@ -430,17 +458,90 @@ class Transcription:
             nlp.con_lin.add(raux[:, j], var.index("u")[:, j], -1.0)
         if prob.u_max is not None:
             rua = nlp.rows.index("u_applied")
-            for j in range(m):
-                nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
-                nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
+            sides = 2 if self.dynamic else 1
+            for sd in range(sides):
+                for j in range(m):
+                    nlp.con_lin.add(rua[:, sd * m + j], var.index("u")[:, j], float(prob.k_m))
+                    nlp.con_lin.add(rua[:, sd * m + j], var.index("u_aux")[:, j], float(prob.k_a))
             nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
+            if self.dynamic:   # pi + beta^u <= u_max (upper rows), pi - beta^u >= -u_max (lower rows)
+                nlp.lo[rua[:, :m].ravel()] = -INF
+                nlp.hi[rua[:, m:].ravel()] = INF
         assert self.sampled is not None
+        if self.dynamic:
+            self._build_gains()
         if prob.y_limits is not None:
             lo, hi = (float(v) for v in prob.y_limits)
             self._lim_hi = np.ascontiguousarray(hi - self.sampled.beta)
             self._lim_lo = np.ascontiguousarray(lo + self.sampled.beta)
 
-    def _build_zeta(self, rl: IntArray) -> None:
+    def _build_gains(self) -> None:
+        """The dynamic tube's gains (D1): directions, bounds ``0 <= kappa_i <= kappa_max`` and their cost."""
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.design is not None and prob.tube_gain is not None
+        nlp, var, N, h = self.nlp, self.var, self.N, self.h
+        bounds = prob.tube_bounds if prob.tube_bounds is not None else TubeBounds(force=(0.0,) * self.model.n)
+        sc = prob.scaling
+        u_ref = float(prob.u_max) if prob.u_max is not None else sc.of("u")
+        x_scale = np.concatenate([np.full(self.model.n, sc.of("q")), np.full(self.model.n, sc.of("dq"))])
+        r0 = self.reference.values[0]
+        self.gains = gain_directions(self.design, h, prob.tube_gain, k_a=float(prob.k_a), r=r0, bounds=bounds,
+                                     u_ref=u_ref, x_scale=x_scale, N=min(N, 40) if N >= 2 else 2)
+        self.tube_window = tube_window(self.design, h, N, bounds, K0=self.gains.K0, K1=self.gains.K1,
+                                       plants=prob.tube_plants, k_a=float(prob.k_a), r=r0,
+                                       kappa_max=self.gains.kappa_max)
+        kap = var.index("kappa")[:, 0]
+        rk = nlp.rows.index("kappa_bound")[:, 0]
+        nlp.con_lin.add(rk, kap, 1.0)
+        nlp.lo[rk], nlp.hi[rk] = 0.0, self.gains.kappa_max
+        if "kappa_tie" in nlp.rows:   # kappa_i = kappa_{i-1} inside a gain block
+            rt_ = nlp.rows.index("kappa_tie")[:, 0]
+            blk = self._kappa_blocks
+            tied = np.flatnonzero(np.concatenate([[False], blk[1:] == blk[:-1]]))
+            nlp.con_lin.add(rt_, kap[tied], 1.0)
+            nlp.con_lin.add(rt_, kap[tied - 1], -1.0)
+            nlp.lo[rt_], nlp.hi[rt_] = 0.0, 0.0
+        rr = nlp.res_rows.index("kappa")[:, 0]
+        nlp.res_lin.add(rr, kap, 1.0)
+        nlp.res_weight[rr] = np.sqrt(h * float(prob.tube_gain.weight))
+        nlp.var_prox[kap] = float(prob.tube_gain.step_weight)
+
+    def _build_tightening(self) -> None:
+        """The tightening block (D2): ``+- beta_i(kappa, zeta)`` into the output and input limit rows."""
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.tube_window is not None
+        nlp, var, N, ny, m = self.nlp, self.var, self.N, self.model.ny, self.model.m
+        outputs, inputs = prob.y_limits is not None, prob.u_max is not None
+        if not (outputs or inputs):
+            return
+        if self._n_zeta != self.tube_window.nz:
+            raise SettingsError("internal: the tube's damper columns differ between the window and the layout.")
+        kern = TighteningKernel(self.tube_window, outputs=outputs, inputs=inputs, blocks=self._kappa_blocks)
+        self.tight_kernel = kern
+        rows = np.full((1, kern.n_out), -1, dtype=np.int64)
+        rcoef = np.zeros((1, kern.n_out))
+        rl = nlp.rows.index("y_lim") if outputs else None
+        ru = nlp.rows.index("u_applied") if inputs else None
+        for i in range(1, N):
+            for sd, sign in ((0, 1.0), (1, -1.0)):
+                if rl is not None:
+                    for j in range(ny):
+                        o = kern.out_y[i, j, sd]
+                        rows[0, o], rcoef[0, o] = rl[i, sd * ny + j], sign
+                if ru is not None:
+                    for j in range(m):
+                        o = kern.out_u[i, j, sd]
+                        rows[0, o], rcoef[0, o] = ru[i, sd * m + j], sign
+        kstart = var.index("kappa")[:, 0][kern.block_starts]
+        src: dict[str, list[tuple[IntArray, float]]] = {"kappa": [(kstart.reshape(1, kern.nb), 1.0)]}
+        if self._n_zeta:
+            src["zeta"] = [(var.index("zeta")[:-1].reshape(1, -1), 1.0)]
+        blk = KernelBlock("dynamic_tightening", kern, np.zeros(0), kern.point, np.zeros(1, dtype=np.int64), src,  # type: ignore[arg-type]
+                          rows, rcoef)
+        nlp.con_blocks.append(blk)
+        self.tight_dynamic_block = blk
+
+    def _build_zeta(self, rl: IntArray | None) -> None:
         """The plan's own motion through a damping mismatch (F3.4): ``+- sum_{l<i} G[i-1-l] zeta_l`` in the limit rows.
 
         ``zeta_l >= |dq_k|`` at both ends of interval ``l`` (``zeta_bound``); a small cost keeps
@@ -454,6 +555,7 @@ class Transcription:
         z = var.index("zeta")
 
         def add(i: int, idx: IntArray, g: FloatArray) -> None:   # +g x in row i's upper, -g x in its lower rows
+            assert rl is not None
             for j in range(ny):
                 nz = np.flatnonzero(g[j] > 0.0)
                 if nz.size:
@@ -461,6 +563,8 @@ class Transcription:
                     nlp.con_lin.add(np.full(nz.size, rl[i, ny + j]), idx[nz], -g[j, nz])
 
         for i in range(1, N):
+            if self.dynamic:
+                break                                   # the tightening block carries every lag (D2)
             for l_ in range(max(0, i - L), i):         # lags d = i-1-l < L: exact
                 add(i, z[l_], G[i - 1 - l_])
         if "sigma" in self.var:
@@ -485,8 +589,21 @@ class Transcription:
             nlp.lo[rs.ravel()], nlp.hi[rs.ravel()] = 0.0, 0.0
             nlp.lo[r0], nlp.hi[r0] = 0.0, 0.0
         rz = nlp.rows.index("zeta_bound")            # (N-1, 4 nc)
-        nc = cols.size
+        nc = self._n_zeta
         dq = var.index("dq")
+        if self.dynamic:
+            # zeta_l >= |V^T x| at both ends of interval l, V the mismatch basis (D2)
+            xi = np.hstack([var.index("q"), dq])    # (N, 2n)
+            V = self._mis_basis
+            for c in range(nc):
+                nzr = np.flatnonzero(np.abs(V[:, c]) > 0.0)
+                for blk, (node_off, sign) in enumerate(((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))):
+                    r_ = rz[:, blk * nc + c]
+                    nlp.con_lin.add(r_, z[:-1, c], 1.0)
+                    for a in nzr:
+                        nlp.con_lin.add(r_, xi[node_off:N - 1 + node_off, a], sign * float(V[a, c]))
+                    nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+            cols = np.zeros(0, dtype=np.int64)
         for c, k in enumerate(cols):
             kq = int(k) - n
             for blk, (node_off, sign) in enumerate(((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))):
@@ -513,6 +630,10 @@ class Transcription:
                 nlp.con_lin.add(ru[:, j], var.index("u")[:, j], 1.0)
             nlp.lo[ru.ravel()], nlp.hi[ru.ravel()] = -prob.u_max, prob.u_max  # type: ignore[union-attr]
         if prob.y_limits is None:  # type: ignore[union-attr]
+            if self.dynamic:   # input rows alone (u_max): the damper columns and the tightening block
+                if self._n_zeta:
+                    self._build_zeta(None)
+                self._build_tightening()
             return
         if self.tube_mode == "continuous":
             assert self.design is not None
@@ -527,6 +648,8 @@ class Transcription:
             self._block("y_lim_lo", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, ny:], 1.0, "con")
             if self.tube_mode == "sampled" and self._n_zeta:
                 self._build_zeta(rl)
+            if self.dynamic:
+                self._build_tightening()
         # the rows' bounds depend on the window (node 0 measured, a free tail): set_window writes them
         if prob.limit_weight is not None:  # type: ignore[union-attr]
             s = var.index("s_y")
@@ -624,6 +747,8 @@ class Transcription:
                 nlp.res_offset[rr.index("track")] = -self._yref
             return
         self._window_pattern = (iT, bool(soft))
+        if self.tight_kernel is not None:
+            self.tight_kernel.i_last = iT      # rows after the terminal node are free: not evaluated
         nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
         if not soft:
             nlp.lo[rt[iT]], nlp.hi[rt[iT]] = yT, yT
@@ -642,8 +767,9 @@ class Transcription:
             lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
             nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
             nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
-            if self.tube_mode == "sampled":
-                # the plan's output within the limits less the tube's worst case beta_i (F3)
+            if self.tube_mode == "sampled" and not self.dynamic:
+                # the plan's output within the limits less the tube's worst case beta_i (F3); the dynamic
+                # tube's beta(kappa) is in the rows themselves (the tightening block, D2)
                 nlp.hi[rl[:, :ny]] = self._lim_hi
                 nlp.lo[rl[:, ny:]] = self._lim_lo
             nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
@@ -757,6 +883,13 @@ class Transcription:
                 u_mpc = (Uv[i] - ka * ui) / (km - ka) if km != ka else Uv[i]
                 x[var.at("u", i)] = u_mpc
                 x[var.at("u_aux", i)] = ui - u_mpc
+            if "zeta" in var and self.sampled is not None:
+                if self.dynamic:
+                    v = np.abs(np.hstack([Q, DQ]) @ self._mis_basis)
+                else:
+                    v = np.abs(DQ[:, self.sampled.mismatch_cols - n])
+                x[var.index("zeta")[:-1]] = np.maximum(v[:-1], v[1:])
+                x[var.index("zeta")[-1]] = v[-1]
         elif self.kind == "P3":
             assert self.design is not None
             prob = self.problem
