@@ -380,8 +380,9 @@ class SampledTightening:
         if self.mismatch_cols.size:
             v = np.abs(dq_plan[:, self.mismatch_cols - n])
             zeta = np.maximum(v[:-1], v[1:])                  # (N-1, nc)
-            for i in range(1, N):
-                beta[i] += sum(self.G[i - 1 - l] @ zeta[l] for l in range(i))
+            for y in range(beta.shape[1]):   # beta[i] += sum_{l<i} G[i-1-l] zeta_l: a convolution
+                for c in range(zeta.shape[1]):
+                    beta[1:, y] += np.convolve(self.G[:N - 1, y, c], zeta[:, c])[:N - 1]
             for i in range(1, N):
                 width[i] = self.tube.a * width[i - 1] + (self.width[i] - self.tube.a * self.width[i - 1]) \
                     + float(self.b_mismatch @ zeta[i - 1])

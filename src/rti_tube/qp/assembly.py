@@ -151,6 +151,9 @@ class QPAssembler:
         self._qscale = self.D.copy()
         self._pscale = self._pscale_unit.copy()
         self._prox = np.ascontiguousarray(2.0 * nlp.var_prox * self.D**2)
+        self._lin_q = np.ascontiguousarray(nlp.lin_cost * self.D)
+        self._has_lin = bool(np.any(nlp.lin_cost))
+        self._lin_value = 0.0
         self.P_changed = True
         self._scaled = False
         self.A = pat.matrix(self.A_data)
@@ -175,8 +178,11 @@ class QPAssembler:
             b.set_targets(mult=np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0))
         self._pscale = self.obj_scale * self._pscale_unit
         self._qscale = self.obj_scale * self.D
-        # the NLP's proximal weights (1/2 mu |dx_j|^2 in its own units) on the scaled diagonal
+        # the NLP's proximal weights (mu |dx_j|^2 in its own units) on the scaled diagonal
         self._prox = np.ascontiguousarray(2.0 * self.obj_scale * self.nlp.var_prox * self.D**2)
+        # the NLP's linear cost c^T x: its gradient in the scaled step
+        self._lin_q = np.ascontiguousarray(self.obj_scale * self.nlp.lin_cost * self.D)
+        self._has_lin = bool(np.any(self.nlp.lin_cost))
 
     def equilibrate(self, iterations: int, *, min_scaling: float = 1e-4, max_scaling: float = 1e4) -> None:
         """Modified Ruiz equilibration of the current QP, folded into ``D``, ``E`` and the objective factor.
@@ -298,6 +304,9 @@ class QPAssembler:
                                self._P_new, self._prox)
         self.P_changed = bool(K.copy_if_changed(self._P_new, self.P_data))
         K.gauss_newton_gradient(self._J_rows, self._J_cols, self._J, rho, self._qscale, self.q)
+        if self._has_lin:   # the linear cost term (exact penalties): a constant gradient
+            self.q += self._lin_q
+            self._lin_value = float(nlp.lin_cost @ xbar)
 
     def freeze_matrix(self) -> None:
         """Record the current ``A`` as the matrix the backend holds."""
@@ -344,7 +353,7 @@ class QPAssembler:
 
     def cost(self) -> float:
         """Cost at the last linearization point."""
-        return float(self.rho @ self.rho)
+        return float(self.rho @ self.rho) + (self._lin_value if self._has_lin else 0.0)
 
     def dense_qp(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(P_full, q, A, l, u)`` as dense arrays (for checks; allocates)."""

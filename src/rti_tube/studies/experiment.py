@@ -18,6 +18,7 @@ from .._typing import FloatArray
 from .._validate import one_of
 from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.dynamic_tube import TubeGain
+from ..qp.osqp_backend import OSQPSettings
 from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
@@ -164,6 +165,10 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
                                   scaling=setup.scaling, terminal=sc.terminal, **limits)
     elif kind in SAMPLED_KINDS:
         n = setup.model.n
+        if limits["limit_weight"] is not None:
+            # the tube's promise holds where the plan meets the tightened limits: an exact penalty keeps
+            # the slack at zero wherever it can (the quadratic one alone lets an active limit be exceeded)
+            limits["limit_l1"] = limits["limit_weight"]
         bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement,
                             prediction=sc.tube_prediction)
         try:
@@ -193,7 +198,10 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         # the exact KKT refinement (T5) re-factorizes many times per tick on the sampled tube's
         # degenerate |dq| rows at the same closed loop (docs/decisions.md F3 has the numbers);
         # the sampled tube has no alpha for ADMM's error to bias
-        settings = RTISettings(solver=SolverSettings(exact_kkt=False))
+        # (sampled tubes: OSQP's relative tolerance at 1e-6, its absolute one at the default 1e-4: with the default
+        # 1e-4 the inexact dynamics rows of the last ticks of a shrinking horizon moved the plan's next node by
+        # up to 3.8x the tube's one-step bound, at no measurable cost)
+        settings = RTISettings(solver=SolverSettings(exact_kkt=False, osqp=OSQPSettings(eps_rel=1e-6)))
     return RTIController(prob, settings or RTISettings())
 
 

@@ -161,6 +161,9 @@ class SparseNLP:
         Square-root weight of each residual (data).
     var_scale : ndarray, shape (n_var,)
         Typical magnitude of each variable: the QP solves for ``x / var_scale``.
+    lin_cost : ndarray, shape (n_var,)
+        A linear cost term ``c^T x`` added to the sum of squares (the exact penalty of elastic limits: a
+        slack then stays zero wherever the limit can be met; 0: none).
     var_prox : ndarray, shape (n_var,)
         Proximal weight ``mu_j`` of each variable: the QP of a linearization adds ``mu_j dx_j^2`` to its
         cost (a step penalty that leaves the fixed points of the iteration unchanged; 0: none).
@@ -184,6 +187,7 @@ class SparseNLP:
         self.res_weight = np.ones(res_rows.size)
         self.var_scale = np.ones(var.size)
         self.var_prox = np.zeros(var.size)
+        self.lin_cost = np.zeros(var.size)
         self.row_kind_scale: dict[str, float | None] = {k: None for k in rows.kinds}
         self.objective_scale: float | None = None
 
@@ -243,9 +247,9 @@ class SparseNLP:
         return rho, J
 
     def cost(self, x: FloatArray) -> float:
-        """``J(x) = sum (w rho)^2``."""
+        """``J(x) = sum (w rho)^2 + c^T x``."""
         rho, _ = self.residuals(x)
-        return float(rho @ rho)
+        return float(rho @ rho) + float(self.lin_cost @ np.asarray(x, dtype=np.float64))
 
     def violation(self, x: FloatArray) -> FloatArray:
         """Constraint violation ``max(lo - g, 0, g - hi)`` per row."""

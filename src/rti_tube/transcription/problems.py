@@ -479,6 +479,11 @@ class TubeMPCProblem:
         stays feasible when the tube at activation is wider than the distance to a limit; a
         quadratic penalty lets an active limit be exceeded by about ``multiplier / (2 W h)``, so
         choose ``W`` large against the other weights.
+    limit_l1 : float, optional
+        With elastic limits, also the linear cost ``limit_l1 sum_k s_k h`` of the slack: an exact
+        penalty, so that the slack stays zero wherever the (tightened) limits can be met at all, once
+        ``limit_l1`` exceeds the limit rows' multipliers (the quadratic penalty alone lets a limit be
+        exceeded by ``multiplier / (2 W h)``) [1/m s or 1/rad s]. ``None``: none.
     tightening_eta : float
         ``eta`` of the tightening margin (keeps ``m`` differentiable at ``c = 0``).
     tube : {"continuous", "sampled"}
@@ -530,6 +535,7 @@ class TubeMPCProblem:
     u_max: float | None = None
     y_limits: tuple[float, float] | None = None
     limit_weight: float | None = None
+    limit_l1: float | None = None
     tightening_eta: float = 1e-6
     tube: Literal["continuous", "sampled"] = "continuous"
     tube_bounds: TubeBounds | None = None
@@ -551,6 +557,10 @@ class TubeMPCProblem:
         if self.u_max is not None:
             real(self.u_max, "u_max", lo=0.0, lo_open=True, hi=1e12)
         check_output_limits(self.y_limits, self.limit_weight)
+        if self.limit_l1 is not None:
+            if self.limit_weight is None:
+                raise SettingsError("`limit_l1` is a penalty of the elastic limits' slack: give `limit_weight` too.")
+            real(self.limit_l1, "limit_l1", lo=0.0, lo_open=True, hi=1e12)
         real(self.tightening_eta, "tightening_eta", lo=0.0, lo_open=True, hi=1e6)
         boolean(self.predict_disturbance, "predict_disturbance")
         _check_scaling(self.scaling)

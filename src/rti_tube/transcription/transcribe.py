@@ -661,6 +661,9 @@ class Transcription:
             rr = nlp.res_rows.index("limit_slack")
             nlp.res_lin.add(rr.ravel(), s.ravel(), 1.0)
             nlp.res_weight[rr.ravel()] = np.sqrt(self.h * float(prob.limit_weight))  # type: ignore[union-attr]
+            l1 = getattr(prob, "limit_l1", None)
+            if l1 is not None:   # the exact penalty c^T s (C2)
+                nlp.lin_cost[s.ravel()] = self.h * float(l1)
 
     def _build_cost(self) -> None:
         nlp, var, model, h = self.nlp, self.var, self.model, self.h
@@ -1007,6 +1010,27 @@ class Transcription:
         if self.sampled is None:
             raise SettingsError("tube_promise needs P3 with tube='sampled'.")
         return self.sampled.promise(self.node_values(x, "dq"))
+
+    def promise_at(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The tightening that the plan ``x`` promises, ``(beta_y (N, ny), beta_u (N, m))`` (P3, sampled tube).
+
+        ``|y(x_true(t_i)) - y(q_i)| <= beta_y[i]`` for every disturbance inside the declared bounds
+        (exact for the linearized loop): the dynamic tube's at the plan's gains and damper bounds (D2),
+        the static tube's with the plan's motion through a damper mismatch (F3.4). ``beta_u``: the input
+        the ancillary action may need at node ``i`` (zero for the static tube, which keeps no reserve).
+        Allocates.
+        """
+        if self.sampled is None:
+            raise SettingsError("promise_at needs P3 with tube='sampled'.")
+        if self.dynamic and self.tube_window is not None:
+            from ..ancillary.dynamic_tube import evaluate_tightening
+
+            kap = np.asarray(x)[self.var.index("kappa")[:, 0]]
+            zet = np.asarray(x)[self.var.index("zeta")[:-1]] if self._n_zeta else None
+            by, bu = evaluate_tightening(self.tube_window, kap, zet, i_last=self.terminal_node)[:2]
+            return by, bu
+        beta, _ = self.sampled.promise(self.node_values(x, "dq"))
+        return beta, np.zeros((self.N, self.model.m))
 
     # ============================================================ reading
     def node_values(self, x: FloatArray, kind: str) -> FloatArray:
