@@ -358,6 +358,13 @@ class MeasurementGate:
         Used when ``settings.substeps`` is None (:func:`default_substeps`).
     """
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the read-only view of the look-ahead prediction is a view again
+        (pickle stores a view as an array of its own)."""
+        self.__dict__.update(state)
+        self._ahead_x_view = self._ahead_x.view()
+        self._ahead_x_view.setflags(write=False)
+
     def __init__(self, model: MechanicalModel, settings: GateSettings, h: float, *, accel_bound: ArrayLike,
                  noise: ArrayLike, substeps: int = 1) -> None:
         if not isinstance(settings, GateSettings):

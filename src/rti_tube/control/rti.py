@@ -214,6 +214,18 @@ class RTIController:
         self._y_pre = np.zeros(nc)
         self._zero_y = np.zeros(nc)
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the read-only view of the returned input is a view again.
+
+        Pickling a controller is supported (the README's "Save and load"): its QP backend carries the
+        data and the iterate it holds and sets its solver up again from them (in the pickled
+        controller too, :meth:`OSQPBackend.__getstate__`), so the copy runs the same closed loop, bit
+        for bit, in this or another process.
+        """
+        self.__dict__.update(state)
+        self._u_view = self._u.view()
+        self._u_view.setflags(write=False)
+
     def _init_bound_rows(self) -> None:
         """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): the projection of
         :func:`~rti_tube.qp.kernels.accept_step`."""

@@ -486,6 +486,17 @@ class Supervisor:
             return math.inf
         return worst
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the read-only view of :attr:`u_end` is a view again.
+
+        A pickled supervisor (configured, reset, primed or mid-loop) runs the same closed loop as the
+        original from the point where it was pickled, bit for bit, in another process too (its
+        controller's QP solver is set up again from the data it holds, in both: ``OSQPBackend``).
+        """
+        self.__dict__.update(state)
+        self._u_end_view = self._u_end.view()
+        self._u_end_view.setflags(write=False)
+
     # --------------------------------------------------------------- API
     def reset(self, x0: ArrayLike, t0: float = 0.0) -> None:
         """Forget the past; the observer (if any) starts with ``dtil = 0``; ``x0`` seeds the gate.

@@ -87,6 +87,14 @@ class QPAssembler:
         Whether the last linearization changed ``P``'s values.
     """
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the CSC matrices ``A`` and ``P`` write through to ``A_data`` and
+        ``P_data`` again. Pickle stores a view as an array of its own, so without this the kernels would
+        fill ``A_data`` while the backend reads a stale copy in ``A.data``."""
+        self.__dict__.update(state)
+        self.A.data = self.A_data
+        self.P.data = self.P_data
+
     def __init__(self, nlp: SparseNLP, *, reg: float = 0.0) -> None:
         self.nlp = nlp
         self.reg = float(reg)

@@ -279,7 +279,18 @@ def _osqp_error(exc: BaseException) -> str:
 
 
 class OSQPBackend:
-    """OSQP 1.x, set up once and updated in place."""
+    """OSQP 1.x, set up once and updated in place.
+
+    Pickling (and ``copy.deepcopy``) is supported. OSQP's solver object itself cannot be pickled, and
+    its state is more than the data last pushed: the Ruiz scaling is recomputed from the data it
+    holds at every matrix update, its step size ``rho`` adapts inside a solve, and its iterate
+    carries over to the next solve. None of that can be read back from OSQP. The backend therefore
+    keeps the data as last pushed to OSQP (problem-sized buffers, written in place at each push),
+    the last iterate it set or received, and reads the current ``rho`` when pickled; from these
+    :meth:`_rebuild` sets a new solver up. Pickling rebuilds the pickled backend's own solver in
+    the same way, so the original and the copy continue from the same solver state and run the
+    same iterations, bit for bit, in this or another process (one KKT factorization each).
+    """
 
     def __init__(self, settings: OSQPSettings | None = None) -> None:
         self.settings = settings or OSQPSettings()
@@ -316,6 +327,71 @@ class OSQPBackend:
         self._nokeep = np.zeros(0, dtype=np.int64)
         #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
         self.last_info = None
+        #: Solvers set up again from the held data (pickling, :meth:`_rebuild`); not in :attr:`setups`.
+        self.rebuilds = 0
+        # what OSQP holds, in its own (reduced, clipped) space: the data as last pushed and the
+        # iterate last set or returned (for pickling: :meth:`__getstate__`)
+        self._cur_P: sps.csc_matrix | None = None
+        self._cur_A: sps.csc_matrix | None = None
+        self._cur_q = np.zeros(0)
+        self._cur_l = np.zeros(0)
+        self._cur_u = np.zeros(0)
+        self._it_x = np.zeros(0)
+        self._it_y = np.zeros(0)
+        self._it_valid = False
+        self._rho_now = float(self.settings.rho)
+
+    # --------------------------------------------------------------- pickling
+    def __getstate__(self) -> dict[str, object]:
+        """The backend without OSQP's solver object (which cannot be pickled): the data, iterate and
+        ``rho`` that OSQP holds. A set-up solver is rebuilt from them here as well, so the pickled
+        backend and its copy continue identically (class docstring)."""
+        if self._solver is not None:
+            self._rho_now = self._current_rho()
+            self._rebuild()
+        state = self.__dict__.copy()
+        state["_was_setup"] = self._solver is not None
+        state["_solver"] = None
+        state["_ext"] = None
+        state["last_info"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        was_setup = bool(state.pop("_was_setup", False))
+        self.__dict__.update(state)
+        if was_setup:
+            self._rebuild()
+
+    def _current_rho(self) -> float:
+        """OSQP's step size now (``adaptive_rho`` moves it inside a solve)."""
+        ext = self._ext
+        get = getattr(ext, "get_settings", None)
+        if get is not None:
+            return float(get().rho)
+        return float(self._rho_now)
+
+    def _rebuild(self) -> None:
+        """Set a new OSQP solver up from the held data, ``rho`` and iterate (one KKT factorization)."""
+        if self._cur_P is None or self._cur_A is None:
+            raise SettingsError("call `setup` before rebuilding the backend.")
+        opts = asdict(self.settings)
+        if opts["time_limit"] == 0.0:
+            opts["time_limit"] = 1e10
+        opts["max_iter"] = self._max_iter
+        opts["rho"] = min(max(self._rho_now, 1e-6), 1e6)
+        solver = osqp.OSQP()
+        try:
+            solver.setup(P=self._cur_P, q=self._cur_q, A=self._cur_A, l=self._cur_l, u=self._cur_u, **opts)
+        except Exception as exc:  # the held data was accepted by OSQP before: this is not expected
+            raise SolveError(f"OSQP setup from the held data failed: {_osqp_error(exc)}") from exc
+        self._solver = solver
+        self._ext = getattr(solver, "_solver", None)
+        if self._it_valid:
+            if self._ext is not None:
+                self._ext.warm_start(self._it_x, self._it_y)
+            else:
+                solver.warm_start(x=self._it_x, y=self._it_y)
+        self.rebuilds += 1
 
     @property
     def factorizations(self) -> int:
@@ -385,6 +461,15 @@ class OSQPBackend:
         except Exception as exc:  # OSQP raises ValueError/OSQPException for bad data
             raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
         self._solver = solver
+        self._cur_P = sps.csc_matrix(P, copy=True)
+        self._cur_A = sps.csc_matrix(A, copy=True)
+        self._cur_q = np.array(q, dtype=np.float64)
+        self._cur_l = np.array(l, dtype=np.float64)
+        self._cur_u = np.array(u, dtype=np.float64)
+        self._it_x = np.zeros(A.shape[1])
+        self._it_y = np.zeros(A.shape[0])
+        self._it_valid = False
+        self._rho_now = float(self.settings.rho)
         # OSQP's compiled solver: updates and solves go to it directly (the Python wrapper copies the
         # bounds, builds a namespace of every info field and keeps a derivative cache at each call)
         self._ext = getattr(solver, "_solver", None)
@@ -468,6 +553,21 @@ class OSQPBackend:
                     ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
             if matrix:
                 self.t_factor += time.perf_counter() - t0
+            self._hold(q, l, u, Px, Ax)
+
+    def _hold(self, q: FloatArray | None, l: FloatArray | None, u: FloatArray | None, Px: FloatArray | None,
+              Ax: FloatArray | None) -> None:
+        """Keep what OSQP now holds (in place; for pickling). Bounds are held clipped to OSQP's infinity."""
+        if q is not None:
+            np.copyto(self._cur_q, q)
+        if l is not None:
+            np.clip(l, -self._infty, self._infty, out=self._cur_l)
+        if u is not None:
+            np.clip(u, -self._infty, self._infty, out=self._cur_u)
+        if Px is not None and self._cur_P is not None:
+            np.copyto(self._cur_P.data, Px)
+        if Ax is not None and self._cur_A is not None:
+            np.copyto(self._cur_A.data, Ax)
 
     def _mark_stable_rows(self) -> None:
         """The stable rows as a mask over the pushed rows (empty without stable rows), for the fused pass."""
@@ -501,6 +601,10 @@ class OSQPBackend:
             return
         ext.update_data_vec(q=q, l=self._lclip, u=self._uclip)
         self.fused_updates += 1
+        if q is not None:
+            np.copyto(self._cur_q, q)
+        np.copyto(self._cur_l, self._lclip)
+        np.copyto(self._cur_u, self._uclip)
 
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
         ex = self._ex
@@ -512,6 +616,9 @@ class OSQPBackend:
             self._ext.warm_start(x, y)
         else:
             s.warm_start(x=x, y=y)
+        np.copyto(self._it_x, x)
+        np.copyto(self._it_y, y)
+        self._it_valid = True
 
     def set_rho(self, rho: float) -> None:
         """Set the ADMM step size (OSQP ``update_rho``: one KKT refactorization, counted in :attr:`rho_updates`)."""
@@ -557,6 +664,11 @@ class OSQPBackend:
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
         self.t_solve += time.perf_counter() - t0
         self.last_info = info
+        # OSQP's iterate carries over to the next solve: held for pickling (in OSQP's space)
+        if x is not None and y is not None and x.shape == self._it_x.shape and y.shape == self._it_y.shape:
+            np.copyto(self._it_x, x)
+            np.copyto(self._it_y, y)
+            self._it_valid = _bad_entry(self._it_x, False) < 0 and _bad_entry(self._it_y, False) < 0
         status = _STATUS.get(int(info.status_val), QPStatus.ERROR)
         if x is not None and x.shape == self._x.shape and _bad_entry(x, False) < 0:
             np.copyto(self._x, x)

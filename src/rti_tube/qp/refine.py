@@ -88,6 +88,12 @@ class ActiveSetRefinement:
         Tolerance of the feasibility and multiplier-sign checks (scaled QP units).
     """
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the KKT matrix writes through to ``_data`` again (pickle
+        stores a view as an array of its own)."""
+        self.__dict__.update(state)
+        self._K.data = self._data
+
     def __init__(self, P: sps.csc_matrix, A: sps.csc_matrix, *, delta: float = 1e-12, max_corrections: int = 10,
                  tol: float = 1e-9) -> None:
         n, m = P.shape[0], A.shape[0]
