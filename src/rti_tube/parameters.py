@@ -51,7 +51,7 @@ class ParameterSet:
         self.derived_names: tuple[str, ...] = tuple(derived or {})
         self.symbols: dict[str, sp.Symbol] = {k: sp.Symbol(k, real=True) for k in (*up_names, *names)}
         known = {self.symbols[k] for k in (*up_names, *self.base_names)}
-        self._derived_funcs: list[Any] = []
+        funcs: list[Any] = []
         self._derived_exprs: dict[str, sp.Expr] = {}
         arg_syms = [self.symbols[k] for k in (*up_names, *self.base_names)]
         for k, e in (derived or {}).items():
@@ -61,11 +61,31 @@ class ParameterSet:
             if extra:
                 raise ModelError(f"derived parameter `{k}` uses unknown symbols {sorted(map(str, extra))}.")
             self._derived_exprs[k] = expr
-            self._derived_funcs.append(sp.lambdify(list(arg_syms), expr, modules="math"))
+            funcs.append(sp.lambdify(list(arg_syms), expr, modules="math"))
             known.add(self.symbols[k])
             arg_syms.append(self.symbols[k])
+        self._derived_funcs: list[Any] | None = funcs
         self._base = np.array([self._checked(k, v) for k, v in base.items()], dtype=np.float64)
         self.theta = self._compute(self._base)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickling: without the lambdified functions of the derived parameters (they cannot be
+        pickled); :meth:`_funcs` makes them again from their expressions when first needed."""
+        state = self.__dict__.copy()
+        state["_derived_funcs"] = None
+        return state
+
+    def _funcs(self) -> list[Any]:
+        """The derived parameters' functions of the values before them (made again after unpickling)."""
+        if self._derived_funcs is None:
+            up = self.upstream.names if self.upstream is not None else ()
+            args = [self.symbols[k] for k in (*up, *self.base_names)]
+            funcs = []
+            for k in self.derived_names:
+                funcs.append(sp.lambdify(list(args), self._derived_exprs[k], modules="math"))
+                args.append(self.symbols[k])
+            self._derived_funcs = funcs
+        return self._derived_funcs
 
     @staticmethod
     def _checked(name: str, value: object) -> float:
@@ -99,7 +119,7 @@ class ParameterSet:
     def _compute(self, base: FloatArray) -> FloatArray:
         up = self.upstream.theta if self.upstream is not None else np.zeros(0)
         vals = [*up, *base]
-        for k, f in zip(self.derived_names, self._derived_funcs):
+        for k, f in zip(self.derived_names, self._funcs()):
             try:
                 v = float(f(*vals))
             except (ZeroDivisionError, ValueError) as exc:
