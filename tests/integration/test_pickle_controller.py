@@ -63,7 +63,7 @@ def _flexible_joint() -> rt.Scenario:
 
 
 CASES = {
-    "two_mass_p3": (lambda: rt.studies.get_scenario("two_mass"), "p3", 40),
+    "two_mass_p3": (lambda: rt.studies.get_scenario("two_mass"), "p3", 20),
     "inertia_wheel_p3": (lambda: rt.studies.get_scenario("inertia_wheel"), "p3", 40),
     "flexible_joint_p3_tube": (_flexible_joint, "p3_tube", 40),
 }
