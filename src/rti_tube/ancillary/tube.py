@@ -64,7 +64,7 @@ class TubeSettings:
         ``"matched"``; ``mu`` [1/s, ``|delta'| < mu |p|``] for ``"adaptive"``.
     eta : float
         Smoothing of ``||s||`` in the optimizer, same unit as ``s``. Choose it small against
-        the typical ``|s|`` (seed-math 4.3: 1e-6 for the two-mass system, about 1e-4 |s| for
+        the typical ``|s|`` (seed-math 4.3: 1e-6 for the two-mass system, about 1e-4 ``|s|`` for
         the inertia wheel).
     tau : float
         Width of the smooth switch ramp below ``H_d = c`` [J] (> 0; the exact step is the

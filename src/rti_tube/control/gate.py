@@ -424,7 +424,7 @@ class MeasurementGate:
         self._ahead_t = 0.0
         #: checks whose prediction was made ahead of the sample (:meth:`predict_ahead`)
         self.predicted_ahead = 0
-        #: innovation ratio of the last sample (max over components of |x - xhat| / threshold; > 1 rejects)
+        #: innovation ratio of the last sample (max over components of ``|x - xhat|`` / threshold; > 1 rejects)
         self.ratio = 0.0
         #: ticks since the last accepted sample
         self.since = 0
