@@ -2,7 +2,7 @@
 
 :func:`reproduce` runs the closed loops listed by :func:`run_specs` (in parallel processes),
 writes each run's metrics as JSON, draws the figures of :data:`FIGURES`, and writes
-``summary.md`` / ``summary.json``: the table of every run, the paper-vs-ours table of the claims
+``summary.md`` / ``summary.json``: the table of every run, the paper-vs-rti_tube table of the claims
 of Sect. 5 (:func:`claims`), the controller ranking per scenario "in the paper's sense"
 (:func:`superiority`) and the evidence for the inertia-wheel tuning (:func:`iwp_tuning`).
 With ``docs=PATH`` the generated blocks of a markdown file (between ``<!-- BEGIN name -->`` and
@@ -487,7 +487,7 @@ def _ticks_per_window(ws: list[Any], h: float) -> str:
 
 
 def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> list[dict[str, Any]]:
-    """The quantitative claims of Sect. 5, the paper's value beside ours (only for runs present)."""
+    """The quantitative claims of Sect. 5, the paper's value beside rti_tube's (only for runs present)."""
     out: list[dict[str, Any]] = []
 
     def get(sc: str, lab: str) -> dict[str, Any] | None:
@@ -631,7 +631,7 @@ def markdown_blocks(summary: dict[str, Any]) -> dict[str, str]:
           r["max_abs_error"], r["max_rel_error_pct"], r["rms_error"], r["max_abs_error_after_mpc"], r["mpc_ticks"],
           _win(r["mpc_windows_s"], h_of[r["scenario"]]), r["input_effort"], r["max_abs_input"], r["alpha_range"],
           r["tube_width_range"], r["qp_failures"], r["tick_median_ms"]] for r in runs])
-    blocks["claims"] = _table(["figure", "claim", "paper", "ours", "run"],
+    blocks["claims"] = _table(["figure", "claim", "paper", "rti_tube", "run"],
                               [[c["figure"], c["claim"], c["paper"], c["ours"], f"`{c['source']}`"] for c in summary["claims"]])
     blocks["superiority"] = _table(
         ["scenario", "P3 against", "verdict", "max e: P3 / other", "RMS e: P3 / other", "MPC ticks: P3 / other"],
@@ -696,7 +696,7 @@ def scenario_table() -> str:
                      ", ".join(f"{k} = {v:g}" for k, v in sc.plant_params) or "nominal",
                      f"{sc.ff_ic}, Q/R = {sc.ff_Q / sc.ff_R:g}", f"{sc.p2_Q:g} / {sc.p2_R:g}", sc.fixed_alpha,
                      sc.observer_gamma])
-    return _table(["scenario", "paper", "reference (our design)", "x0 = (q, dq)", "t_f / intervals", "tol",
+    return _table(["scenario", "paper", "reference (rti_tube's design)", "x0 = (q, dq)", "t_f / intervals", "tol",
                    "(k_m, k_a)", "k_v", "eps or mu", "R / gamma_obj", "P2/P3 horizon", "plant", "P1 initial state",
                    "P2 Q / R", "fixed alpha", "observer gamma"], body)
 
