@@ -18,7 +18,7 @@ controller unnoticed. The closing summary (``conftest_peer.py``) prints the rati
 
 Closed loop: Algorithm 1 with the MPC on at every tick and the policy ``k_m = 1, k_a = 0`` (the
 MPC's first input is applied): with the paper's two-mass policy (1, 1) the plant input is
-``u_ida(x; alpha_1, c)``, on which the MPC acts only through ``alpha_1 = alpha_min`` (seed-math A7),
+``u_ida(x; alpha_1, c)``, on which the MPC acts only through ``alpha_1 = alpha_min`` (the checked mathematics (docs/paper-errata.md) A7),
 so tracking could not tell the solvers apart; the printed inertia-wheel policy (20, -4) diverges
 under a zero-order hold (E18).
 

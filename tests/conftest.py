@@ -34,7 +34,7 @@ class System:
     name: str
     model: SymbolicModel          # the controller's (nominal) model
     plant_model: SymbolicModel    # the true plant: 2MSD b = 9; IWP = nominal (its uncertainty is delta)
-    design: IdaPbcDesign          # corrected design (seed-math E1 / E10-E13)
+    design: IdaPbcDesign          # corrected design (the checked mathematics (docs/paper-errata.md) E1 / E10-E13)
     printed: IdaPbcDesign         # the paper's printed tuning / reading
     q_scale: float                # typical |q| of a random test point [m or rad]
     dq_scale: float               # typical |dq| [m/s or rad/s]
@@ -53,7 +53,7 @@ def two_mass() -> System:
 @pytest.fixture(scope="session")
 def inertia_wheel() -> System:
     model = inertia_wheel_pendulum()
-    # the paper's tuning: the numbers of seed-math 9/10 are for it (the library's default is FRICTION_TUNING)
+    # the paper's tuning: the numbers of paper-errata 9/10 are for it (the library's default is FRICTION_TUNING)
     return System("inertia_wheel", model, model, inertia_wheel_design(model, tuning="paper"),
                   inertia_wheel_design(model, reading="printed"), q_scale=0.6, dq_scale=0.5, r_scale=0.5,
                   dtil_scale=0.1)

@@ -2,7 +2,7 @@
 
 Nothing here computes an expected value from the library's own formulas: the laws below only
 *call* the library (the thing under test) and the checks compare its output with independent
-quantities (finite differences, closed forms, the seed-math numbers).
+quantities (finite differences, closed forms, the the checked mathematics (docs/paper-errata.md) numbers).
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ class TubeLaw:
     The plant receives ``u_law(x; alpha, c) - delta0(s)``: a matched disturbance
     ``delta = G delta0`` acting as ``M q'' + g = G u - delta`` is the same as subtracting
     ``delta0`` from the input. ``delta0 = -0.999 eps tanh(s / 1e-4)`` is the adversarial choice
-    of seed-math 4.2 (it pushes ``H_d`` up at almost the bound ``eps``).
+    of paper-errata 4.2 (it pushes ``H_d`` up at almost the bound ``eps``).
 
     ``mode``:
         ``"smooth"`` -- the library's C2 law ``u_ida`` (``sigma = 1`` exactly for ``H_d >= c``);

@@ -29,7 +29,7 @@ class PointSymbols:
     c : Symbol
         Tube width c (eq. 23) [energy, J].
     r : tuple of Symbol, length ny
-        Reference output y* at the node, e.g. ``x2*`` (seed-math A13).
+        Reference output y* at the node, e.g. ``x2*`` (the checked mathematics (docs/paper-errata.md) A13).
     dtil : tuple of Symbol, length n
         Disturbance generalized force: the estimate delta-tilde in the IDA-PBC law
         (eq. 32-35), or the disturbance delta acting on the model residual (eq. 8).

@@ -1,6 +1,6 @@
 """Two-mass closed loop with the IDA-PBC law evaluated continuously (Plant.step_continuous), no disturbance.
 
-seed-math 8.2 and 10 item 12. The plant has the damper b = 9 (the law is designed on b = 7; it does
+paper-errata 8.2 and 10 item 12. The plant has the damper b = 9 (the law is designed on b = 7; it does
 not depend on b). ``u = design.u_ida(x, r=[x2*])`` with alpha = c = 0, i.e. ``u_es + u_di``.
 """
 
@@ -45,7 +45,7 @@ def test_converges_to_q_star(trajectory) -> None:
     _, x, _ = trajectory
     x_star = np.array([4.0 / 3.0 * X2_STAR, X2_STAR, 0.0, 0.0])
     err = np.linalg.norm(x[-1] - x_star)
-    # slowest closed-loop mode -0.2674 1/s: e^(-0.2674 * 30) ~ 3.3e-4 (seed-math 8.2: 3.3e-4 at b = 9)
+    # slowest closed-loop mode -0.2674 1/s: e^(-0.2674 * 30) ~ 3.3e-4 (paper-errata 8.2: 3.3e-4 at b = 9)
     assert err < 1e-3
     assert err == pytest.approx(3.3e-4, rel=0.1)
     # the output error decays monotonically in envelope: late errors are far below early ones
@@ -62,7 +62,7 @@ def test_printed_tuning_diverges(two_mass) -> None:
 
 
 def test_nonlinear_spring_gives_the_same_closed_loop(two_mass) -> None:
-    """seed-math 10 item 12: with V1 = 1/2 (k10 + k11 x1^2) x1^2 the closed loop equals the linear one."""
+    """paper-errata 10 item 12: with V1 = 1/2 (k10 + k11 x1^2) x1^2 the closed loop equals the linear one."""
     nl = two_mass_spring_damper(spring="nonlinear")
     d_nl = two_mass_design(nl)
     runs = []
@@ -97,7 +97,7 @@ def test_spring_law_mismatch_shifts_the_equilibrium(two_mass) -> None:
     root = min(r.real for r in roots if abs(r.imag) < 1e-12 and r.real > 0)
     assert q_eq[1] == pytest.approx(root, rel=1e-10)
     assert q_eq[0] == pytest.approx(4.0 / 3.0 * root, rel=1e-10)
-    # seed-math 8.2 quotes x2 = 1.0727; the equilibrium is 1.07326. The quoted value is x2(30 s) of the
+    # paper-errata 8.2 quotes x2 = 1.0727; the equilibrium is 1.07326. The quoted value is x2(30 s) of the
     # b = 9 closed loop from x0 (1.07267: the slow mode has not fully settled), so only 1e-3 is asserted
     assert q_eq[1] == pytest.approx(1.0727, abs=1e-3)
 

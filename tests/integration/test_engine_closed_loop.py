@@ -86,7 +86,7 @@ def test_injected_solver_failure_is_survived(two_mass):
 
 
 def test_policy_identity(two_mass, rng):
-    """pi = k_m u + k_a u_aux = (k_m - k_a) u + k_a u_ida (seed-math 10.16)."""
+    """pi = k_m u + k_a u_aux = (k_m - k_a) u + k_a u_ida (paper-errata 10.16)."""
     ff = two_mass_feedforward(two_mass.model)
     for _ in range(3):
         k_m, k_a = rng.uniform(-2, 2, size=2)

@@ -130,7 +130,7 @@ def test_p3_sqp_optimum_matches_scipy(two_mass):
     assert abs(sol.fun - ours.cost) <= 1e-4 * max(1.0, abs(ours.cost))
     for kind in ("u", "q", "dq"):
         np.testing.assert_allclose(tr.node_values(sol.x, kind), tr.node_values(ours.x, kind), atol=1e-4)
-    # alpha: compare with an absolute tolerance (seed-math 12)
+    # alpha: compare with an absolute tolerance (paper-errata 12)
     np.testing.assert_allclose(tr.node_values(sol.x, "alpha"), tr.node_values(ours.x, "alpha"), atol=1e-4)
 
 
@@ -144,7 +144,7 @@ def test_scaled_qp_has_the_same_solution_as_unscaled(two_mass):
 
 
 def test_literal_p3_decouples(two_mass):
-    """seed-math A7/10.15: alpha* = alpha_min and u* equals the tube-free problem's u*."""
+    """the checked mathematics (docs/paper-errata.md) A7/10.15: alpha* = alpha_min and u* equals the tube-free problem's u*."""
     N = 10
     tr = transcribe(two_mass_p3(two_mass.design, N=N))
     p3 = solve_sqp(tr, start(tr, X0_TM, np.full((N, 1), 7.0)))

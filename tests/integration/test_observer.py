@@ -1,12 +1,12 @@
-"""I&I disturbance observer (eq. 33, 59 as corrected in seed-math 5.1; 9.5; 10 item 21).
+"""I&I disturbance observer (eq. 33, 59 as corrected in paper-errata 5.1; 9.5; 10 item 21).
 
 For a constant disturbance force delta and *any* applied input, the error z = dtil - delta obeys
 z' = -Gamma z exactly, so z(t) = expm(-Gamma t) z(0) along every simulated trajectory. The
 observer state dhat is integrated with the plant (Plant.step_continuous, xi = dhat). The input is an
 arbitrary state- and time-dependent signal, not the IDA-PBC law (whose 64 us damping-injection mode
-would only slow the stiff integrator down, seed-math E18).
+would only slow the stiff integrator down, the checked mathematics (docs/paper-errata.md) E18).
 
-Tolerance: seed-math claims max errors of 4e-16 / 3e-17 and atol 1e-10 as safe. Here (Radau,
+Tolerance: the checked mathematics (docs/paper-errata.md) claims max errors of 4e-16 / 3e-17 and atol 1e-10 as safe. Here (Radau,
 rtol 1e-10, atol 1e-12) the largest observed error is ~1e-14, so atol 1e-10 is asserted.
 """
 
@@ -22,7 +22,7 @@ from rti_tube.systems import paper_disturbance
 
 from helpers import INERTIA_WHEEL_X0, TWO_MASS_X0, simulate
 
-H = 0.00125       # IWP sampling period (seed-math A10) [s]
+H = 0.00125       # IWP sampling period (the checked mathematics (docs/paper-errata.md) A10) [s]
 N_STEPS = 120     # 0.15 s horizon
 
 
@@ -86,7 +86,7 @@ def test_error_decays_exactly(request, system_name: str, kind: str, gamma: float
 
 
 def test_iwp_estimate_after_the_horizon(inertia_wheel) -> None:
-    """seed-math 9.5: Gamma = 3.5 I with dhat(0) = Gamma p(0) gives dtil(0.15) = [0.0910, 0.0183] (41 %),
+    """paper-errata 9.5: Gamma = 3.5 I with dhat(0) = Gamma p(0) gives dtil(0.15) = [0.0910, 0.0183] (41 %),
     Gamma = gamma adj(M) only [2.3e-4, 1.5e-7]; gamma = 50 reaches 99.9 %."""
     model = inertia_wheel.model
     delta = paper_disturbance(model)
@@ -142,7 +142,7 @@ def test_discrete_update_converges(inertia_wheel, include_damping: bool) -> None
 
 def test_estimate_uses_the_applied_input(inertia_wheel) -> None:
     """If the observer is fed another input than the plant received, z settles at G (u_fed - u_applied)
-    (seed-math 5.1). Checked by running with a wrong constant input offset."""
+    (paper-errata 5.1). Checked by running with a wrong constant input offset."""
     model = inertia_wheel.model
     delta = paper_disturbance(model)
     Gamma = rt.observer_gain(model, 50.0, "identity")

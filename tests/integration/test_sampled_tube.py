@@ -62,7 +62,7 @@ def test_the_sampled_tube_function_contracts_along_the_sampled_loop(iwp) -> None
     assert all(g < 1.0 for g in growth) and growth[-1] < 0.9
     assert tube.contracts and tube.a == pytest.approx(np.sqrt(growth[0]), rel=1e-9)
     assert np.min(np.linalg.eigvalsh(tube.P - tube.P_H)) > -1e-9 * np.max(np.abs(tube.P))   # P >= P_H
-    # two-mass at h = 0.25 s: one ZOH step raises H_d (seed-math 13), the tube function does not
+    # two-mass at h = 0.25 s: one ZOH step raises H_d (paper-errata 13), the tube function does not
     m2 = rt.systems.two_mass_spring_damper()
     d2 = rt.systems.two_mass_design(m2)
     F2 = sampled_loop(d2, m2.with_params(b=9.0), 0.25, r=[1.0])[0]

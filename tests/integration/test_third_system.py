@@ -43,7 +43,7 @@ def test_flexible_joint_closed_loop(system: rt.System) -> None:
     # the 20 % softer joint takes the feed-forward beyond the tolerance; the MPCs switch on
     assert ff["max_abs_error"] > sc.tolerance and p2["mpc_ticks"] > 0 and p3["mpc_ticks"] > 0
     # the literal P3 applies u_ida (k_m = k_a = 1, A8), which regulates to the current reference point
-    # and lags the moving reference (seed-math 12): it tracks worse than P2 here, as the equations give
+    # and lags the moving reference (paper-errata 12): it tracks worse than P2 here, as the equations give
     assert p3["max_abs_error"] > p2["max_abs_error"]
     assert p3["tube_width_range"][0] >= 0.0
 

@@ -1,17 +1,17 @@
-"""Proposition 1 (eq. 23-30) along simulated trajectories: seed-math 4.2 and 10 item 13.
+"""Proposition 1 (eq. 23-30) along simulated trajectories: paper-errata 4.2 and 10 item 13.
 
 Two-mass plant (b = 9), matched adversarial disturbance ``delta = G delta0`` with
 ``delta0 = -0.999 eps tanh(s / 1e-4)`` (acting as ``u - delta0``), and the tube width ``c`` integrated
 together with the plant from ``c' = eps |s| - alpha c s^2`` (a ContinuousLaw with n_state = 1).
 
 The law with u0 is the library's smooth ``u_ida``: its switch is *exactly 1 for H_d >= c* (and a C2
-ramp below, where any sigma in [0, 1] is admissible, seed-math 4.3), so it is "u0 on for H_d >= c".
+ramp below, where any sigma in [0, 1] is admissible, paper-errata 4.3), so it is "u0 on for H_d >= c".
 The exact step switch makes Radau crawl along the boundary (a sliding motion of a discontinuous
 vector field); its boundary inequality is checked pointwise in ``property/test_tube_properties.py``.
 
-The start is the one seed-math describes: q = q*, ``w = grad_p H_d`` along the eigenvector of the
+The start is the one the checked mathematics (docs/paper-errata.md) describes: q = q*, ``w = grad_p H_d`` along the eigenvector of the
 negative eigenvalue of sym(D M^-1 M_d), c(0) = H_d(x0) (on the boundary), alpha c(0) = kv. The size
-of w is not given in seed-math; |w| = 1 here. The violation without u0 therefore differs from the
+of w is not given in the checked mathematics (docs/paper-errata.md); |w| = 1 here. The violation without u0 therefore differs from the
 quoted 1.43e-4 (it scales with |w|) -- only its sign is the claim.
 """
 
@@ -33,7 +33,7 @@ def _boundary_start(two_mass, scale: float = 1.0) -> np.ndarray:
     d, plant = two_mass.design, two_mass.plant_model
     _, _, DMM, _ = closed_loop_damping(d, plant)
     ev, V = np.linalg.eigh(0.5 * (DMM + DMM.T))
-    assert ev[0] < 0  # sym(D M^-1 M_d) is indefinite (seed-math 3)
+    assert ev[0] < 0  # sym(D M^-1 M_d) is indefinite (paper-errata 3)
     w = scale * V[:, 0]
     dq = np.linalg.solve(plant.mass_matrix(np.zeros(2)), d.M_d_matrix() @ w)
     return np.concatenate([d.q_star(r=[R]), dq])
@@ -77,7 +77,7 @@ def test_without_u0_the_state_leaves_the_tube(two_mass, boundary_case) -> None:
 
 def test_without_u0_but_with_margin_the_tube_is_invariant(two_mass, boundary_case) -> None:
     """alpha c(0) = kv - 1.2 kappa_min (kappa_min = 0.15 at b = 9): invariant again without u0
-    (seed-math 4.2, the third case of tube_check). The margin is sufficient, not necessary: c grows
+    (paper-errata 4.2, the third case of tube_check). The margin is sufficient, not necessary: c grows
     along this run and alpha c exceeds kv - kappa_min later without a violation."""
     x0, c0, _ = boundary_case
     kappa = 0.15

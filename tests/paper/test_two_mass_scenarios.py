@@ -121,7 +121,7 @@ def test_k_m_changes_the_response_once_the_mpc_is_on() -> None:
 
 
 def test_p2_depends_on_its_tracking_weight() -> None:
-    """P2's Q is not given by the paper; two values give different closed loops (seed-math 12)."""
+    """P2's Q is not given by the paper; two values give different closed loops (paper-errata 12)."""
     lo = run("two_mass", "p2", p2_Q=1e2, tolerance=TIGHT, **TWO_MASS_SHORT)
     hi = run("two_mass", "p2", p2_Q=1e4, tolerance=TIGHT, **TWO_MASS_SHORT)
     assert lo.metrics["finished"] and hi.metrics["finished"]
@@ -130,7 +130,7 @@ def test_p2_depends_on_its_tracking_weight() -> None:
 
 
 def test_feedforward_floor_on_the_nominal_plant_is_below_the_tolerance() -> None:
-    """The feed-forward's own error on the nominal plant b = 7 (seed-math 12): below 0.12 m, above 0."""
+    """The feed-forward's own error on the nominal plant b = 7 (paper-errata 12): below 0.12 m, above 0."""
     m = run("two_mass", "ff", plant_params=(), **TWO_MASS_SHORT).metrics
     assert 0.01 < m["max_abs_error"] < TOL
 

@@ -1,6 +1,6 @@
 """Generalized-alpha: spectral radius, unconditional stability, second order, transcription blocks.
 
-seed-math 1.3 and 10 items 2-3. The order is measured on a damped oscillator declared as a
+paper-errata 1.3 and 10 items 2-3. The order is measured on a damped oscillator declared as a
 :class:`SymbolicModel` (n = m = 1). ``SymbolicModel`` has no time-dependent forcing, and a
 ``sin`` input applied piecewise-constantly would be only first order in h, so the force is
 a *constant* input (exactly representable under the zero-order hold) plus a non-equilibrium
@@ -46,7 +46,7 @@ def test_high_frequency_spectral_radius_is_rho_inf(rho: float) -> None:
 
 @pytest.mark.parametrize("rho", [0.0, 0.3, 0.5, 0.8, 0.9, 1.0])
 def test_limit_characteristic_polynomial(rho: float) -> None:
-    """As Omega -> oo the characteristic polynomial tends to -(lambda + rho)^3 (seed-math 1.3)."""
+    """As Omega -> oo the characteristic polynomial tends to -(lambda + rho)^3 (paper-errata 1.3)."""
     A = GeneralizedAlpha.from_rho_inf(rho).amplification_matrix(1e7)
     np.testing.assert_allclose(np.poly(A), [1.0, 3 * rho, 3 * rho**2, rho**3], atol=1e-6)
 
@@ -102,7 +102,7 @@ def _max_errors(model: rt.SymbolicModel, rho: float, h: float, gamma_shift: floa
         st.params = dataclasses.replace(st.params, gamma=st.params.gamma + gamma_shift)
     n_steps = int(round(T_END / h))
     exact = _exact_states(h, n_steps)
-    s = st.initialize(X0, [FORCE])  # a0 = ddq0 (seed-math 1.4)
+    s = st.initialize(X0, [FORCE])  # a0 = ddq0 (paper-errata 1.4)
     err = np.zeros(2)
     for k in range(n_steps):
         s = st.step(s, [FORCE], h)
@@ -122,7 +122,7 @@ def test_second_order_convergence(oscillator: rt.SymbolicModel, rho: float) -> N
 
 
 def test_order_check_detects_a_wrong_gamma(oscillator: rt.SymbolicModel) -> None:
-    """gamma + 0.1 breaks the order condition: the same measurement then gives order ~1 (seed-math 1.3)."""
+    """gamma + 0.1 breaks the order condition: the same measurement then gives order ~1 (paper-errata 1.3)."""
     errs = np.array([_max_errors(oscillator, 0.9, h, gamma_shift=0.1) for h in STEPS])
     orders = np.log2(errs[:-1] / errs[1:])
     assert np.all(orders < 1.3), orders

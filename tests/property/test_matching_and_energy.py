@@ -1,6 +1,6 @@
 """Matching (eq. 22), the target closed loop (eq. 19) and the energy balance of H_d at random points.
 
-seed-math 3, 10 items 6, 9, 19. Three independent views of the same fact:
+paper-errata 3, 10 items 6, 9, 19. Three independent views of the same fact:
 
 1. ``check_conditions(...)["matching"]`` (the library's own symbolic residual);
 2. the PDE (22) ``G_perp (grad V - M_d M^-1 grad V_d) = 0`` evaluated numerically from the model's
@@ -59,7 +59,7 @@ def test_pde_22_numerically(system, rng) -> None:
 
 
 def test_pde_22_fails_for_the_printed_inertia_wheel(inertia_wheel, rng) -> None:
-    """seed-math 10 item 19: the literal (mixed a1 / I1) formulas do not solve the PDE."""
+    """paper-errata 10 item 19: the literal (mixed a1 / I1) formulas do not solve the PDE."""
     res = [_pde_residual(inertia_wheel.printed, rng.uniform(-0.6, 0.6, 2), [0.0]) for _ in range(10)]
     assert max(res) > 1e-5  # relative; seven orders of magnitude above the corrected design's round-off
 
@@ -88,7 +88,7 @@ def _target_vs_open_loop(system, design, x: np.ndarray, r, dtil) -> tuple[np.nda
 
 
 def test_open_loop_plus_u_ida_is_the_target_closed_loop(system, rng) -> None:
-    """seed-math 10 item 9, with the plant damping (b = 9 for the two-mass system) and, for the
+    """paper-errata 10 item 9, with the plant damping (b = 9 for the two-mass system) and, for the
     inertia wheel, a disturbance force equal to the estimate (the adaptive term of eq. 32-35)."""
     for _ in range(25):
         x = _random_state(system, rng)
@@ -109,7 +109,7 @@ def test_target_closed_loop_differs_for_the_printed_inertia_wheel(inertia_wheel,
 
 
 def test_u_ida_does_not_depend_on_the_damping(two_mass, rng) -> None:
-    """seed-math 3: the law does not depend on D, so a damper error only changes D_d."""
+    """paper-errata 3: the law does not depend on D, so a damper error only changes D_d."""
     d7 = two_mass.design
     d_other = rt.systems.two_mass_design(two_mass.model.with_params(b=2.0))
     for _ in range(5):
@@ -119,7 +119,7 @@ def test_u_ida_does_not_depend_on_the_damping(two_mass, rng) -> None:
 
 # ------------------------------------------------------------------------------ energy balance
 def test_H_d_rate_is_minus_sym_D_d_quadratic_form(system, rng) -> None:
-    """Along the closed loop without disturbance: dH_d/dt = -w^T sym(D_d) w (seed-math 3, E4)."""
+    """Along the closed loop without disturbance: dH_d/dt = -w^T sym(D_d) w (paper-errata 3, E4)."""
     d, plant = system.design, system.plant_model
     n = plant.n
     for _ in range(25):
@@ -152,7 +152,7 @@ def test_two_mass_H_d_never_increases_pointwise(two_mass, rng) -> None:
 
 
 def test_inertia_wheel_sym_D_d_is_indefinite(inertia_wheel) -> None:
-    """seed-math 5.3 / 9.6: with b1 = 0.02, sym(D_d) has the eigenvalue -3.4e-5: report, do not assume."""
+    """paper-errata 5.3 / 9.6: with b1 = 0.02, sym(D_d) has the eigenvalue -3.4e-5: report, do not assume."""
     rep = rt.check_conditions(inertia_wheel.design)
     assert not rep["sym_D_d_pd"].holds
     assert rep["sym_D_d_pd"].value[0] == pytest.approx(-3.396229e-05, rel=1e-5)

@@ -1,6 +1,6 @@
-"""The dynamic tube (eq. 23-25, seed-math 4): rate, switch, backward-Euler width, and the boundary inequality.
+"""The dynamic tube (eq. 23-25, paper-errata 4): rate, switch, backward-Euler width, and the boundary inequality.
 
-The boundary inequality is the heart of Proposition 1 (seed-math 4.2): with u0 switched on at
+The boundary inequality is the heart of Proposition 1 (paper-errata 4.2): with u0 switched on at
 ``H_d = c``, for a matched disturbance ``delta = G delta0`` with ``|delta0| <= eps``,
 
     d/dt (H_d - c) = -w^T sym(D_d) w - s delta0 - eps |s|  <= 0,
@@ -82,7 +82,7 @@ def test_backward_euler_width_keeps_c_nonnegative(c: float, h: float, drive: flo
 
 
 def test_explicit_euler_would_go_negative() -> None:
-    """Why backward Euler (seed-math 4.4): for the IWP h alpha s^2 ~ 19 alpha; explicit Euler flips the sign."""
+    """Why backward Euler (paper-errata 4.4): for the IWP h alpha s^2 ~ 19 alpha; explicit Euler flips the sign."""
     c, h, alpha, w2 = 1.0, 1.3e-3, 1.0, 122.0**2
     assert c + h * (0.0 - alpha * c * w2) < 0.0
     assert 0.0 <= rt.backward_euler_width(c, h, 0.0, alpha, w2) < c
@@ -203,7 +203,7 @@ def test_boundary_inequality_fails_without_u0(two_mass) -> None:
     assert rate_off == pytest.approx(-ev[0] - 0.001 * eps * abs(s), rel=1e-9)
     assert rate_off > 0.0
     assert _boundary_rate(d, plant, x, alpha, delta0, u0_on=True) < 0.0
-    # with alpha c = kv - 1.2 kappa_min the inside-tube condition holds again (seed-math 4.2)
+    # with alpha c = kv - 1.2 kappa_min the inside-tube condition holds again (paper-errata 4.2)
     kappa = rt.check_conditions(d, plant=plant)["inside_tube"].value[1]
     rate_margin = _boundary_rate(d, plant, x, (kv - 1.2 * kappa) / c, delta0, u0_on=False)
     assert rate_margin < 0.0

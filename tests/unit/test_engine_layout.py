@@ -47,7 +47,7 @@ def _dof(tr, rng) -> int:
 
 @pytest.mark.parametrize("hold, substeps", [("zoh", 1), ("foh", 1), ("zoh", 2), ("foh", 3)])
 def test_degrees_of_freedom_do_not_depend_on_the_hold_or_substeps(two_mass, rng, hold, substeps):
-    """seed-math 10 item 4: P3 has N(m+1) - m, P1 with a free initial state N m + 2n - m (hard terminal)."""
+    """paper-errata 10 item 4: P3 has N(m+1) - m, P1 with a free initial state N m + 2n - m (hard terminal)."""
     n, m, N = two_mass.model.n, two_mass.model.m, 5
     kw = dict(input_hold=hold, substeps=substeps)
     ref = Reference(two_mass_reference().values[:N], h=H_TM)

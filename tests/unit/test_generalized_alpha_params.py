@@ -1,4 +1,4 @@
-"""Generalized-alpha parameters (seed-math 1.2, 10 item 1) and the shape of the transcription blocks."""
+"""Generalized-alpha parameters (paper-errata 1.2, 10 item 1) and the shape of the transcription blocks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from rti_tube import GeneralizedAlpha
 
-# seed-math 1.2, the table (exact fractions): rho_inf -> (alpha_m, alpha_f, gamma, beta)
+# paper-errata 1.2, the table (exact fractions): rho_inf -> (alpha_m, alpha_f, gamma, beta)
 TABLE = {
     0.0: (F(-1), F(0), F(3, 2), F(1)),
     0.5: (F(0), F(1, 3), F(5, 6), F(4, 9)),
@@ -29,7 +29,7 @@ def test_params_match_seed_table(rho: float) -> None:
 
 
 def test_params_rho_09_decimal() -> None:
-    """The decimals quoted in seed-math 10 item 1."""
+    """The decimals quoted in paper-errata 10 item 1."""
     p = GeneralizedAlpha.from_rho_inf(0.9)
     np.testing.assert_allclose([p.alpha_m, p.alpha_f, p.gamma, p.beta],
                                [0.4210526316, 0.4736842105, 0.5526315789, 0.2770083102], rtol=1e-9)

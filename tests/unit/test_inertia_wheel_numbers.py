@@ -1,6 +1,6 @@
-"""Inertia-wheel pendulum (Sect. 5.2): the numbers of seed-math 9 and 10 items 17-20, 22, 23.
+"""Inertia-wheel pendulum (Sect. 5.2): the numbers of paper-errata 9 and 10 items 17-20, 22, 23.
 
-Expected values come from seed-math; where a formula is written here it is recomputed from
+Expected values come from the checked mathematics (docs/paper-errata.md); where a formula is written here it is recomputed from
 Table 1, never read back from the library's derived parameters.
 """
 
@@ -65,13 +65,13 @@ def test_design_constants(inertia_wheel) -> None:
     Md = d.M_d_matrix()
     np.testing.assert_allclose(Md, DET_M * np.array([[M1, M2], [M2, M3]]), rtol=1e-12)
     np.testing.assert_allclose(np.linalg.eigvalsh(Md), [3.91806e-6, 1.29312e-4], rtol=1e-5)
-    # the second form of gamma3 in seed-math 9.2
+    # the second form of gamma3 in paper-errata 9.2
     g3_alt = A2 * (M2 - M3) * G0 + (M3 * I1 - M2 * A2)
     assert g3_alt == pytest.approx(G3, rel=1e-10)
 
 
 def test_printed_reading_constants(inertia_wheel) -> None:
-    """seed-math 9.2: the printed m2 = -0.4 a2/(a1+a2) + psi = 0.9194098; gamma2 = 3.493147."""
+    """paper-errata 9.2: the printed m2 = -0.4 a2/(a1+a2) + psi = 0.9194098; gamma2 = 3.493147."""
     dp = inertia_wheel.printed
     assert dp.param("m2") == pytest.approx(0.9194098, abs=5e-7)
     assert dp.param("gamma2") == pytest.approx(3.493147, abs=5e-7)
@@ -111,7 +111,7 @@ def test_u_es_u_adpt_and_s(inertia_wheel, rng) -> None:
 
 
 def test_numbers_at_x0(inertia_wheel) -> None:
-    """seed-math 9.6: s0 = -121.891, u_di(0) = 97.51 N m (kv = 0.8)."""
+    """paper-errata 9.6: s0 = -121.891, u_di(0) = 97.51 N m (kv = 0.8)."""
     d = inertia_wheel.design
     assert d.passive_output(INERTIA_WHEEL_X0)[0] == pytest.approx(-121.891, abs=5e-4)
     assert d.terms(INERTIA_WHEEL_X0)["u_di"][0] == pytest.approx(97.51, abs=5e-3)
@@ -158,7 +158,7 @@ def test_strict_minimizer_hessian(inertia_wheel) -> None:
 
 
 def test_proposition_2_conditions_are_reported_not_met(inertia_wheel) -> None:
-    """seed-math 5.3: with gamma = 3.5, mu = 1, kv = 0.8, b = 0.02 the printed (37a) has eigenvalues
+    """paper-errata 5.3: with gamma = 3.5, mu = 1, kv = 0.8, b = 0.02 the printed (37a) has eigenvalues
     {-0.2501, 2.554}, (37b) {-0.2501, -0.2459}; the Young-type condition fails too. Reported, not met."""
     rep = rt.check_conditions(inertia_wheel.design, Gamma=3.5 * np.eye(2), mu=1.0)
     np.testing.assert_allclose(rep["eq37a"].value, [-0.2501, 2.554], atol=5e-4)
@@ -195,7 +195,7 @@ def test_closed_loop_eigenvalues_with_friction(inertia_wheel) -> None:
     np.testing.assert_allclose(np.sort_complex(osc), [1.71399 - 8.57138j, 1.71399 + 8.57138j], rtol=1e-4)
     slow = ev[(np.abs(ev.imag) < 1.0) & (np.abs(ev.real) < 1.0)]
     assert len(slow) == 1
-    # seed-math quotes the slow mode as -3.70e-4; this library's linearization and an independent
+    # the checked mathematics (docs/paper-errata.md) quotes the slow mode as -3.70e-4; this library's linearization and an independent
     # finite-difference linearization of the nonlinear closed loop (test_linearization_by_finite_differences)
     # both give -3.6573e-4, so only the sign and the magnitude class are asserted here.
     assert -3.8e-4 <= slow[0].real <= -3.6e-4
@@ -208,7 +208,7 @@ def test_closed_loop_without_friction_is_stable(inertia_wheel) -> None:
     A_cl, *_ = linearize_closed_loop(inertia_wheel.design, plant)
     ev = np.linalg.eigvals(A_cl)
     assert np.max(ev.real) < 0
-    # seed-math 9.6: {-15582.9, -0.00441 +- 8.74674j, -3.70e-4 (here -3.656e-4)}
+    # paper-errata 9.6: {-15582.9, -0.00441 +- 8.74674j, -3.70e-4 (here -3.656e-4)}
     assert np.min(ev.real) == pytest.approx(-15582.9, rel=1e-5)
     osc = np.sort_complex(ev[np.abs(ev.imag) > 1.0])
     np.testing.assert_allclose(osc.imag, [-8.74674, 8.74674], rtol=1e-5)

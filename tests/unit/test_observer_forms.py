@@ -1,4 +1,4 @@
-"""Observer gains and the printed update law (59) (seed-math 5.1, E7, E8, 10 item 21)."""
+"""Observer gains and the printed update law (59) (paper-errata 5.1, E7, E8, 10 item 21)."""
 
 from __future__ import annotations
 

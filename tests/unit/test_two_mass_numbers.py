@@ -1,4 +1,4 @@
-"""Two-mass-spring-damper (Sect. 5.1): the numbers of seed-math 8 and 10 items 5, 7, 8, 10, 11, 12.
+"""Two-mass-spring-damper (Sect. 5.1): the numbers of paper-errata 8 and 10 items 5, 7, 8, 10, 11, 12.
 
 State convention of the library: x = (q, dq) = (x1, x2, x1', x2'); the paper's (53) uses
 (x1, x1', x2, x2') -- ``helpers.PAPER_TO_LIB`` converts.
@@ -53,7 +53,7 @@ def test_state_space_matches_eq53(two_mass, rng, b: float) -> None:
 
 
 def test_open_loop_eigenvalues(two_mass) -> None:
-    """seed-math 8.1: -8.408, -0.660, -0.1325 +- 1.1680j at b = 7."""
+    """paper-errata 8.1: -8.408, -0.660, -0.1325 +- 1.1680j at b = 7."""
     A, _ = paper_A_B(7.0)
     _, A_ol, _, _ = linearize_closed_loop(two_mass.design, two_mass.model, r=[0.0])
     ev = np.sort_complex(np.linalg.eigvals(A_ol))
@@ -130,7 +130,7 @@ def test_closed_forms_of_eq55(two_mass, rng) -> None:
 
 
 def test_linear_gain_of_u_ida(two_mass) -> None:
-    """Gain of u_ida on (x1, x1', x2, x2') is [5, -2, -1, -3] (seed-math 8.2)."""
+    """Gain of u_ida on (x1, x1', x2, x2') is [5, -2, -1, -3] (paper-errata 8.2)."""
     _, _, _, K = linearize_closed_loop(two_mass.design, two_mass.plant_model, r=[1.0])
     np.testing.assert_allclose(K[0][np.argsort(PAPER_TO_LIB)], [5.0, -2.0, -1.0, -3.0], rtol=1e-13)
 
@@ -161,12 +161,12 @@ def test_sym_D_d(two_mass, b: float, det: float, eig: tuple[float, float], kappa
     S = 0.5 * (DMM + DMM.T)
     assert S[1, 1] > 0
     assert S[0, 1] ** 2 / S[1, 1] - S[0, 0] == pytest.approx(kappa, rel=1e-9)
-    # sym(D M^-1 M_d) alone is indefinite (seed-math 3): physical damping can inject energy into H_d
+    # sym(D M^-1 M_d) alone is indefinite (paper-errata 3): physical damping can inject energy into H_d
     assert np.min(np.linalg.eigvalsh(S)) < 0
 
 
 def test_sym_D_M_Md_eigenvalues_b7(two_mass) -> None:
-    """seed-math 8.2: eig sym(D M^-1 M_d) = {-0.0646, 21.06} at b = 7."""
+    """paper-errata 8.2: eig sym(D M^-1 M_d) = {-0.0646, 21.06} at b = 7."""
     _, _, DMM, _ = closed_loop_damping(two_mass.design, two_mass.model)
     ev = np.linalg.eigvalsh(0.5 * (DMM + DMM.T))
     assert ev[0] == pytest.approx(-0.0646, abs=5e-5)  # quoted to the digits given
@@ -199,7 +199,7 @@ def test_closed_loop_eigenvalues_b9(two_mass) -> None:
     ev = np.sort_complex(np.linalg.eigvals(A_cl))
     expected = np.sort_complex(np.array([-12.5304, -0.2674, -0.6011 + 0.4853j, -0.6011 - 0.4853j]))
     np.testing.assert_allclose(ev, expected, atol=1e-4)
-    # independent: (53) at b = 9 closed with the seed's gain [5, -2, -1, -3] (paper order)
+    # independent: (53) at b = 9 closed with the the checked mathematics' gain [5, -2, -1, -3] (paper order)
     A, Bp = paper_A_B(9.0)
     ev_paper = np.sort_complex(np.linalg.eigvals(A + Bp @ np.array([[5.0, -2.0, -1.0, -3.0]])))
     np.testing.assert_allclose(ev, ev_paper, atol=1e-10)

@@ -1,4 +1,4 @@
-"""Which sufficient conditions of the theory hold for a tuning (Sect. 4, seed-math 3-5).
+"""Which sufficient conditions of the theory hold for a tuning (Sect. 4, paper-errata 3-5).
 
 :func:`check_conditions` evaluates, for an :class:`IdaPbcDesign` and a (possibly perturbed)
 plant damping:
@@ -9,16 +9,16 @@ plant damping:
 * ``strict_minimizer`` -- ``grad V'_d(q*) = 0`` and the Hessian's eigenvalues are > 0 (E2:
   eigenvalues, not the determinant);
 * ``sym_D_d_pd`` -- ``sym(D_d) > 0``, ``D_d = G k_v G^T + D M^-1 M_d`` (E4: only the symmetric
-  part matters; it is what Proposition 1 needs at the tube boundary, seed-math 4.2);
+  part matters; it is what Proposition 1 needs at the tube boundary, paper-errata 4.2);
 * ``kv_ge_alpha_c`` -- the paper's ``k_v >= alpha c`` (eq. 24);
 * ``inside_tube`` -- the corrected inside-tube condition without ``u0``,
   ``sym(G (k_v - alpha c) G^T + D M^-1 M_d) >= 0`` (E5), with the margin ``kappa_min``;
 * ``eq37a``, ``eq37b`` -- the printed conditions (37) (E6: not valid bounds; reported only);
-* ``young`` -- the rigorous replacement of (37) for Proposition 2 (seed-math 5.3),
+* ``young`` -- the rigorous replacement of (37) for Proposition 2 (paper-errata 5.3),
   ``[[sym(D_d), -I/2], [-I/2, Gamma - I/4]] >= 0``.
 
 :func:`linearize_closed_loop` and :func:`zoh_spectral_radius` give the closed-loop
-eigenvalues and the sampled-data (zero-order hold) spectral radius (seed-math E18, 9.6).
+eigenvalues and the sampled-data (zero-order hold) spectral radius (the checked mathematics (docs/paper-errata.md) E18, 9.6).
 """
 
 from __future__ import annotations
@@ -212,14 +212,14 @@ def check_conditions(design: IdaPbcDesign, *, plant: MechanicalModel | None = No
     hess = np.array([[float(sp.diff(Vp, qi, qj).xreplace(at)) for qj in S.q] for qi in S.q])
     hev = np.linalg.eigvalsh(_sym(hess))
     ok = bool(np.max(np.abs(grad)) <= 1e-7 * max(1.0, float(np.max(np.abs(hess)))) and np.all(hev > 0))
-    conds.append(Condition("strict_minimizer", "Sect. 4.1, E2", ok, hev,
+    conds.append(Condition("strict_minimizer", "Sect. 4.1: eigenvalues, not det (E2)", ok, hev,
                            f"|grad V'_d(q*)| = {np.max(np.abs(grad)):.2e}, eig Hess = {np.array2string(hev, precision=6)}",
                            {"q_star": np.asarray(qs, dtype=np.float64), "grad_V_d_at_q_star": grad,
                             "hessian_V_d_at_q_star": hess, "hessian_eigenvalues": hev}))
 
     Dd, GkG, DMM, G = closed_loop_damping(design, plant, qs)
     evD = np.linalg.eigvalsh(_sym(Dd))
-    conds.append(Condition("sym_D_d_pd", "Prop. 1, E4", bool(np.all(evD > 0)), evD,
+    conds.append(Condition("sym_D_d_pd", "Prop. 1: symmetric part (E4)", bool(np.all(evD > 0)), evD,
                            f"eig sym(D_d) = {np.array2string(evD, precision=6)}, det D_d = {np.linalg.det(Dd):.6g}",
                            {"D_d": Dd, "eigenvalues": evD}))
 
@@ -231,7 +231,7 @@ def check_conditions(design: IdaPbcDesign, *, plant: MechanicalModel | None = No
     GG = G @ G.T
     kappa = _kappa_min(GG, DMM)
     inside = _min_eig(G @ (kv - a * cc * np.eye(m)) @ G.T + DMM)
-    conds.append(Condition("inside_tube", "seed-math 4.2 (E5)", inside >= -1e-12, np.array([inside, kappa]),
+    conds.append(Condition("inside_tube", "Prop. 1 proof, corrected (E5)", inside >= -1e-12, np.array([inside, kappa]),
                            f"min eig sym(G(k_v - alpha c)G^T + D M^-1 M_d) = {inside:.6g}; kappa_min = {kappa:.6g}",
                            {"min_eigenvalue": np.array([inside]), "kappa_min": np.array([kappa])}))
 
@@ -242,13 +242,13 @@ def check_conditions(design: IdaPbcDesign, *, plant: MechanicalModel | None = No
         T0 = np.eye(n) + muv * Md
         e37a = np.linalg.eigvalsh(_sym(gam * Dd - 0.25 * T0 @ T0))
         e37b = np.linalg.eigvalsh(_sym(gam * DMM - 0.25 * T0 @ T0))
-        conds.append(Condition("eq37a", "eq. (37), E6", bool(np.all(e37a > 0)), e37a,
+        conds.append(Condition("eq37a", "eq. (37) as printed, not a bound (E6)", bool(np.all(e37a > 0)), e37a,
                                f"eig = {np.array2string(e37a, precision=4)} (printed condition, not a valid bound)"))
-        conds.append(Condition("eq37b", "eq. (37), E6", bool(np.all(e37b > 0)), e37b,
+        conds.append(Condition("eq37b", "eq. (37) as printed, not a bound (E6)", bool(np.all(e37b > 0)), e37b,
                                f"eig = {np.array2string(e37b, precision=4)} (printed condition, not a valid bound)"))
         block = np.block([[_sym(Dd), -0.5 * np.eye(n)], [-0.5 * np.eye(n), _sym(Gm) - 0.25 * np.eye(n)]])
         eb = np.linalg.eigvalsh(block)
-        conds.append(Condition("young", "seed-math 5.3", bool(np.all(eb >= 0)), eb,
+        conds.append(Condition("young", "Prop. 2, by Young's inequality (E6)", bool(np.all(eb >= 0)), eb,
                                f"min eig [[sym D_d, -I/2], [-I/2, Gamma - I/4]] = {eb.min():.4g}"))
     return ConditionsReport(tuple(conds))
 

@@ -14,7 +14,7 @@ derives every law and generates numba kernels with exact Jacobians:
 * ``u_ida = u_es + u_adpt + u_di + sigma u0``;
 * the tube rate ``c' = drive - alpha c s^T s`` (eq. 25 or 36);
 * the closed-loop energy ``H_d = 1/2 p^T M_d^-1 p + V'_d`` with, by default, the
-  normalised potential ``V'_d(q) = V_d(q) - V_d(q*) + Lambda^T (q - q*)`` (seed-math E13:
+  normalised potential ``V'_d(q) = V_d(q) - V_d(q*) + Lambda^T (q - q*)`` (the checked mathematics (docs/paper-errata.md) E13:
   ``V'_d(q*) = 0`` so that the tube ``{H_d < c}``, ``c > 0`` is a neighbourhood of ``q*``).
 
 Seed-math E4: the closed-loop damping ``D_d = G k_v G^T + D M^-1 M_d`` is not symmetric;
@@ -79,7 +79,7 @@ class IdaPbcDesign:
         Damping-injection gain (eq. 20), symmetric positive definite.
     q_star : sequence of n sympy expressions
         The equilibrium ``q*`` as a function of the reference ``r`` (model symbols ``r1..``)
-        and the disturbance estimate ``dtil1..`` (eq. 32, seed-math A13).
+        and the disturbance estimate ``dtil1..`` (eq. 32, the checked mathematics (docs/paper-errata.md) A13).
     q_star_symbols : sequence of n sympy Symbols, optional
         Placeholders for ``q*`` used inside ``V_d``; replaced by ``q_star``.
     Lambda : sequence of n sympy expressions, optional
@@ -91,7 +91,7 @@ class IdaPbcDesign:
         Design parameters derived from others (e.g. ``m2 = m1 I2/I1 + psi``).
     tube : TubeSettings
     normalize : bool
-        Use the normalised ``V'_d`` (default, seed-math E13). ``False`` keeps the paper's
+        Use the normalised ``V'_d`` (default, the checked mathematics (docs/paper-errata.md) E13). ``False`` keeps the paper's
         ``V_d`` (plus ``Lambda^T (q - q*)``), whose value at ``q*`` need not be zero.
     u_es : sequence of m sympy expressions, optional
         Override of the energy-shaping law (to run a *printed* law that was not derived from
@@ -183,7 +183,7 @@ class IdaPbcDesign:
         G = A
         Gpinv = (G.T * G).inv() * G.T
         w = Mdinv * p  # grad_p H_d
-        s = (G.T * w).applyfunc(sp.expand)  # collocated passive output (seed-math notation)
+        s = (G.T * w).applyfunc(sp.expand)  # collocated passive output (the checked mathematics (docs/paper-errata.md) notation)
         star = dict(zip(S.q, qstar))
         if self.normalize:
             Vd_prime = Vd - Vd.xreplace(star) + (Lam.T * (q - qstar))[0, 0]

@@ -1,4 +1,4 @@
-"""Adaptive I&I disturbance estimate (eq. 33, 59 as corrected in seed-math 5.1, E7, E8).
+"""Adaptive I&I disturbance estimate (eq. 33, 59 as corrected in paper-errata 5.1, E7, E8).
 
 The estimate is ``dtil = dhat + beta(p)`` with ``beta(p) = -Gamma p``; the paper's printed
 "dhat = ..." is the *time derivative* of the observer state (E7)::
@@ -111,7 +111,7 @@ class DisturbanceObserver:
     Gamma : array_like, shape (n, n)
         Symmetric positive definite gain [1/s]; see :func:`observer_gain`.
     include_damping : bool
-        Include ``D grad_p H`` (default, seed-math E8); ``False`` is the printed (59).
+        Include ``D grad_p H`` (default, the checked mathematics (docs/paper-errata.md) E8); ``False`` is the printed (59).
     """
 
     def __init__(self, model: MechanicalModel, Gamma: ArrayLike, *, include_damping: bool = True) -> None:
@@ -159,7 +159,7 @@ class DisturbanceObserver:
 
     # ------------------------------------------------------------------- API
     def reset(self, x0: ArrayLike, dtil0: ArrayLike | None = None) -> FloatArray:
-        """Start the observer so that ``dtil(0) = dtil0`` (default 0, seed-math 5.1). Returns ``dtil``."""
+        """Start the observer so that ``dtil(0) = dtil0`` (default 0, paper-errata 5.1). Returns ``dtil``."""
         x = self.model.check_state(x0, "x0")
         d0 = np.zeros(self.model.n) if dtil0 is None else as_vector(dtil0, "dtil0", self.model.n)
         self._momentum(x, self._p)

@@ -24,7 +24,7 @@ every ``h / n_sub`` and held, linearized at the target ``x* = (q*(r, dtil), 0)``
 
 This is exact for the linearized loop (and for a linear plant); for a nonlinear plant it holds
 where the linearization does. :func:`sampled_tube` computes the constants; :func:`energy_growth`
-the k-step growth of any quadratic tube function (seed-math 13).
+the k-step growth of any quadratic tube function (paper-errata 13).
 """
 
 from __future__ import annotations

@@ -17,14 +17,14 @@ Non-smooth terms have two forms:
   (eq. 24 with a relative tolerance: on the boundary ``c = H_d``, e.g. at an activation tick where
   ``c`` is set to ``H_d(x)``, two roundings of the same energy must not switch ``u0`` off; inside
   the tube ``u0`` only adds damping, so switching it on a little early keeps Proposition 1,
-  seed-math 4.2; decision E5);
-* **smooth** (optimizer, seed-math 4.3): ``sqrt(s^T s + eta^2)``, which over-approximates
+  paper-errata 4.2; decision E5);
+* **smooth** (optimizer, paper-errata 4.3): ``sqrt(s^T s + eta^2)``, which over-approximates
   ``||s||`` so the tube only widens (conservative), and a one-sided C2 ramp
   ``sigma = xi^3 (10 - 15 xi + 6 xi^2)``, ``xi = clip((H_d - c + tau)/tau, 0, 1)``, which is
   **exactly 1 for H_d >= c**: inside the tube ``u0`` only adds damping, so any
-  ``sigma in [0, 1]`` there keeps Proposition 1 (seed-math 4.2).
+  ``sigma in [0, 1]`` there keeps Proposition 1 (paper-errata 4.2).
 
-The width is integrated by backward Euler (seed-math A3, 4.4), which keeps ``c >= 0`` for any
+The width is integrated by backward Euler (the checked mathematics (docs/paper-errata.md) A3, 4.4), which keeps ``c >= 0`` for any
 step because ``alpha s^T s`` is stiff (``h alpha s^2 ~ 19 alpha`` for the inertia-wheel).
 """
 
@@ -64,7 +64,7 @@ class TubeSettings:
         ``"matched"``; ``mu`` [1/s, ``|delta'| < mu |p|``] for ``"adaptive"``.
     eta : float
         Smoothing of ``||s||`` in the optimizer, same unit as ``s``. Choose it small against
-        the typical ``|s|`` (seed-math 4.3: 1e-6 for the two-mass system, about 1e-4 ``|s|`` for
+        the typical ``|s|`` (paper-errata 4.3: 1e-6 for the two-mass system, about 1e-4 ``|s|`` for
         the inertia wheel).
     tau : float
         Width of the smooth switch ramp below ``H_d = c`` [J] (> 0; the exact step is the
@@ -89,7 +89,7 @@ def exact_norm(s: sp.Matrix) -> sp.Expr:
 
 
 def smooth_norm(s: sp.Matrix, eta: sp.Expr) -> sp.Expr:
-    """``sqrt(s^T s + eta^2) >= ||s||`` (seed-math 4.3)."""
+    """``sqrt(s^T s + eta^2) >= ||s||`` (paper-errata 4.3)."""
     return sp.sqrt((s.T * s)[0, 0] + eta**2)
 
 
@@ -113,7 +113,7 @@ def exact_switch(H_d: sp.Expr, c: sp.Expr, rtol: float = SWITCH_RTOL) -> sp.Expr
 
 
 def smooth_switch(H_d: sp.Expr, c: sp.Expr, tau: sp.Expr, rtol: float = SWITCH_RTOL) -> sp.Expr:
-    """One-sided C2 ramp in ``x = H_d - c``: 0 for ``x <= -tau``, 1 for ``x >= 0`` (seed-math 4.3).
+    """One-sided C2 ramp in ``x = H_d - c``: 0 for ``x <= -tau``, 1 for ``x >= 0`` (paper-errata 4.3).
 
     The end ``x >= 0`` has the tolerance of :func:`exact_switch`, so that ``sigma`` is exactly 1 on
     the boundary (the ramp's polynomial rounds to ``1 + 2e-15`` there); the ramp is flat to second
@@ -125,7 +125,7 @@ def smooth_switch(H_d: sp.Expr, c: sp.Expr, tau: sp.Expr, rtol: float = SWITCH_R
 
 
 def backward_euler_width(c: float, h: float, drive: float, alpha: float, w2: float) -> float:
-    """One backward-Euler step of the tube width (seed-math 4.4).
+    """One backward-Euler step of the tube width (paper-errata 4.4).
 
     ``c_next = (c + h drive(x_next)) / (1 + h alpha w2(x_next))`` with ``drive`` the
     first term of eq. (25)/(36) and ``w2 = s^T s`` at the *new* state.

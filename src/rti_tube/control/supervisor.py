@@ -3,7 +3,7 @@
 Per tick ``k`` with the measured state ``x_k``:
 
 1. ``e = y_d(t_k) - y(x_k)``; the MPC is active while ``|e|_inf > tolerance`` (step ii/e; the
-   paper writes ``e > tolerance``, seed-math 7 uses the absolute value).
+   paper writes ``e > tolerance``, paper-errata 7 uses the absolute value).
 2. Active: run one RTI tick of P2/P3 (re-initialised from the feed-forward when it switches
    on) and apply the policy ``pi = k_m u + k_a u_aux`` (eq. 52), which **replaces** ``u_ff``
    (A6). For P3, ``u_aux = u_ida(x_k; alpha_1, c_1) - u_1`` (the ``c_aux`` constraint at the
@@ -17,12 +17,12 @@ u_end=sup.u_end)``): the plan's input at the next node (``u_ff(t_{k+1})`` with t
 
 The tube width is a controller state: at activation ``c = max(H_d(x), c_min)`` (the state starts
 in the closed tube), then it is propagated along the measured trajectory with the applied
-``alpha`` by backward Euler (seed-math 7, 4.4). With the sampled tube (P3 ``tube="sampled"``,
+``alpha`` by backward Euler (paper-errata 7, 4.4). With the sampled tube (P3 ``tube="sampled"``,
 docs/decisions.md F3) nothing is propagated: every MPC tick logs the measured width about the
 target, ``c = r_0^2`` with ``r_0 = max(sqrt(W(x - x*)), sqrt(max(H_d, 0)))``, ``alpha = 0`` (the law
 is applied without its tube action) and, as ``c_plan``, the square of the width the plan promises
 for the next tick (:meth:`Transcription.planned_widths`). The disturbance estimate, when an observer is
-given, is updated every tick with the input actually applied (seed-math 5.1).
+given, is updated every tick with the input actually applied (paper-errata 5.1).
 
 A controller you can leave running (docs/robustness.md, R1-R6)
 ---------------------------------------------------------------
@@ -135,7 +135,7 @@ _GATE_EVENT = {GateStatus.ACCEPTED: 0, GateStatus.NONFINITE: int(TickEvent.SAMPL
 
 
 def tube_width_step(c: float, h: float, drive: float, alpha: float, w2: float, c_cap: float = math.inf) -> float:
-    """One backward-Euler step of the tube width that never raises (seed-math 4.4; R3).
+    """One backward-Euler step of the tube width that never raises (paper-errata 4.4; R3).
 
     ``min((c + h drive) / (1 + h alpha w2), c_cap)`` with ``c, drive, alpha, w2`` clamped to
     ``>= 0`` first (a NaN counts as 0); a non-finite result keeps ``min(c, c_cap)``. The

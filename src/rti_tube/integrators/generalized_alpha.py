@@ -7,7 +7,7 @@ Arnold-Bruls convention, as in eq. (13): ``alpha_m`` and ``alpha_f`` weight the 
     (13)  (1 - alpha_m) a[k+1] + alpha_m a[k] = (1 - alpha_f) ddq[k+1] + alpha_f ddq[k]
 
 with the equation of motion enforced at every node, ``a`` the pseudo-acceleration (it never
-enters the equation of motion) and ``a[0] = ddq[0]`` (seed-math 1.4).
+enters the equation of motion) and ``a[0] = ddq[0]`` (paper-errata 1.4).
 
 An input held over each step (zero-order hold, decision T1) makes ``ddq`` jump at the nodes:
 a step from ``t_k`` uses the acceleration under the new input at ``t_k`` (the right limit) and
@@ -58,7 +58,7 @@ class GeneralizedAlpha:
 
     @classmethod
     def from_rho_inf(cls, rho_inf: float = 0.9) -> GeneralizedAlpha:
-        """Chung & Hulbert parameters for ``rho_inf`` in [0, 1] (seed-math 1.2)."""
+        """Chung & Hulbert parameters for ``rho_inf`` in [0, 1] (paper-errata 1.2)."""
         rho = in_closed_interval(rho_inf, "rho_inf", 0.0, 1.0)
         alpha_m = (2.0 * rho - 1.0) / (rho + 1.0)
         alpha_f = rho / (rho + 1.0)
@@ -180,7 +180,7 @@ class GeneralizedAlphaStepper:
     ----------
     model : MechanicalModel
     rho_inf : float
-        Spectral radius at infinity, in [0, 1] (default 0.9, seed-math 1.4; use <= 0.8 for a
+        Spectral radius at infinity, in [0, 1] (default 0.9, paper-errata 1.4; use <= 0.8 for a
         stiff closed loop).
     theta : array_like, optional
         Model parameters (default: the model's).
@@ -236,7 +236,7 @@ class GeneralizedAlphaStepper:
         return np.linalg.solve(Mq, -self._res)
 
     def initialize(self, x0: ArrayLike, u0: ArrayLike, t0: float = 0.0, delta: ArrayLike | None = None) -> GenAlphaState:
-        """Start state with ``a[0] = ddq[0]`` (seed-math 1.4)."""
+        """Start state with ``a[0] = ddq[0]`` (paper-errata 1.4)."""
         n = self.model.n
         x = self.model.check_state(x0, "x0")
         u = as_vector(u0, "u0", self.model.m)

@@ -27,7 +27,7 @@ class ModelKernels:
     mass : Kernel, n*n outputs (row-major)
         ``M(q)``.
     output : Kernel, ny outputs, with Jacobian
-        Tracked output ``y = h(q)`` (eq. 10; seed-math A14 calls it ``y``, not the passive output).
+        Tracked output ``y = h(q)`` (eq. 10; the checked mathematics (docs/paper-errata.md) A14 calls it ``y``, not the passive output).
     momentum : Kernel, n outputs
         ``p = M(q) dq`` (eq. 16).
     energy : Kernel, 2 outputs
@@ -36,7 +36,7 @@ class ModelKernels:
         ``-grad_q H - D grad_p H + G u`` (eq. 17 without ``delta``), i.e. ``dp/dt + delta``;
         the I&I observer (eq. 33) integrates it.
     damping_force : Kernel, n outputs
-        ``D(q) dq`` (the paper's (59) omits it from the observer; seed-math E8).
+        ``D(q) dq`` (the paper's (59) omits it from the observer; the checked mathematics (docs/paper-errata.md) E8).
 
     A hand-written model builds these with :meth:`rti_tube.codegen.Kernel.from_functions`
     from its own ``@njit`` functions of the same signatures.

@@ -8,7 +8,7 @@ Three ways to advance it by one sampling period ``h``:
   linearly to ``u_end`` (first-order hold, for transcriptions with ``input_hold="foh"``, T1);
 * :meth:`Plant.step_inner` -- an inner loop: ``law(t, x)`` is evaluated every ``h / n_sub``
   and held in between, as an embedded ancillary controller at a higher rate would do
-  (the inertia-wheel damping injection is too fast for a ZOH at ``h``: seed-math E18);
+  (the inertia-wheel damping injection is too fast for a ZOH at ``h``: the checked mathematics (docs/paper-errata.md) E18);
 * :meth:`Plant.step_continuous` -- a continuous-time law with its own state (the I&I
   observer), integrated together with the plant.
 

@@ -116,7 +116,7 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     one_of(controller, "controller", tuple(c for c in CONTROLLERS if c != "ff"))
     if sc.input_hold != "zoh":
         raise SettingsError("the fixed-rate runner holds each input over its period: run the scenario with "
-                            "input_hold='zoh' (T1).")
+                            "input_hold='zoh' (the default; a first-order hold needs the plant to ramp between ticks).")
     st = settings or FixedRateSettings(period=sc.h)
     if not isinstance(st, FixedRateSettings):
         raise SettingsError(f"`settings` must be a FixedRateSettings, got {type(st).__name__}.")

@@ -38,7 +38,7 @@ IWP = ("inertia_wheel_printed", "inertia_wheel", "inertia_wheel_q1_02_printed", 
        "inertia_wheel_q1_1_printed", "inertia_wheel_q1_1")
 #: the inertia-wheel scenarios with the working tuning of F4 (the default design, the law in the loop)
 IWP_WORKING = ("inertia_wheel", "inertia_wheel_q1_02", "inertia_wheel_q1_1")
-#: The two values of the P2 tracking weight compared (the paper gives none; seed-math 12).
+#: The two values of the P2 tracking weight compared (the paper gives none; paper-errata 12).
 P2_Q_VALUES = (1e2, 1e4)
 #: Policy gains of the Fig. 4c, d comparison (k_a = 1 as printed; k_m varied).
 FIG4_KM = (0.5, 2.0, 5.0)
@@ -136,7 +136,7 @@ IWP_CANDIDATES: tuple[tuple[str, str, tuple[tuple[str, Any], ...], float | None,
     ("k_m = 1, k_a = 0", "pi = u (the MPC input alone)", (), 1.0, 0.0, _IWP_ALL),
     ("k_a = 0, receding N = 8", "pi = k_m u; receding 8-node P3", _REC + (("N_receding", 8),), None, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 6", "pi = u; receding 6-node P3", _REC + (("N_receding", 6),), 1.0, 0.0, _IWP_ALL),
-    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before F4)",
+    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before the law was kept in the loop, F4)",
      _REC + (("N_receding", 8),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 12", "pi = u; receding 12-node P3", _REC + (("N_receding", 12),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 16", "pi = u; receding 16-node P3", _REC + (("N_receding", 16),), 1.0, 0.0, _IWP_BASE),
@@ -517,7 +517,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
         if f is not None:
             ffp = build(get_scenario(sc)).feedforward
             plan_err = float(np.max(np.abs(ffp.y_ref[:, 0] - ffp.y[:, 0])))
-            add(fig, "feed-forward error on the nominal plant (the floor, seed-math 12)", "not reported",
+            add(fig, "feed-forward error on the nominal plant (the floor)", "not reported",
                 f"max |e| = {f['max_abs_error']} m (tolerance {f['tolerance']} m); P1's own planned "
                 f"output error {_r(plan_err, 3)} m", f["key"])
         ff = get(sc, _FF)

@@ -116,7 +116,7 @@ class Scenario:
     R, gamma_obj, alpha_min : float
         P3 weights and the alpha bound.
     ff_Q, ff_R : float
-        P1 weights; ``ff_ic`` fixed/free initial state of P1 (seed-math 6.1).
+        P1 weights; ``ff_ic`` fixed/free initial state of P1 (paper-errata 6.1).
     p2_Q, p2_R : float
         P2 weights (not given by the paper).
     fixed_alpha : float
@@ -397,7 +397,7 @@ _add(_tm(name="two_mass_nonlinear", figure="Fig. 7",
          description="two-mass-spring-damper, nonlinear spring k1 = k10 + k11 x1^2 (k10 = 5, k11 = 0.05)",
          model_options=(("spring", "nonlinear"),), reference=_TM_SMOOTH))
 _add(_iw(name="inertia_wheel_printed", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls (E14, E18)",
+         description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls, the printed law is unstable at its own sampling period (E14, E18)",
          x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
 _add(_iw(name="inertia_wheel", figure="Fig. 9, 10",
          description="inertia-wheel pendulum, working tuning: the law in the loop (k_m = 1.25, k_a = 0.25), receding 8-node P3",

@@ -141,7 +141,7 @@ class System:
         Plausible states; also the divergence test of a run.
     tube_width_limit : callable, optional
         ``limit(design) -> c_max`` [J]: the largest tube width that is still a bounded
-        neighbourhood of the target (for a periodic ``V_d``; seed-math E13). ``None``: no limit.
+        neighbourhood of the target (for a periodic ``V_d``; the checked mathematics (docs/paper-errata.md) E13). ``None``: no limit.
     perturbations : mapping str -> callable
         Named plant perturbations for robustness campaigns, beyond the generic ones (a parameter
         offset ``param.NAME``, the disturbance scale, initial-state offsets, sensor noise):

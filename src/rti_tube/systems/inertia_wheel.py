@@ -54,7 +54,7 @@ TYPICAL_SCALE = {"q": 0.1, "dq": 1.0, "ddq": 100.0, "a": 100.0, "c": 1.0, "alpha
 PAPER_DELTA = (18.0, 0.0)
 #: The paper's tuning of Sect. 5.2.1 (``m2`` follows from ``m1`` and ``psi``). With the plant's
 #: pendulum friction its closed loop is unstable (+1.714 +- 8.571j) and its zero-order hold at
-#: h = 1.25 ms diverges (spectral radius 18.3): seed-math E18, docs/decisions.md F1.
+#: h = 1.25 ms diverges (spectral radius 18.3): the checked mathematics (docs/paper-errata.md) E18, docs/decisions.md F1.
 PAPER_TUNING = {"m1": 0.4, "m3": 5.0, "psi": 1.0, "k_p": 2.0, "k_v": 0.8}
 #: The default tuning of the corrected design (docs/decisions.md F1): asymptotically stable with the
 #: plant's friction b1 = b2 = 0.02 (continuous eigenvalues -16.61 +- 22.90j, -3.73 +- 2.65j) and under
@@ -199,6 +199,6 @@ def inertia_wheel_design(model: SymbolicModel, *, reading: Literal["corrected", 
 
 def max_tube_width(design: IdaPbcDesign) -> float:
     """``c_max = 2 a3 / ((m2 - m1) I2)`` [J]: above it ``{H_d < c}`` is no longer a bounded
-    neighbourhood of ``q*``, because ``V_d`` is periodic in ``q1`` (seed-math E13, 9.3)."""
+    neighbourhood of ``q*``, because ``V_d`` is periodic in ``q1`` (the checked mathematics (docs/paper-errata.md) E13, 9.3)."""
     p = design.params
     return 2.0 * p["a3"] / ((p["m2"] - p["m1"]) * p["a2"])

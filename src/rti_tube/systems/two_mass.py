@@ -112,7 +112,7 @@ def two_mass_design(model: SymbolicModel, *, tuning: Literal["corrected", "print
     eps : float
         Tube drive, the matched disturbance bound [N] (eq. 25; paper 1).
     eta, tau : float
-        Smoothing of ``|s|`` [m/s-like units of s] and of the switch [J] (seed-math 4.3).
+        Smoothing of ``|s|`` [m/s-like units of s] and of the switch [J] (paper-errata 4.3).
     """
     one_of(tuning, "tuning", tuple(M_D_ENTRIES))
     if a is not None and (isinstance(a, (str, bytes)) or not hasattr(a, "__len__") or len(a) != 3):

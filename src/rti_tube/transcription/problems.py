@@ -5,7 +5,7 @@
 * :class:`TubeMPCProblem` -- P3: dynamic tube-MPC (Sect. 4.4), literal by default, with a fixed
   ``alpha`` for the paper's "tube-MPC with fixed alpha" comparison.
 
-The horizon conventions follow seed-math A9/A10: ``N`` nodes ``t_k + i h``, ``i = 0..N-1``.
+The horizon conventions follow the checked mathematics (docs/paper-errata.md) A9/A10: ``N`` nodes ``t_k + i h``, ``i = 0..N-1``.
 The shrinking horizon of the paper ends at the last grid point of the reference; the
 receding horizon keeps ``N`` fixed and ends at ``t_k + (N-1) h``.
 """
@@ -144,7 +144,7 @@ class Reference:
 
 @dataclass(frozen=True, kw_only=True)
 class Scaling:
-    """Variable and row scaling of the QP (seed-math; docs/decisions.md T3).
+    """Variable and row scaling of the QP (the checked mathematics (docs/paper-errata.md); docs/decisions.md T3).
 
     The QP solves for ``x / s_kind``, with ``s_kind`` the typical magnitude of each variable kind
     (``q``, ``dq``, ``ddq``, ``a``, ``u``, ``c``, ``alpha``, ``dc``, ``dalpha``, ``u_aux``). Kinds not
@@ -256,7 +256,7 @@ def _check_reference(ref: object, model: MechanicalModel, h: float | None) -> No
 class FeedforwardProblem:
     """P1: offline feed-forward over the whole reference (eq. P1, Sect. 3.3).
 
-    ``min sum_i [e_i^T Q e_i + u_i^T R u_i] h`` over all nodes (seed-math A9: every input is in
+    ``min sum_i [e_i^T Q e_i + u_i^T R u_i] h`` over all nodes (the checked mathematics (docs/paper-errata.md) A9: every input is in
     the cost, so none is left free), ``e_i = y_d(t_i) - y(q_i)``, subject to the equation of
     motion at every node (with the input held over each interval by default, T1),
     generalized-alpha between nodes, ``a_0 = ddq_0`` (A2) and the terminal output
@@ -271,11 +271,11 @@ class FeedforwardProblem:
         ``y_d`` on the transcription grid; the problem has ``reference.K`` nodes (pre- and
         post-actuation are simply reference samples before/after the motion).
     Q : float or array
-        Tracking weight [1/m^2 s] (seed-math 6.1: ``Q/R >= 2e4`` to avoid the weak-form bias).
+        Tracking weight [1/m^2 s] (paper-errata 6.1: ``Q/R >= 2e4`` to avoid the weak-form bias).
     R : float or array
         Effort weight [1/N^2 s].
     ic : {"fixed", "free"}
-        Fix ``x(t_0) = x0`` (default, seed-math 6.1) or leave it to the optimizer (the paper).
+        Fix ``x(t_0) = x0`` (default, paper-errata 6.1) or leave it to the optimizer (the paper).
     x0 : array_like, shape (2n,), optional
         Initial state for ``ic="fixed"``.
     input_hold : {"zoh", "foh"}
@@ -339,7 +339,7 @@ class BaselineMPCProblem:
     measured ``q`` *and* ``dq`` at the first node (A1),
     ``a_0 = ddq_0`` (A2) and the terminal output. The terminal equality is replaced by a
     penalty ``terminal_weight |e_N|^2`` when the window has fewer than ``min_hard_nodes`` nodes
-    (seed-math 6.2; not in the paper).
+    (paper-errata 6.2; not in the paper).
 
     Attributes
     ----------
@@ -354,9 +354,9 @@ class BaselineMPCProblem:
     min_hard_nodes : int
     input_cost : {"rate", "level"}
         Penalise ``du`` (P2, default) or ``u`` itself (``Q = 0`` then gives the nominal block of
-        the literal P3: the "tube-free problem" of seed-math 6.4).
+        the literal P3: the "tube-free problem" of paper-errata 6.4).
     pseudo_acceleration : {"reset", "carry"}
-        ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, seed-math 1.4). ``"carry"``: from the
+        ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, paper-errata 1.4). ``"carry"``: from the
         second RTI tick on, ``a_0 - ddq_0`` keeps the value of the shifted plan (the integrator's
         memory is carried over, so the shifted plan stays consistent and warm starts improve).
     u_max : float, optional
@@ -423,7 +423,7 @@ class TubeMPCProblem:
     form), the backward-Euler integration of ``c`` (A3), ``c_0 = c_ctrl`` (A5), ``c_aux``
     (``u_aux + u = u_ida(q, dq; alpha, c)``), ``c_alpha`` (forward difference, last node repeated),
     ``alpha >= alpha_min > 0``, ``c >= 0``, ``alpha c <= k_v - kv_margin`` (A4) and, optionally,
-    ``c <= c_max`` (seed-math 9.3).
+    ``c <= c_max`` (paper-errata 9.3).
 
     As printed, the problem decouples (A7): ``alpha* = alpha_min`` and ``u*`` does not depend on
     the tube. That is the paper's mode and the default here.
@@ -461,7 +461,7 @@ class TubeMPCProblem:
         Policy gains of eq. (52) used by ``prediction="policy"`` and by ``u_max`` (the supervisor
         must apply the same).
     tracking_Q : float
-        Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (seed-math 6.4 (a);
+        Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (paper-errata 6.4 (a);
         0: the paper's P3) [1/m^2 s or 1/rad^2 s].
     u_max : float, optional
         Limit ``|k_m u + k_a u_aux| <= u_max`` on the applied input at every node [N or N m].

@@ -1,6 +1,6 @@
 """Direct transcription of P1, P2 and P3 into a :class:`SparseNLP` with per-tick data setters.
 
-What the paper leaves implicit is decided here (seed-math 6, ``docs/decisions.md``):
+What the paper leaves implicit is decided here (paper-errata 6, ``docs/decisions.md``):
 
 * A1: the first node's velocity is fixed with its position (``x_init``);
 * A2: ``a_0 = ddq_0`` (``a_init``);
@@ -801,7 +801,7 @@ class Transcription:
         ``c`` is re-integrated from ``c_0`` by backward Euler along ``(q, dq, alpha)`` (``c_int`` and
         ``c_tube`` exactly), ``dc`` follows, ``u_aux = u_ida - u`` (``c_aux``) and ``dalpha`` by
         forward differences (``c_alpha``). The tube block never feeds back on the nominal block
-        of the literal P3 (seed-math A7), so this is an exact feasibility restoration used by the
+        of the literal P3 (the checked mathematics (docs/paper-errata.md) A7), so this is an exact feasibility restoration used by the
         SQP line search (a second-order correction). Allocates; offline use.
         """
         if self.kind != "P3":
