@@ -22,15 +22,19 @@ def _readme_python() -> str:
     return blocks[0]
 
 
-def test_readme_example_uses_only_the_root_namespace_and_runs(capsys: pytest.CaptureFixture[str]) -> None:
+def test_readme_example_uses_only_the_root_namespace_and_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     code = _readme_python()
     imports = [n for n in ast.walk(ast.parse(code)) if isinstance(n, (ast.Import, ast.ImportFrom))]
     names = sorted({a.name for n in imports for a in n.names} | {n.module for n in imports
                                                                    if isinstance(n, ast.ImportFrom) and n.module})
     assert names == ["numpy", "rti_tube"] and all(isinstance(n, ast.Import) for n in imports)
+    monkeypatch.chdir(tmp_path)    # the example writes its figure (my_loop.png) here
     exec(compile(code, "README.md", "exec"), {})
-    out = capsys.readouterr().out.split()
-    assert 0 <= int(out[0]) <= 120 and 0.0 < float(out[1]) < 0.5   # MPC ticks; max |y_d - y| [m] (a finite run)
+    out = capsys.readouterr().out
+    ticks = int(re.search(r"MPC ticks\s+(\d+) of 120", out).group(1))            # type: ignore[union-attr]
+    err = float(re.search(r"max \|y_d - y\|\s+([0-9.eE+-]+)", out).group(1))   # type: ignore[union-attr]
+    assert 0 <= ticks <= 120 and 0.0 < err < 0.5 and (tmp_path / "my_loop.png").stat().st_size > 0
 
 
 def test_every_public_name_resolves() -> None:
