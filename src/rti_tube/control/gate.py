@@ -358,6 +358,13 @@ class MeasurementGate:
         Used when ``settings.substeps`` is None (:func:`default_substeps`).
     """
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the read-only view of the look-ahead prediction is a view again
+        (pickle stores a view as an array of its own)."""
+        self.__dict__.update(state)
+        self._ahead_x_view = self._ahead_x.view()
+        self._ahead_x_view.setflags(write=False)
+
     def __init__(self, model: MechanicalModel, settings: GateSettings, h: float, *, accel_bound: ArrayLike,
                  noise: ArrayLike, substeps: int = 1) -> None:
         if not isinstance(settings, GateSettings):
@@ -417,7 +424,7 @@ class MeasurementGate:
         self._ahead_t = 0.0
         #: checks whose prediction was made ahead of the sample (:meth:`predict_ahead`)
         self.predicted_ahead = 0
-        #: innovation ratio of the last sample (max over components of |x - xhat| / threshold; > 1 rejects)
+        #: innovation ratio of the last sample (max over components of ``|x - xhat|`` / threshold; > 1 rejects)
         self.ratio = 0.0
         #: ticks since the last accepted sample
         self.since = 0

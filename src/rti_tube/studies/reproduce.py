@@ -2,7 +2,7 @@
 
 :func:`reproduce` runs the closed loops listed by :func:`run_specs` (in parallel processes),
 writes each run's metrics as JSON, draws the figures of :data:`FIGURES`, and writes
-``summary.md`` / ``summary.json``: the table of every run, the paper-vs-ours table of the claims
+``summary.md`` / ``summary.json``: the table of every run, the paper-vs-rti_tube table of the claims
 of Sect. 5 (:func:`claims`), the controller ranking per scenario "in the paper's sense"
 (:func:`superiority`) and the evidence for the inertia-wheel tuning (:func:`iwp_tuning`).
 With ``docs=PATH`` the generated blocks of a markdown file (between ``<!-- BEGIN name -->`` and
@@ -38,7 +38,7 @@ IWP = ("inertia_wheel_printed", "inertia_wheel", "inertia_wheel_q1_02_printed", 
        "inertia_wheel_q1_1_printed", "inertia_wheel_q1_1")
 #: the inertia-wheel scenarios with the working tuning of F4 (the default design, the law in the loop)
 IWP_WORKING = ("inertia_wheel", "inertia_wheel_q1_02", "inertia_wheel_q1_1")
-#: The two values of the P2 tracking weight compared (the paper gives none; seed-math 12).
+#: The two values of the P2 tracking weight compared (the paper gives none; paper-errata 12).
 P2_Q_VALUES = (1e2, 1e4)
 #: Policy gains of the Fig. 4c, d comparison (k_a = 1 as printed; k_m varied).
 FIG4_KM = (0.5, 2.0, 5.0)
@@ -136,7 +136,7 @@ IWP_CANDIDATES: tuple[tuple[str, str, tuple[tuple[str, Any], ...], float | None,
     ("k_m = 1, k_a = 0", "pi = u (the MPC input alone)", (), 1.0, 0.0, _IWP_ALL),
     ("k_a = 0, receding N = 8", "pi = k_m u; receding 8-node P3", _REC + (("N_receding", 8),), None, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 6", "pi = u; receding 6-node P3", _REC + (("N_receding", 6),), 1.0, 0.0, _IWP_ALL),
-    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before F4)",
+    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before the law was kept in the loop, F4)",
      _REC + (("N_receding", 8),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 12", "pi = u; receding 12-node P3", _REC + (("N_receding", 12),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 16", "pi = u; receding 16-node P3", _REC + (("N_receding", 16),), 1.0, 0.0, _IWP_BASE),
@@ -487,7 +487,7 @@ def _ticks_per_window(ws: list[Any], h: float) -> str:
 
 
 def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> list[dict[str, Any]]:
-    """The quantitative claims of Sect. 5, the paper's value beside ours (only for runs present)."""
+    """The quantitative claims of Sect. 5, the paper's value beside rti_tube's (only for runs present)."""
     out: list[dict[str, Any]] = []
 
     def get(sc: str, lab: str) -> dict[str, Any] | None:
@@ -517,7 +517,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
         if f is not None:
             ffp = build(get_scenario(sc)).feedforward
             plan_err = float(np.max(np.abs(ffp.y_ref[:, 0] - ffp.y[:, 0])))
-            add(fig, "feed-forward error on the nominal plant (the floor, seed-math 12)", "not reported",
+            add(fig, "feed-forward error on the nominal plant (the floor)", "not reported",
                 f"max |e| = {f['max_abs_error']} m (tolerance {f['tolerance']} m); P1's own planned "
                 f"output error {_r(plan_err, 3)} m", f["key"])
         ff = get(sc, _FF)
@@ -631,7 +631,7 @@ def markdown_blocks(summary: dict[str, Any]) -> dict[str, str]:
           r["max_abs_error"], r["max_rel_error_pct"], r["rms_error"], r["max_abs_error_after_mpc"], r["mpc_ticks"],
           _win(r["mpc_windows_s"], h_of[r["scenario"]]), r["input_effort"], r["max_abs_input"], r["alpha_range"],
           r["tube_width_range"], r["qp_failures"], r["tick_median_ms"]] for r in runs])
-    blocks["claims"] = _table(["figure", "claim", "paper", "ours", "run"],
+    blocks["claims"] = _table(["figure", "claim", "paper", "rti_tube", "run"],
                               [[c["figure"], c["claim"], c["paper"], c["ours"], f"`{c['source']}`"] for c in summary["claims"]])
     blocks["superiority"] = _table(
         ["scenario", "P3 against", "verdict", "max e: P3 / other", "RMS e: P3 / other", "MPC ticks: P3 / other"],
@@ -696,7 +696,7 @@ def scenario_table() -> str:
                      ", ".join(f"{k} = {v:g}" for k, v in sc.plant_params) or "nominal",
                      f"{sc.ff_ic}, Q/R = {sc.ff_Q / sc.ff_R:g}", f"{sc.p2_Q:g} / {sc.p2_R:g}", sc.fixed_alpha,
                      sc.observer_gamma])
-    return _table(["scenario", "paper", "reference (our design)", "x0 = (q, dq)", "t_f / intervals", "tol",
+    return _table(["scenario", "paper", "reference (rti_tube's design)", "x0 = (q, dq)", "t_f / intervals", "tol",
                    "(k_m, k_a)", "k_v", "eps or mu", "R / gamma_obj", "P2/P3 horizon", "plant", "P1 initial state",
                    "P2 Q / R", "fixed alpha", "observer gamma"], body)
 
