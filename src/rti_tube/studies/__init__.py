@@ -2,52 +2,78 @@
 
 Nothing in the core (models, integrators, ancillary, transcription, qp, control, sim) imports this
 package; it wires the core into closed-loop studies of a :class:`System` -- the paper's two
-examples or a user's own -- and into the ``rti-tube`` command. The plotting functions load
-matplotlib on first use.
+examples or a user's own -- and into the ``rti-tube`` command. Every public name loads its module
+on first use (matplotlib, the campaign machinery and the solvers alike), so the command's
+``--help`` and ``list`` stay light.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .experiment import CONTROLLERS as CONTROLLERS
-from .experiment import Loop as Loop
-from .experiment import RunResult as RunResult
-from .experiment import Setup as Setup
-from .experiment import build as build
-from .experiment import compute_metrics as compute_metrics
-from .experiment import make_controller as make_controller
-from .experiment import run_scenario as run_scenario
-from .experiment import wire as wire
-from .realtime import run_realtime as run_realtime
-from .scenarios import SCENARIOS as SCENARIOS
-from .scenarios import ReferenceSpec as ReferenceSpec
-from .scenarios import Scenario as Scenario
-from .scenarios import get_scenario as get_scenario
-from .scenarios import scenario_names as scenario_names
-from .system import INERTIA_WHEEL as INERTIA_WHEEL
-from .system import SYSTEMS as SYSTEMS
-from .system import TWO_MASS as TWO_MASS
-from .system import Envelope as Envelope
-from .system import System as System
-from .system import Units as Units
-from .system import derive_scale as derive_scale
-from .system import resolve_system as resolve_system
+if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads on first use (__getattr__)
+    from .campaign import CampaignSpec as CampaignSpec
+    from .campaign import load_spec as load_spec
+    from .campaign import read_table as read_table
+    from .campaign import run_campaign as run_campaign
+    from .experiment import CONTROLLERS as CONTROLLERS
+    from .experiment import Loop as Loop
+    from .experiment import RunResult as RunResult
+    from .experiment import Setup as Setup
+    from .experiment import build as build
+    from .experiment import compute_metrics as compute_metrics
+    from .experiment import default_controller as default_controller
+    from .experiment import make_controller as make_controller
+    from .experiment import run_scenario as run_scenario
+    from .experiment import wire as wire
+    from .plots import plot_comparison as plot_comparison
+    from .plots import plot_run as plot_run
+    from .plots import plot_tick_histogram as plot_tick_histogram
+    from .realtime import run_realtime as run_realtime
+    from .scenarios import SCENARIOS as SCENARIOS
+    from .scenarios import ReferenceSpec as ReferenceSpec
+    from .scenarios import Scenario as Scenario
+    from .scenarios import get_scenario as get_scenario
+    from .scenarios import scenario_names as scenario_names
+    from .system import INERTIA_WHEEL as INERTIA_WHEEL
+    from .system import SYSTEMS as SYSTEMS
+    from .system import TWO_MASS as TWO_MASS
+    from .system import Envelope as Envelope
+    from .system import System as System
+    from .system import Units as Units
+    from .system import derive_scale as derive_scale
+    from .system import resolve_system as resolve_system
 
-__all__ = ["CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metrics", "make_controller", "run_scenario",
-           "wire", "run_realtime", "SCENARIOS", "ReferenceSpec", "Scenario", "get_scenario", "scenario_names",
-           "INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units", "derive_scale", "resolve_system",
-           "plot_run", "plot_comparison", "plot_tick_histogram", "load_spec", "run_campaign", "read_table",
-           "CampaignSpec"]
+__all__ = ["CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metrics", "default_controller",
+           "make_controller", "run_scenario", "wire", "run_realtime", "SCENARIOS", "ReferenceSpec", "Scenario",
+           "get_scenario", "scenario_names", "INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units",
+           "derive_scale", "resolve_system", "plot_run", "plot_comparison", "plot_tick_histogram", "load_spec",
+           "run_campaign", "read_table", "CampaignSpec"]
 
-_LAZY = {"plot_run": "plots", "plot_comparison": "plots", "plot_tick_histogram": "plots",
-         "load_spec": "campaign", "run_campaign": "campaign", "read_table": "campaign", "CampaignSpec": "campaign"}
+#: The module of each public name.
+_EXPORTS: dict[str, str] = {
+    **dict.fromkeys(("CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metrics", "default_controller",
+                     "make_controller", "run_scenario", "wire"), "experiment"),
+    "run_realtime": "realtime",
+    **dict.fromkeys(("SCENARIOS", "ReferenceSpec", "Scenario", "get_scenario", "scenario_names"), "scenarios"),
+    **dict.fromkeys(("INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units", "derive_scale",
+                     "resolve_system"), "system"),
+    **dict.fromkeys(("plot_run", "plot_comparison", "plot_tick_histogram"), "plots"),
+    **dict.fromkeys(("load_spec", "run_campaign", "read_table", "CampaignSpec"), "campaign"),
+}
 
 
 def __getattr__(name: str) -> Any:
-    # matplotlib and the campaign machinery load on first use only
-    if name in _LAZY:
-        import importlib
+    # PEP 562: a public name is imported on first use and then cached in the package's namespace
+    where = _EXPORTS.get(name)
+    if where is None:
+        raise AttributeError(f"module 'rti_tube.studies' has no attribute {name!r}")
+    import importlib
 
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-    raise AttributeError(f"module 'rti_tube.studies' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{where}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

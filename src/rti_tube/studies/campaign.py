@@ -5,7 +5,7 @@ or a JSON file with the same keys::
 
     name = "two_mass"
     scenarios = ["two_mass"]                     # rti_tube.scenarios names
-    controllers = ["ff", "p2", "p3"]             # experiment.CONTROLLERS kinds, as strings
+    controllers = ["ff", "p2", "p3"]             # experiment.CONTROLLERS kinds (omitted: each scenario's own)
     mode = "sample"                              # or "grid"
     n_samples = 125
     seed = 2021
@@ -29,10 +29,13 @@ changing a controller.
 Uncertainty dimensions (``[uncertainty]``), each a constant, a list of values (``values``), a
 ``uniform = [lo, hi]`` or a ``normal = [mean, std]`` range:
 
-* ``param.NAME``: the plant's parameter ``NAME`` is the model's value plus this offset (any
-  system whose model has that parameter);
+* ``param.NAME``: the plant's parameter ``NAME`` is the scenario's plant value plus this offset
+  (its ``plant_params`` entry, else the model's value; any system whose model has that
+  parameter). The two-mass scenarios' plant has ``b = 9`` against the model's 7, so
+  ``param.b = 1`` gives a plant with ``b = 10``;
 * a perturbation the system declares (:attr:`rti_tube.studies.system.System.perturbations`);
-  the two-mass system: ``delta_b`` (the damper is ``b_model + delta_b`` [N s/m], paper 2) and
+  the two-mass system: ``delta_b`` (the damper is ``b_model + delta_b`` [N s/m], paper 2: the
+  model's value, not the plant's, as the paper defines it) and
   ``k11`` (the spring is ``k1 = k10 + k11 x1^2`` with ``k10`` the model's ``k1`` [N/m^3], on
   the linear-spring scenarios an unmodelled nonlinearity);
 * ``disturbance_scale``: the plant's force is ``scale * delta`` (scenarios with a disturbance;
@@ -92,7 +95,7 @@ from ..errors import SettingsError
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["Dimension", "Limits", "CampaignSpec", "Case", "CampaignReport", "COLUMNS", "COLUMN_NAMES", "load_spec",
-           "run_case", "run_campaign", "read_table", "summarize"]
+           "run_case", "run_campaign", "read_table", "summarize", "spread"]
 
 #: The generic uncertainty dimensions and whether each is a state vector; ``param.NAME`` and the
 #: system's own perturbations are scalars.
@@ -256,7 +259,8 @@ class CampaignSpec:
         scenario is the campaign's scenario.
     controllers : tuple of str
         Controller kinds of :data:`rti_tube.experiment.CONTROLLERS` (checked at run time, so a kind
-        added there works here unchanged).
+        added there works here unchanged). Empty (the key omitted): each scenario runs its own,
+        :func:`~rti_tube.studies.experiment.default_controller` (:meth:`controllers_of`).
     uncertainty : tuple of Dimension
     mode : {"sample", "grid"}
     n_samples : int
@@ -268,7 +272,7 @@ class CampaignSpec:
     """
 
     name: str
-    controllers: tuple[str, ...]
+    controllers: tuple[str, ...] = ()
     scenarios: tuple[str, ...] = ()
     system: str | None = None
     uncertainty: tuple[Dimension, ...] = ()
@@ -286,8 +290,8 @@ class CampaignSpec:
                 raise SettingsError(f"`system` must be a name or 'package.module:attr', got {self.system!r}.")
             if not self.scenarios:
                 object.__setattr__(self, "scenarios", (self.system,))
-        if not self.scenarios or not self.controllers:
-            raise SettingsError("a campaign needs at least one scenario (or a `system`) and one controller.")
+        if not self.scenarios:
+            raise SettingsError("a campaign needs at least one scenario (or a `system`).")
         for c in self.controllers:
             if c not in experiment.CONTROLLERS:
                 raise SettingsError(f"unknown controller {c!r}; known: {', '.join(experiment.CONTROLLERS)}.")
@@ -367,6 +371,10 @@ class CampaignSpec:
         """The scenario with the spec's overrides (what the controllers are designed for)."""
         return apply_overrides(get_scenario(scenario), self.overrides)
 
+    def controllers_of(self, scenario: str) -> tuple[str, ...]:
+        """The controllers run on ``scenario``: the spec's, or the scenario's own when the spec names none."""
+        return self.controllers or (experiment.default_controller(self.nominal(scenario)),)
+
     def samples(self) -> list[dict[str, Any]]:
         """The uncertainty samples, in order (a grid point or a random draw each)."""
         dims = sorted(self.uncertainty, key=lambda d: d.name)
@@ -393,9 +401,10 @@ class CampaignSpec:
         # ids of existing tables stay valid
         lim = tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol")
                     if k not in ("y_max", "y_min") or getattr(self.limits, k) is not None)
+        ctrls = {sc: self.controllers_of(sc) for sc in self.scenarios}
         for i, s in enumerate(self.samples()):
             for sc in self.scenarios:
-                for c in self.controllers:
+                for c in ctrls[sc]:
                     plant = tuple((k, float(v)) for k, v in s.items()
                                   if k not in GENERIC_DIMENSIONS and k != "noise_seed")
                     out.append(Case(index=len(out), sample=i, scenario=sc, controller=c, plant=plant,
@@ -407,6 +416,49 @@ class CampaignSpec:
         if len(set(ids)) != len(ids):
             raise SettingsError("the spec gives the same case twice (a grid value repeated?).")
         return out
+
+
+def spread(cases: list[Case], k: int) -> list[Case]:
+    """At most ``k`` of ``cases``, chosen to cover every controller first and every scenario as far as ``k`` allows.
+
+    The cases are grouped by (scenario, controller) pair, each group in case order. Round ``r``
+    takes the ``r``-th case of every pair that still has one; within a round the pairs are taken
+    greedily, each time the first pair (in case order) that brings a controller not yet taken since
+    all were last covered, and among those a scenario not yet taken likewise. So the first
+    ``n_controllers`` cases cover every controller, and the scenarios rotate under them; the first
+    round's cases are the first missing sample of each pair (the controllers compared on the same
+    sample, as the campaign is). Deterministic: a repeated ``--limit`` run continues with the next.
+    """
+    if k <= 0:
+        return []
+    groups: dict[tuple[str, str], list[Case]] = {}
+    for c in cases:
+        groups.setdefault((c.scenario, c.controller), []).append(c)
+    pairs = list(groups)
+    all_c = {c for _, c in pairs}
+    all_s = {s for s, _ in pairs}
+    order: list[tuple[str, str]] = []
+    seen_c: set[str] = set()
+    seen_s: set[str] = set()
+    left = list(pairs)
+    while left:
+        i = max(range(len(left)), key=lambda j: (left[j][1] not in seen_c, left[j][0] not in seen_s, -j))
+        best = left.pop(i)
+        order.append(best)
+        seen_c.add(best[1])
+        seen_s.add(best[0])
+        if seen_c >= all_c:
+            seen_c = set()
+        if seen_s >= all_s:
+            seen_s = set()
+    out: list[Case] = []
+    for r in range(max(len(g) for g in groups.values()) if groups else 0):
+        for p in order:
+            if r < len(groups[p]):
+                out.append(groups[p][r])
+                if len(out) == k:
+                    return out
+    return out
 
 
 def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
@@ -510,7 +562,9 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:port``); ``workers`` is then ignored.
     limit : int, optional
-        Compute at most this many missing cases (in case order), then stop.
+        Compute at most this many missing cases, then stop: a sample of the missing cases that
+        covers every controller of the spec and, as far as ``limit`` allows, every scenario
+        (:func:`spread`), so that a quick trial reaches every controller.
     progress : callable, optional
         ``progress(k, K, what)`` after each row.
     on_row : callable, optional
@@ -534,7 +588,7 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         pending = [c for c in cases if c.id not in done]
         n_skipped = len(cases) - len(pending)
         if limit is not None:
-            pending = pending[:limit]
+            pending = spread(pending, limit)
 
         def write(row: dict[str, Any]) -> None:
             nonlocal computed

@@ -82,14 +82,17 @@ def _plant(case: Case, st: experiment.Setup) -> tuple[Any, np.ndarray]:
     """The case's true plant model and disturbance force.
 
     The system's own perturbations apply first, in the order the system declares them, then the
-    ``param.NAME`` offsets (added to the nominal model's value).
+    ``param.NAME`` offsets, added to the value of the scenario's plant (its ``plant_params``, else the
+    model's value): an uncertainty about the plant the scenario describes, as ``x0_offset`` is
+    about its ``x0``.
     """
     pm, delta = st.plant_model, st.delta
     given = dict(case.plant)
     for name, perturb in st.system.perturbations.items():
         if name in given:
             pm = perturb(pm, given[name], st.model)
-    offsets = {k[len("param."):]: st.model.param(k[len("param."):]) + v for k, v in case.plant if k.startswith("param.")}
+    offsets = {k[len("param."):]: st.plant_model.param(k[len("param."):]) + v for k, v in case.plant
+               if k.startswith("param.")}
     if offsets:
         pm = pm.with_params(**offsets)
     if case.disturbance_scale is not None:

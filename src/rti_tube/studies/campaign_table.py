@@ -186,7 +186,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["controller"]), []).append(r)
-    order = [(s, c) for s in spec.scenarios for c in spec.controllers] if spec else sorted(groups)
+    order = [(s, c) for s in spec.scenarios for c in spec.controllers_of(s)] if spec else sorted(groups)
     lines = [f"# Campaign {spec.name if spec else ''}".rstrip(), ""]
     if spec is not None:
         lim = ", ".join(_limit_text(k, getattr(spec.limits, k))

@@ -10,12 +10,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from .._typing import FloatArray
-from .._validate import one_of
+from .._validate import one_of, optional_real
 from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
@@ -29,15 +29,58 @@ from ..models.symbolic import SymbolicModel
 from ..sim.plant import Plant
 from ..transcription.problems import (BaselineMPCProblem, FeedforwardProblem, Horizon, Reference, Scaling,
                                      TubeMPCProblem)
+from .catalog import CONTROLLERS as _CONTROLLERS
 from .scenarios import Scenario
 from .system import SCALE_KINDS, System, Units, derive_scale
 
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "Loop", "build", "make_controller", "wire", "run_scenario",
-           "compute_metrics", "diverged", "output_trajectory", "PlantInputObserver"]
+           "compute_metrics", "default_controller", "check_controller", "verdict_line", "diverged", "output_trajectory",
+           "PlantInputObserver"]
 
-CONTROLLERS = ("p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube")
+#: The controller kinds (:data:`~rti_tube.studies.catalog.CONTROLLER_HELP` says what each is).
+CONTROLLERS = _CONTROLLERS
 #: The P3 variants (an IDA-PBC ancillary law in the policy).
 P3_KINDS = ("p3", "p3_fixed_alpha", "p3_coupled", "p3_tube")
+#: A callable told the name of each setup phase as it begins (``phase("feed-forward P1")``), for progress output.
+Phase = Callable[[str], None]
+
+
+def default_controller(sc: Scenario) -> str:
+    """The controller a scenario runs when none is named: the one place that decides it.
+
+    ``rti-tube run``, ``rti-tube realtime``, a campaign spec without ``controllers`` and the
+    Python entry points (:func:`run_scenario`, :func:`wire`,
+    :func:`~rti_tube.studies.realtime.run_realtime` with ``controller=None``) all ask this
+    function. Today: the P3 with the sampled-data tube (``"p3_tube"``) where the scenario bounds
+    the unknown forces of its plant (a ``tube_force`` entry > 0: the inertia wheel's working
+    tunings with the ancillary law in the loop, where the literal P3 does not track), the paper's
+    literal P3 (``"p3"``) otherwise. Every kind of :data:`CONTROLLERS` stays selectable by name.
+    """
+    return "p3_tube" if any(float(v) > 0.0 for v in sc.tube_force) else "p3"
+
+
+def check_controller(sc: Scenario, kind: str) -> None:
+    """Refuse a controller kind the scenario cannot run (``SettingsError``), before any setup is built.
+
+    ``kind`` must be one of :data:`CONTROLLERS`; ``"p3_tube"`` needs a bound on something its plan
+    does not know (a ``tube_force``, ``tube_measurement`` or ``tube_prediction`` entry > 0, or a
+    ``tube_plant_params`` set): with none its sampled tube has zero width, and its "tightened"
+    limits would be the plain ones, a guarantee of nothing that looks like one.
+    """
+    one_of(kind, "controller", CONTROLLERS)
+    if kind == "p3_tube" and not (any(v > 0.0 for v in (*sc.tube_force, *sc.tube_measurement, *sc.tube_prediction))
+                                  or sc.tube_plant_params):
+        raise SettingsError(
+            f"scenario {sc.name!r}: the controller 'p3_tube' (P3 with the sampled-data tube) needs bounds on what its "
+            "plan does not know, and the scenario declares none (every `tube_force`, `tube_measurement` and "
+            "`tube_prediction` entry is zero and `tube_plant_params` is empty), so its tube would have zero width and "
+            "its limits no tightening. Set at least one of them (`rti-tube run SCENARIO --set help` says what each "
+            "bounds) or run another controller.")
+
+
+def _tell(phase: Phase | None, what: str) -> None:
+    if phase is not None:
+        phase(what)
 
 
 @dataclass
@@ -55,14 +98,27 @@ class Setup:
     feedforward: Feedforward
 
 
-def build(sc: Scenario) -> Setup:
-    """Model, design, plant model, reference and the P1 feed-forward of a scenario."""
+def build(sc: Scenario, *, phase: Phase | None = None) -> Setup:
+    """Model, design, plant model, reference and the P1 feed-forward of a scenario.
+
+    ``phase``, when given, is called with the name of each setup phase as it begins (the model's
+    and design's code generation, the P1 solve), for progress output.
+    """
     system = sc.system_def
+    # the model itself is SymPy expressions (fast); its bad inputs are refused before the first phase
     model = system.build_model(**dict(sc.model_options))
     n = model.n
     if len(sc.x0) != 2 * n:
         raise SettingsError(f"scenario {sc.name!r}: `x0` has {len(sc.x0)} values, the state of system "
                             f"{system.name!r} has 2 n = {2 * n}.")
+    delta = np.zeros(n) if not sc.disturbance else np.asarray(sc.disturbance, dtype=np.float64)
+    if delta.shape != (n,):
+        raise SettingsError(f"scenario {sc.name!r}: `disturbance` has {delta.shape[0]} values for n = {n} coordinates.")
+    try:
+        plant_model = model.with_params(**dict(sc.plant_params)) if sc.plant_params else model
+    except (KeyError, ValueError) as exc:
+        raise SettingsError(f"scenario {sc.name!r}: bad `plant_params`: {exc}") from None
+    _tell(phase, f"IDA-PBC design of {system.name} and the compiled kernels (SymPy, numba)")
     design = system.build_design(model, **dict(sc.design_options))
     tune: dict[str, Any] = {}
     if sc.k_v is not None:
@@ -74,24 +130,19 @@ def build(sc: Scenario) -> Setup:
         tune["tube_bound"] = float(sc.tube_bound)
     if tune:
         design = design.with_params(**tune)
-    delta = np.zeros(n) if not sc.disturbance else np.asarray(sc.disturbance, dtype=np.float64)
-    if delta.shape != (n,):
-        raise SettingsError(f"scenario {sc.name!r}: `disturbance` has {delta.shape[0]} values for n = {n} coordinates.")
-    try:
-        plant_model = model.with_params(**dict(sc.plant_params)) if sc.plant_params else model
-    except (KeyError, ValueError) as exc:
-        raise SettingsError(f"scenario {sc.name!r}: bad `plant_params`: {exc}") from None
     ref = sc.sampled_reference()
     if ref.ny != model.ny:
         raise SettingsError(f"scenario {sc.name!r}: the reference has {ref.ny} outputs, the model {model.ny}.")
     x0 = np.asarray(sc.x0, dtype=np.float64)
     scale = dict(system.scale or {})
     if any(k not in scale for k in SCALE_KINDS):
+        _tell(phase, "typical magnitudes of the QP variables (derived from the ancillary closed loop)")
         scale = derive_scale(design, x0, ref.values, sc.h, given=scale)
     scaling = Scaling(variables=scale)
     p1 = FeedforwardProblem(model=model, reference=ref, Q=sc.ff_Q, R=sc.ff_R, ic=sc.ff_ic,
                             x0=x0 if sc.ff_ic == "fixed" else None, scaling=scaling, input_hold=sc.input_hold,
                             substeps=sc.substeps)
+    _tell(phase, "feed-forward P1 (the offline optimal control problem on the nominal model)")
     ff = solve_feedforward(p1)
     return Setup(sc, system, model, design, plant_model, delta, ref, scaling, ff)
 
@@ -140,10 +191,11 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     tube with the scenario's ``tube_force``, ``tube_measurement``, ``tube_prediction`` and
     ``tube_plant_params``, the policy prediction, a tracking term (``tube_Q``, default P2's ``p2_Q``),
     a soft terminal, and the observer's estimate
-    in the prediction when the scenario has an observer.
+    in the prediction when the scenario has an observer. A scenario that bounds none of these is
+    refused for ``"p3_tube"`` (``SettingsError``): its tube would have zero width.
     """
-    one_of(kind, "controller", CONTROLLERS)
     sc = setup.scenario
+    check_controller(sc, kind)
     N = sc.n_intervals + 1 if sc.horizon == "shrinking" else sc.N_receding
     if N > sc.n_intervals + 1:
         raise SettingsError(f"scenario {sc.name!r}: a receding horizon of N = {N} nodes exceeds the reference's "
@@ -203,7 +255,7 @@ class Loop:
     observer: PlantInputObserver | None
 
 
-def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m: float | None = None,
+def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = False, k_m: float | None = None,
          k_a: float | None = None, rti_settings: RTISettings | None = None, capacity: int | None = None,
          gate: GateSettings | None = None, fallback: str = "auto", shadow: bool = False) -> Loop:
     """The supervisor (Algorithm 1 around the controller), the true plant and the observer of a scenario.
@@ -212,9 +264,11 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     as its physical envelope, without the held-input consistency check when the scenario has an
     inner ancillary loop (``gate``, when given, replaces all of it); its actuator limit is the
     scenario's ``u_max``, ``fallback`` is :attr:`SupervisorSettings.fallback`
-    (docs/robustness.md) and ``shadow`` :attr:`SupervisorSettings.shadow`.
+    (docs/robustness.md) and ``shadow`` :attr:`SupervisorSettings.shadow`. ``controller=None`` is
+    the scenario's own (:func:`default_controller`).
     """
     sc = setup.scenario
+    controller = default_controller(sc) if controller is None else controller
     km = sc.k_m if k_m is None else float(k_m)
     ka = sc.k_a if k_a is None else float(k_a)
     ctrl = make_controller(setup, controller, km, ka, rti_settings)
@@ -236,18 +290,19 @@ def wire(setup: Setup, controller: str = "p3", *, mpc_always: bool = False, k_m:
     return Loop(setup, controller, sup, plant, obs)
 
 
-def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"] = "p3", *,
+def run_scenario(sc: Scenario, controller: str | None = None, *,
                  setup: Setup | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, progress: Any = None,
-                 measure: Callable[[FloatArray], FloatArray] | None = None) -> RunResult:
+                 measure: Callable[[FloatArray], FloatArray] | None = None, phase: Phase | None = None) -> RunResult:
     """Run Algorithm 1 (or the feed-forward alone) on the scenario's plant.
 
     Parameters
     ----------
     sc : Scenario
-    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"}
+    controller : {"p3", "p3_fixed_alpha", "p2", "ff", "p3_coupled", "p3_tube"}, optional
         ``"p3_coupled"``: P3 with the policy-driven prediction, tracking term and soft terminal (C1-C5).
         ``"p3_tube"``: the same with the sampled tube instead of the tube ODE (F3).
+        ``None`` (the default): the scenario's own, :func:`default_controller`.
     setup : Setup, optional
         Reuse a built setup (same scenario) to skip P1.
     mpc_always : bool
@@ -260,9 +315,16 @@ def run_scenario(sc: Scenario, controller: Literal["p3", "p3_fixed_alpha", "p2",
         The sensor: ``measure(x_true) -> x_measured``, called once per sample the controller sees
         (each tick, and each inner-loop evaluation with ``inner_substeps > 1``); e.g. additive
         noise. The recorded trajectory and the metrics are the true plant's. Default: exact.
+    phase : callable, optional
+        Told the name of each setup phase as it begins (:func:`build`'s, then the controller's
+        construction), for progress output.
     """
-    one_of(controller, "controller", CONTROLLERS)
-    st = setup or build(sc)
+    controller = default_controller(sc) if controller is None else controller
+    check_controller(sc, controller)
+    for name, v in (("k_m", k_m), ("k_a", k_a)):   # refused before any setup, as the scenario's own gains
+        optional_real(v, name, lo=-1e6, hi=1e6)
+    st = setup or build(sc, phase=phase)
+    _tell(phase, f"controller {controller} (transcription, QP structure, first linearization)")
     loop = wire(st, controller, mpc_always=mpc_always, k_m=k_m, k_a=k_a)
     ctrl, sup, plant, obs = loop.supervisor.ctrl, loop.supervisor, loop.plant, loop.observer
     sense = measure if measure is not None else _exact
@@ -402,9 +464,26 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     """The metrics of one run (JSON-serialisable).
 
     Errors are ``e_k = y_d(t_k) - y(x_k)`` at the grid times; the relative error divides by
-    ``max |y_d|`` (``max_rel_error_pointwise``: by ``|y_d(t_k)|``; the paper does not say which). "After the MPC phase" means after the last tick at which the MPC was on
+    ``max |y_d|`` (``max_rel_error_pointwise``: by ``|y_d(t_k)|``; the paper does not say which).
+    "After the MPC phase" means after the last tick at which the MPC was on
     (``None`` when it is still on at the end). Input effort is ``sum |u_k|^2 h`` of the input
     the plant received (tick average with an inner loop); ``max_abs_input`` is its peak.
+
+    The verdict's facts: ``within_tolerance_after_mpc`` is true when the run finished, the MPC
+    is off at the end and ``|e| <= tolerance`` at every grid time after its last tick (with no
+    MPC tick: over the whole run). With the scenario's output limits ``y_limits``,
+    ``output_limit_violations`` counts the grid times at which the true output lies beyond them
+    and ``output_limit_worst`` is the largest excess [the output's unit]; with its input limit
+    ``u_max``, ``input_limit_violations`` counts the ticks whose peak ``|u|`` exceeds it and
+    ``input_limit_worst`` the largest excess [the input's unit]. A sample counts as beyond a
+    limit only by more than round-off (``1e-9`` of the limit's magnitude, at least ``1e-12``);
+    without the limit these are ``None``. ``verdict`` is ``"diverged"``, ``"failed"`` (not
+    within the tolerance after the MPC phase, or a limit violated) or ``"ok"``.
+    ``coordinate_ranges`` gives the range of every position coordinate (named as in the figures,
+    ``Units.coordinate`` and the index), ``unactuated_coordinates`` the coordinates no input acts
+    on (the rows of the model's input matrix that are identically zero) and ``unactuated_range``
+    the range of the first of them (``None`` when no row is zero, e.g. an input matrix that
+    acts on a combination of coordinates).
     """
     sc = setup.scenario
     n = setup.model.n
@@ -433,11 +512,23 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     uf = u[np.isfinite(u)]
     tc = res.log["c"][np.isfinite(res.log["c"])]
     al = res.log["alpha"][np.isfinite(res.log["alpha"])]
-    q1 = res.x[:, 0][np.isfinite(res.x[:, 0])]   # the first coordinate (the unactuated one in both examples)
+    sym = setup.system.units.coordinate
+    ranges: dict[str, list[float] | None] = {}
+    for i in range(n):
+        qi = res.x[:, i][np.isfinite(res.x[:, i])]
+        ranges[f"{sym}{i + 1}"] = [float(qi.min()), float(qi.max())] if qi.size else None
+    # the coordinates no input acts on: the rows of the input matrix A(q) that are identically zero
+    A = setup.model.A_sym
+    unact = [i for i in range(n) if all(a == 0 for a in A.row(i))]
+    y_viol, y_worst = _limit_excess(y, sc.y_limits)
+    u_all = np.asarray(res.log["u_peak"], dtype=np.float64)
+    u_viol, u_worst = _limit_excess(u_all.ravel(), None if sc.u_max is None else (-sc.u_max, sc.u_max))
+    finished = bool(diverged_at is None and np.all(finite))
+    settled = bool(finished and not on_at_end and after.size and float(np.max(np.abs(after))) <= sc.tolerance)
     m: dict[str, Any] = {
         "scenario": sc.name,
         "controller": res.controller,
-        "finished": bool(diverged_at is None and np.all(finite)),
+        "finished": finished,
         "diverged_at_s": diverged_at,
         "max_abs_error": float(np.max(np.abs(e_f))) if e_f.size else None,
         "max_rel_error": float(np.max(np.abs(e_f)) / scale) if e_f.size else None,
@@ -454,8 +545,18 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
         "max_abs_input": float(np.nanmax(np.abs(up))) if np.any(np.isfinite(up)) else None,
         "tube_width_range": [float(tc.min()), float(tc.max())] if tc.size else None,
         "alpha_range": [float(al.min()), float(al.max())] if al.size else None,
-        "unactuated_range": [float(q1.min()), float(q1.max())],
+        "coordinate_ranges": ranges,
+        "unactuated_coordinates": [f"{sym}{i + 1}" for i in unact],
+        "unactuated_range": ranges[f"{sym}{unact[0] + 1}"] if unact else None,
         "n_states": int(2 * n),
+        "within_tolerance_after_mpc": settled,
+        "output_limits": list(sc.y_limits) if sc.y_limits is not None else None,
+        "output_limit_violations": y_viol,
+        "output_limit_worst": y_worst,
+        "input_limit": sc.u_max,
+        "input_limit_violations": u_viol,
+        "input_limit_worst": u_worst,
+        "verdict": "diverged" if not finished else ("ok" if settled and not (y_viol or u_viol) else "failed"),
     }
     if res.t_feedback.size:
         tick = res.t_prepare + res.t_feedback
@@ -467,6 +568,61 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
         }
         m["qp_failures"] = int(np.sum(res.log["status"] == RTIStatus.FAILED))
     return m
+
+
+def _limit_excess(v: FloatArray, limits: tuple[float, float] | None) -> tuple[int | None, float | None]:
+    """Samples of ``v`` beyond ``[lo, hi]`` by more than round-off, and the largest excess (``None``: no limits)."""
+    if limits is None:
+        return None, None
+    lo, hi = limits
+    f = v[np.isfinite(v)]
+    excess = np.maximum(f - hi, lo - f)
+    slack = max(1e-9 * max(abs(lo), abs(hi)), 1e-12)
+    return int(np.sum(excess > slack)), float(max(0.0, float(excess.max()))) if excess.size else 0.0
+
+
+def verdict_line(m: dict[str, Any], units: Units | None = None) -> str:
+    """One line that says how a run went, from its :func:`compute_metrics`: the verdict in capitals,
+    the MPC ticks, the largest output error against the tolerance, the limits' violations and
+    whether the error ends inside the tolerance band after the MPC phase (units: ``units``)."""
+    pu = units.position if units is not None else ""
+    iu = units.input if units is not None else ""
+
+    def q(v: float, unit: str) -> str:
+        return f"{v:.4g} {unit}".rstrip()
+
+    head = f"{m['scenario']} / {m['controller']}: "
+    parts: list[str] = []
+    if m["verdict"] == "diverged":
+        head += "DIVERGED" + (f" at t = {m['diverged_at_s']:.4g} s" if m.get("diverged_at_s") is not None else "")
+        parts.append("the plant left the system's envelope or the blow-up bound")
+    else:
+        head += "OK" if m["verdict"] == "ok" else "FAILED"
+    parts.append(f"{m['mpc_ticks']} MPC ticks")
+    if m.get("max_abs_error") is not None:
+        parts.append(f"max |e| {q(m['max_abs_error'], pu)} against the tolerance {q(m['tolerance'], pu)} "
+                     f"({m['max_abs_error'] / m['tolerance']:.2g}x)")
+    if m.get("output_limits") is not None:
+        lo, hi = m["output_limits"]
+        n = m["output_limit_violations"]
+        parts.append(f"output limits [{lo:g}, {hi:g}] {pu}: " + (
+            "no violation" if not n else f"{n} samples beyond, by up to {q(m['output_limit_worst'], pu)}"))
+    if m.get("input_limit") is not None:
+        n = m["input_limit_violations"]
+        parts.append(f"input limit |u| <= {q(m['input_limit'], iu)}: " + (
+            "no violation" if not n else f"{n} ticks beyond, by up to {q(m['input_limit_worst'], iu)}"))
+    if m["verdict"] != "diverged":
+        if m["within_tolerance_after_mpc"]:
+            what = ("within the tolerance over the whole run (the MPC never switched on)" if m["mpc_ticks"] == 0
+                    else f"within the tolerance after the MPC phase (max |e| {q(m['max_abs_error_after_mpc'], pu)})")
+        elif m.get("mpc_on_at_end"):
+            what = "the MPC is still on at the end: the error did not return inside the tolerance"
+        else:
+            after = m.get("max_abs_error_after_mpc")
+            what = "outside the tolerance after the MPC phase" + (
+                f" (max |e| {q(after, pu)})" if after is not None else "")
+        parts.append(what)
+    return head + " -- " + "; ".join(parts)
 
 
 def wall_clock(fn: Any, *args: Any, **kw: Any) -> tuple[Any, float]:

@@ -14,27 +14,21 @@ from typing import Any
 import numpy as np
 
 from .._typing import FloatArray
-from .._validate import integer, one_of
+from .._validate import integer, one_of, optional_real
 from ..control.rti import RTISettings
 from ..control.supervisor import Supervisor
 from ..errors import SettingsError, SolveError
 from ..sim.runner import FixedRateRunner, FixedRateSettings, RealtimeResult
-from .experiment import CONTROLLERS, Setup, build, diverged, wire
+from .experiment import CONTROLLERS, Phase, Setup, build, check_controller, default_controller, diverged, wire
 from .scenarios import Scenario
 
+# default_controller lives in experiment (the one function that decides it); kept importable from here
 __all__ = ["run_realtime", "realtime_settings", "default_controller"]
 
 
 def realtime_settings(sc: Scenario) -> RTISettings:
     """The real-time controller settings of a scenario: :meth:`RTISettings.realtime` at its period ``h``."""
     return RTISettings.realtime(sc.h)
-
-
-def default_controller(sc: Scenario) -> str:
-    """The controller a scenario recommends: the sampled-tube P3 (``"p3_tube"``, F3) where the scenario
-    bounds the tube's forces (a ``tube_force`` > 0: the inertia wheel's working tunings with the law in
-    the loop, F4; the literal P3 does not track there), the literal P3 (``"p3"``) otherwise."""
-    return "p3_tube" if any(float(v) > 0.0 for v in sc.tube_force) else "p3"
 
 
 class _ScenarioPlant:
@@ -76,12 +70,13 @@ class _ScenarioPlant:
         return x
 
 
-def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSettings | None = None,
+def run_realtime(sc: Scenario, controller: str | None = None, *, settings: FixedRateSettings | None = None,
                  ticks: int | None = None, mpc_always: bool = False, k_m: float | None = None,
                  k_a: float | None = None, warmup_ticks: int = 20, setup: Setup | None = None, rti_settings: RTISettings | None = None,
                  clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
                  progress: Callable[[int, int], None] | None = None,
-                 prime: bool = False, shadow: bool = False) -> tuple[RealtimeResult, Supervisor]:
+                 prime: bool = False, shadow: bool = False, phase: Phase | None = None
+                 ) -> tuple[RealtimeResult, Supervisor]:
     """Run a scenario's Algorithm 1 loop in the fixed-rate runner (wired as :func:`run_scenario`).
 
     Before the paced run, ``warmup_ticks`` unpaced ticks of the same loop with the MPC on compile
@@ -112,11 +107,17 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     re-initialization inside the loop. With ``settings.prepare_ahead`` the runner calls
     :meth:`Supervisor.prepare_next` after each input (the RTI preparation of the next tick).
     :func:`realtime_settings` gives the controller settings derived from the scenario's period.
+    ``controller=None`` is the scenario's own (:func:`~rti_tube.studies.experiment.default_controller`);
+    ``phase``, when given, is told the name of each setup phase as it begins (progress output).
     """
+    controller = default_controller(sc) if controller is None else controller
     one_of(controller, "controller", tuple(c for c in CONTROLLERS if c != "ff"))
+    check_controller(sc, controller)
+    for name, v in (("k_m", k_m), ("k_a", k_a)):   # refused before any setup, as the scenario's own gains
+        optional_real(v, name, lo=-1e6, hi=1e6)
     if sc.input_hold != "zoh":
         raise SettingsError("the fixed-rate runner holds each input over its period: run the scenario with "
-                            "input_hold='zoh' (T1).")
+                            "input_hold='zoh' (the input held over the period, not ramped to the next node's).")
     st = settings or FixedRateSettings(period=sc.h)
     if not isinstance(st, FixedRateSettings):
         raise SettingsError(f"`settings` must be a FixedRateSettings, got {type(st).__name__}.")
@@ -129,7 +130,9 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
     if not 1 <= K <= sc.n_intervals:
         raise SettingsError(f"`ticks` must lie in [1, {sc.n_intervals}] (the scenario's grid), got {ticks}.")
     warmup_ticks = integer(warmup_ticks, "warmup_ticks", lo=0, hi=10**6)
-    setup = setup or build(sc)
+    setup = setup or build(sc, phase=phase)
+    if phase is not None:
+        phase(f"controller {controller} (transcription, QP structure, first linearization)")
     loop = wire(setup, controller, mpc_always=mpc_always, k_m=k_m, k_a=k_a, rti_settings=rti_settings,
                 capacity=max(K, warmup_ticks) + 1, shadow=shadow)
     sup, plant, obs, ctrl = loop.supervisor, loop.plant, loop.observer, loop.supervisor.ctrl
@@ -144,6 +147,8 @@ def run_realtime(sc: Scenario, controller: str = "p3", *, settings: FixedRateSet
         return "the plant diverged (left the system's envelope or the blow-up bound)" if diverged(x, setup) else None
 
     # unpaced warm-up with the MPC on (numba compilation, OSQP setup), then a fresh start
+    if phase is not None:
+        phase(f"warm-up: {min(warmup_ticks, K)} unpaced ticks with the MPC on (compiled kernels, QP setup)")
     paced_settings = sup.settings
     sup.settings = replace(paced_settings, mpc_always=True)
     x = plant.reset(x0)

@@ -10,7 +10,9 @@ the system at rest for ``6 < t < 24`` where "c is constant", and a return at the
 from __future__ import annotations
 
 import functools
+import inspect
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -23,9 +25,10 @@ from .._validate import as_vector, integer, is_real, one_of, optional_real, real
 from ..errors import SettingsError
 from ..systems import inertia_wheel as iwp
 from ..transcription.problems import Reference, check_output_limits
-from .system import INERTIA_WHEEL, TWO_MASS, System, import_object, resolve_system
+from .catalog import about
+from .system import INERTIA_WHEEL, TWO_MASS, System, _kind_of, _call_factory, import_object, resolve_system
 
-__all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names"]
+__all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names", "field_help"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,84 +88,123 @@ class ReferenceSpec:
 class Scenario:
     """One closed-loop study: a system, its plant, grid, reference and tuning.
 
+    Seven fields have no default: ``name``, ``system``, ``x0``, ``tf``, ``n_intervals``,
+    ``reference`` and ``tolerance`` (a :class:`~rti_tube.studies.system.System`'s ``defaults``
+    supply them for :meth:`System.scenario`); every other field has the default shown in the
+    signature. On the command line every field is set with ``--set KEY=VALUE`` (a JSON value);
+    ``rti-tube run SCENARIO --set help`` prints this list with the scenario's values. The first
+    sentence of each entry below is its one-line meaning, with its unit in brackets
+    (``[output]``: the unit of the tracked output, ``[position]``, ``[velocity]``, ``[input]``:
+    the system's :class:`~rti_tube.studies.system.Units`; ``[-]``: dimensionless).
+
     Attributes
     ----------
     name : str
+        Name of the study, used in file names and labels [-].
     system : str or System
-        A :class:`~rti_tube.studies.system.System`, a shipped system's name (``"two_mass"``,
-        ``"inertia_wheel"``) or a user's ``"package.module:attr"``.
+        The system under study: a :class:`~rti_tube.studies.system.System`, a shipped system's name
+        (``"two_mass"``, ``"inertia_wheel"``) or a user's ``"package.module:attr"`` [-].
     x0 : tuple
-        Initial state ``(q, dq)`` of the plant [the system's position and velocity units].
+        Initial state ``(q, dq)`` of the plant, ``2 n`` values [position, velocity].
     tf, n_intervals : float, int
-        Time grid ``t_k = k tf / n_intervals`` (A10: 120 intervals, 121 nodes).
+        Time grid ``t_k = k tf / n_intervals``: the horizon ``tf`` [s] and its number of sampling
+        intervals [-]. The sampling period is ``h = tf / n_intervals`` (A10: 120 intervals, 121 nodes).
     reference : ReferenceSpec
-        The output reference ``y_d(t)``.
+        The output reference ``y_d(t)`` through passage points [output]. On the command line a JSON
+        object ``{"kind": ..., "times": [...], "values": [...]}`` (times [s]).
     tolerance : float
-        Output error that switches the MPC on (Algorithm 1) [the output's unit].
+        Output error ``|y_d - y|`` above which Algorithm 1 switches the MPC on [output]. It is
+        also the band the verdict of a run checks after the MPC phase.
     figure, description : str
+        The paper's figure the scenario reproduces, and a one-line description (labels only) [-].
     model_options, design_options : tuple of (name, value)
-        Structural options of the system's model and design factories (two-mass: ``spring``;
-        ``tuning``; inertia wheel: ``reading``, ``m1``, ...).
+        Structural options of the system's model and design factories, as ``(name, value)`` pairs [-].
+        Two-mass: ``spring``; ``tuning``; inertia wheel: ``reading``, ``m1``, ...
     k_v, tube_bound : float, optional
-        Override the design's damping injection ``k_v`` and tube bound (``eps`` of eq. 25 or
-        ``mu`` of eq. 36); ``None``: the design's own value.
+        Override the design's damping injection ``k_v`` and its tube bound ``eps`` (eq. 25) or
+        ``mu`` (eq. 36) [the design's own units]; ``None``: the design's own value.
     plant_params : tuple of (name, value)
-        Parameters of the true plant that differ from the model (two-mass ``b = 9``).
+        Parameters of the true plant that differ from the model, ``(name, value)`` pairs [the
+        model's parameter units]. The two-mass plant has ``b = 9`` N s/m against the model's 7.
     disturbance : tuple of float
-        Constant generalized force on the plant [N or N m] (``()``: none). Its length is the
-        number of coordinates.
+        Constant generalized force on the plant, one value per coordinate [input] (``()``: none).
     k_m, k_a : float
-        Policy gains (eq. 52).
+        Policy gains of eq. (52): the plant receives ``pi = k_m u + k_a u_aux``, the MPC's input
+        ``u`` and the IDA-PBC law's ``u_aux`` [-].
     R, gamma_obj, alpha_min : float
-        P3 weights and the alpha bound.
+        P3's cost ``sum [gamma_obj alpha^2 + R u^2] h``: the input weight ``R`` [1/input^2 s], the
+        weight of the tube rate ``gamma_obj`` [-] and the lower bound ``alpha_min`` of the tube
+        rate ``alpha`` [-].
     ff_Q, ff_R : float
-        P1 weights; ``ff_ic`` fixed/free initial state of P1 (seed-math 6.1).
+        Weights of the feed-forward problem P1 on the output error [1/output^2 s] and the input
+        [1/input^2 s].
+    ff_ic : {"fixed", "free"}
+        Initial state of P1: the plant's ``x0`` (``"fixed"``) or its own choice (``"free"``,
+        the paper's reading; seed-math 6.1) [-].
     p2_Q, p2_R : float
-        P2 weights (not given by the paper).
+        Weights of the baseline MPC P2 on the output error [1/output^2 s] and the input's change
+        [1/input^2 s] (not given by the paper).
     fixed_alpha : float
-        The tube rate of the "tube-MPC with fixed alpha" comparison.
+        The constant tube rate of the controller ``p3_fixed_alpha`` [-].
     observer_gamma : float
-        I&I gain (``Gamma = gamma I``); 0 disables the observer.
+        Gain of the disturbance observer (immersion and invariance, ``Gamma = gamma I``) [-]; 0
+        disables the observer.
     inner_substeps : int
-        Inner-loop rate of the ancillary part (1: zero-order hold at ``h``; E18).
+        Ancillary-law evaluations per sampling period while the MPC is on [-] (1: the input held
+        over the period, zero-order hold; E18).
     horizon : {"shrinking", "receding"}
+        The MPC's window: from the current tick to ``tf`` (``"shrinking"``) or ``N_receding``
+        nodes ahead (``"receding"``) [-].
     N_receding : int
+        Nodes of the receding window, the current one included [-].
     blowup_bound : float
-        The run stops (diverged) when ``max |x|`` exceeds it, or when the state leaves the
-        system's :class:`~rti_tube.studies.system.Envelope` (inertia wheel: fallen).
+        The run stops, counted as diverged, when ``max |x|`` exceeds this [position, velocity];
+        also when the state leaves the system's
+        :class:`~rti_tube.studies.system.Envelope` (inertia wheel: fallen).
     plant_integrator : {"Radau", "BDF", "DOP853", "genalpha"}
-        Integrator of the true plant (``Plant(integrator=...)``). Under a zero-order hold the plant
-        sees its open-loop dynamics, which are not stiff for either example; the two-mass
+        Integrator of the true plant (``Plant(integrator=...)``) [-]. Under a zero-order hold the
+        plant sees its open-loop dynamics, which are not stiff for either example; the two-mass
         scenarios use ``"DOP853"`` (ten times faster than Radau, same states to ~1e-9:
         ``tests/paper``), the inertia wheel keeps Radau.
     u_max : float, optional
-        Input limit imposed inside the MPCs (not in the paper): ``|u| <= u_max`` in P2,
-        ``|k_m u + k_a u_aux| <= u_max`` in P3 [N or N m]. The feed-forward is not limited.
+        Input limit imposed inside the MPCs and on the supervisor's input [input]: ``|u| <= u_max``
+        in P2, ``|k_m u + k_a u_aux| <= u_max`` in P3 (not in the paper; ``None``: no limit).
     y_limits : (float, float), optional
-        Output limits imposed inside the MPCs: plain in P2, tightened by the tube in P3 (C1).
+        Output limits ``(lo, hi)`` imposed inside the MPCs [output]: plain in P2, tightened by the
+        tube in P3 (C1); ``None``: none.
     limit_weight : float, optional
-        ``None``: hard output limits; else elastic with this weight (``TubeMPCProblem.limit_weight``).
+        Weight of the elastic output limits' slack [1/output^2 s]; ``None``: hard output limits
+        (``TubeMPCProblem.limit_weight``).
     terminal : {"hard", "soft"}
-        Terminal condition of P2 and P3 (``"p3_coupled"`` is always soft). With input limits a
-        hard terminal equality on a short window can make the QP infeasible (C4).
+        Terminal condition of P2 and P3 [-] (``"p3_coupled"`` is always soft). With input limits
+        a hard terminal equality on a short window can make the QP infeasible (C4).
     input_hold : {"zoh", "foh"}
-        How P1-P3 model the input between nodes (T1): held (the default, what ``step()``
-        returns) or ramped to the next node's (the plant then ramps it too).
+        How P1-P3 model the input between nodes [-]: held (``"zoh"``, the default, what
+        ``step()`` returns) or ramped to the next node's (``"foh"``; the plant then ramps it too; T1).
     substeps : int
-        Integrator steps of the transcription per control interval (T1).
+        Integrator steps of the transcription per sampling period [-] (T1).
     tube_force : tuple of float
-        ``"p3_tube"`` (the sampled tube, docs/decisions.md F3): bounds on the unknown generalized
-        forces of the true plant per coordinate [N or N m] (``TubeBounds.force``; ``()``: none).
+        Bounds on the unknown generalized forces on the true plant, one per coordinate [input];
+        ``()``: none. What the sampled tube of ``"p3_tube"`` must hold for
+        (``TubeBounds.force``; docs/decisions.md F3); a bound > 0 also makes ``"p3_tube"`` the
+        scenario's own controller.
     tube_measurement : tuple of float
-        ``"p3_tube"``: bounds on the measurement error per state component (``()``: none).
+        Bounds on the measurement error, one per state component [position, velocity]; ``()``:
+        none. For ``"p3_tube"`` (``TubeBounds.measurement``).
     tube_prediction : tuple of float
-        ``"p3_tube"``: bounds on the plan's one-step prediction error per state component (the
-        transcription's integrator against the exact sampled model; ``TubeBounds.prediction``).
+        Bounds on the plan's one-step prediction error, one per state component [position,
+        velocity]; ``()``: none. For ``"p3_tube"``: the transcription's integrator against the
+        exact sampled model (``TubeBounds.prediction``).
     tube_Q : float, optional
-        ``"p3_tube"``: weight of its tracking term [1/m^2 s or 1/rad^2 s] (``None``: ``p2_Q``, P2's).
+        Weight of the tracking term of ``"p3_tube"`` [1/output^2 s]; ``None``: P2's ``p2_Q``.
     tube_plant_params : tuple of parameter sets
-        ``"p3_tube"``: the true plants the tube must hold for, each as ``(name, value)`` pairs of
-        the model's parameters (e.g. the ends of a damping range).
+        The true plants the tube of ``"p3_tube"`` must hold for, each as ``(name, value)`` pairs
+        of the model's parameters [the model's parameter units], e.g. the ends of a damping range.
+        ``"p3_tube"`` needs at least one of ``tube_force``, ``tube_measurement``,
+        ``tube_prediction`` > 0 or a ``tube_plant_params`` entry: with none its tube has zero width
+        and it is refused.
+    notes : tuple of str
+        Free-text remarks kept with the scenario (reports) [-].
     """
 
     name: str
@@ -382,38 +424,19 @@ def _iw(**kw: Any) -> Scenario:
     return INERTIA_WHEEL.scenario(**{**_IWP, **kw})
 
 
-_add(_tm(name="two_mass", figure="Fig. 3, 4", description="two-mass-spring-damper, linear spring, smooth reference",
-         reference=_TM_SMOOTH))
-_add(_tm(name="two_mass_free_ic", figure="Fig. 3 (P1 free IC)",
-         description="as two_mass, but P1 chooses its own initial state (the paper's reading); the plant "
-                     "still starts at the printed x0",
-         reference=_TM_SMOOTH, ff_ic="free"))
-_add(_tm(name="two_mass_linear_interp", figure="Fig. 5",
-         description="two-mass-spring-damper, same passage points, linear interpolation",
+_add(_tm(**about("two_mass"), reference=_TM_SMOOTH))
+_add(_tm(**about("two_mass_free_ic"), reference=_TM_SMOOTH, ff_ic="free"))
+_add(_tm(**about("two_mass_linear_interp"),
          reference=ReferenceSpec(kind="linear", times=_TM_POINTS_T, values=_TM_POINTS_Y)))
-_add(_tm(name="two_mass_pulse", figure="Fig. 6", description="two-mass-spring-damper, pulse command",
-         reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5))))
-_add(_tm(name="two_mass_nonlinear", figure="Fig. 7",
-         description="two-mass-spring-damper, nonlinear spring k1 = k10 + k11 x1^2 (k10 = 5, k11 = 0.05)",
-         model_options=(("spring", "nonlinear"),), reference=_TM_SMOOTH))
-_add(_iw(name="inertia_wheel_printed", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls (E14, E18)",
-         x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
-_add(_iw(name="inertia_wheel", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, working tuning: the law in the loop (k_m = 1.25, k_a = 0.25), receding 8-node P3",
-         x0=_IWP_X0, **_IWP_WORKING))
-_add(_iw(name="inertia_wheel_q1_02_printed", figure="Fig. 11",
-         description="inertia wheel, larger angles (q1 >= 0.2), printed k_m = 10, k_a = -5",
-         x0=_IWP_X0_FIG11, k_m=10.0, k_a=-5.0, design_options=_PAPER))
-_add(_iw(name="inertia_wheel_q1_02", figure="Fig. 11",
-         description="inertia wheel, larger angles (q1 >= 0.2), working tuning",
-         x0=_IWP_X0_FIG11, **_IWP_WORKING))
-_add(_iw(name="inertia_wheel_q1_1_printed", figure="Fig. 12",
-         description="inertia wheel, larger angles (q1 >= 1), printed k_m = 2, k_a = -1.2",
-         x0=_IWP_X0_FIG12, k_m=2.0, k_a=-1.2, design_options=_PAPER))
-_add(_iw(name="inertia_wheel_q1_1", figure="Fig. 12",
-         description="inertia wheel, larger angles (q1 >= 1), working tuning",
-         x0=_IWP_X0_FIG12, **_IWP_WORKING))
+_add(_tm(**about("two_mass_pulse"), reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5))))
+_add(_tm(**about("two_mass_nonlinear"), model_options=(("spring", "nonlinear"),), reference=_TM_SMOOTH))
+# the printed tuning falls (docs/decisions.md E14, E18)
+_add(_iw(**about("inertia_wheel_printed"), x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel"), x0=_IWP_X0, **_IWP_WORKING))
+_add(_iw(**about("inertia_wheel_q1_02_printed"), x0=_IWP_X0_FIG11, k_m=10.0, k_a=-5.0, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel_q1_02"), x0=_IWP_X0_FIG11, **_IWP_WORKING))
+_add(_iw(**about("inertia_wheel_q1_1_printed"), x0=_IWP_X0_FIG12, k_m=2.0, k_a=-1.2, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel_q1_1"), x0=_IWP_X0_FIG12, **_IWP_WORKING))
 
 
 def get_scenario(name: str) -> Scenario:
@@ -435,15 +458,45 @@ def get_scenario(name: str) -> Scenario:
 
 @functools.lru_cache(maxsize=64)
 def _import_scenario(ref: str) -> Scenario:
-    obj = import_object(ref)
-    if callable(obj) and not isinstance(obj, (Scenario, System)):
-        obj = obj()
+    obj = _call_factory(import_object(ref), ref, (Scenario, System), "an rti_tube Scenario or System")
     if isinstance(obj, System):
         object.__setattr__(obj, "_ref", ref)
         obj = obj.scenario()
     if not isinstance(obj, Scenario):
-        raise SettingsError(f"{ref!r} is a {type(obj).__name__}, not an rti_tube Scenario or System.")
+        raise SettingsError(f"{ref!r} is {_kind_of(obj)}, not an rti_tube Scenario or System (expected one, or a "
+                            "function without arguments that returns one).")
     return obj
+
+
+def field_help() -> dict[str, tuple[str, str]]:
+    """Every :class:`Scenario` field -> (its type, its one-line meaning with the unit), read from the
+    Attributes section of the class docstring (so the command's ``--set help`` cannot drift from it).
+
+    An entry naming several fields (``tf, n_intervals : float, int``) gives each its own type and
+    the shared meaning. The meaning is the entry's first sentence, with the reST markup removed.
+    """
+    doc = inspect.cleandoc(Scenario.__doc__ or "")
+    body = doc.split("Attributes\n----------\n", 1)[1]
+    entries: list[tuple[str, list[str]]] = []
+    for line in body.splitlines():
+        if line and not line[0].isspace() and " : " in line:
+            entries.append((line, []))
+        elif entries and line.strip():
+            entries[-1][1].append(line.strip())
+    out: dict[str, tuple[str, str]] = {}
+    for head, text in entries:
+        names, _, kinds = head.partition(" : ")
+        fields = [n.strip() for n in names.split(",")]
+        parts = [t.strip() for t in kinds.split(",")]
+        # "float, int" types two fields one each; "float, optional" or "tuple of (name, value)" types them all
+        types = parts if (len(parts) == len(fields) > 1 and "(" not in kinds and "optional" not in parts) \
+            else [kinds.strip()] * len(fields)
+        plain = re.sub(r":\w+:`~?(?:[\w.]+\.)?(\w+)`", r"\1", " ".join(text)).replace("``", "")
+        m = re.search(r"(?<!e\.g)(?<!i\.e)(?<!eq)(?<!Fig)\.(\s|$)", plain)
+        first = plain[: m.start() + 1] if m else plain
+        for f, t in zip(fields, types):
+            out[f] = (t, first)
+    return out
 
 
 def scenario_names() -> list[str]:

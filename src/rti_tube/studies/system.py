@@ -22,9 +22,11 @@ system is declared the same way in the user's own module and named by its import
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib
 import importlib.util
+import inspect
 import math
 import sys
 from collections.abc import Callable, Mapping
@@ -41,6 +43,7 @@ from ..errors import SettingsError
 from ..models.symbolic import SymbolicModel
 from ..systems import inertia_wheel as iwp
 from ..systems import two_mass as tm
+from .catalog import SYSTEM_INDEX
 
 __all__ = ["System", "Units", "Envelope", "TWO_MASS", "INERTIA_WHEEL", "SYSTEMS", "resolve_system",
            "derive_scale", "import_object", "SCALE_KINDS"]
@@ -123,9 +126,21 @@ class Envelope:
 class System:
     """An underactuated system, its IDA-PBC design and the defaults of a closed-loop study.
 
+    Three fields are required: ``name``, ``model`` and ``design``; every other one has a default
+    (``scale``: derived; ``units``: ``"-"``; ``envelope``: unbounded; no tube width limit, no
+    named perturbations, no defaults). To run the system by name (``rti-tube run --system``,
+    :meth:`scenario`, a campaign's ``system = ...``), ``defaults`` must also give the
+    :class:`~rti_tube.studies.scenarios.Scenario` fields that have no default of their own:
+    ``x0``, ``tf``, ``n_intervals``, ``reference`` and ``tolerance`` (``name`` and
+    ``description`` default to the system's). For the sampled-tube controller ``"p3_tube"``
+    the defaults should also bound what its plan does not know: ``tube_force``,
+    ``tube_measurement``, ``tube_prediction`` or ``tube_plant_params`` (the Scenario says what
+    each bounds, with units; with none of them ``"p3_tube"`` is refused).
+
     Attributes
     ----------
     name : str
+        Name of the system (labels, the shipped systems' registry).
     model : callable
         ``model(**model_options) -> SymbolicModel``: the nominal model (a
         :class:`~rti_tube.models.symbolic.SymbolicModel` is accepted too, for a system without
@@ -148,9 +163,11 @@ class System:
         ``perturb(plant_model, value, nominal_model) -> plant_model``, applied in this order.
     defaults : mapping
         Default fields of a :class:`~rti_tube.studies.scenarios.Scenario` of this system
-        (``x0``, ``tf``, ``n_intervals``, ``reference``, ``tolerance``, weights, ...):
-        :meth:`scenario` starts from them.
+        (``x0``, ``tf``, ``n_intervals``, ``reference``, ``tolerance`` are needed by
+        :meth:`scenario`; weights, limits, tube bounds, ... optional): :meth:`scenario` starts
+        from them.
     description : str
+        One line on the system (``rti-tube list``, reports).
     """
 
     name: str
@@ -235,6 +252,13 @@ class System:
         kw.update(self.defaults)
         kw.update(fields)
         kw["system"] = self
+        required = [f.name for f in dataclasses.fields(Scenario)
+                    if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        missing = [f for f in required if f not in kw]
+        if missing:
+            raise SettingsError(f"system {self.name!r}: a scenario needs {', '.join(missing)}, which neither "
+                                f"`System.defaults` nor the call gives ({', '.join(required)} have no default "
+                                "of their own).")
         try:
             return Scenario(**kw)
         except TypeError as exc:
@@ -361,7 +385,7 @@ TWO_MASS = System(
     name="two_mass", model=_two_mass_model, design=_two_mass_design, scale=tm.TYPICAL_SCALE,
     units=Units(position="m", velocity="m/s", input="N", coordinate="x", output="x2"),
     perturbations={"k11": _two_mass_k11, "delta_b": _two_mass_delta_b},
-    description="two-mass-spring-damper (Sect. 5.1)",
+    description=SYSTEM_INDEX["two_mass"],
 )
 #: Inertia-wheel pendulum of Sect. 5.2 (design options: ``reading`` and the tuning of
 #: :func:`~rti_tube.systems.inertia_wheel.inertia_wheel_design`). The pendulum has fallen when
@@ -370,7 +394,7 @@ INERTIA_WHEEL = System(
     name="inertia_wheel", model=_iwp_model, design=_iwp_design, scale=iwp.TYPICAL_SCALE,
     units=Units(position="rad", velocity="rad/s", input="N m", coordinate="q", output="q2"),
     envelope=Envelope(q_max=(math.pi / 2, math.inf)), tube_width_limit=iwp.max_tube_width,
-    description="inertia-wheel pendulum (Sect. 5.2)",
+    description=SYSTEM_INDEX["inertia_wheel"],
 )
 #: The shipped systems by name.
 SYSTEMS: dict[str, System] = {s.name: s for s in (TWO_MASS, INERTIA_WHEEL)}
@@ -380,7 +404,9 @@ def import_object(ref: str) -> Any:
     """The object named by ``"package.module:attr"`` or ``"path/to/file.py:attr"`` (``attr`` may be dotted).
 
     A module path is imported as usual (the ``rti-tube`` command puts the working directory on
-    ``sys.path`` first, as ``python -m`` does); a ``.py`` path is loaded from that file.
+    ``sys.path`` first, as ``python -m`` does); a ``.py`` path is loaded from that file, with its
+    directory put first on ``sys.path`` (as ``python path/to/file.py`` does), so that the file
+    can import the modules beside it.
     """
     mod_name, _, attr = ref.rpartition(":")
     if not mod_name or not attr:
@@ -390,6 +416,9 @@ def import_object(ref: str) -> Any:
             path = Path(mod_name)
             if not path.is_file():
                 raise SettingsError(f"no such file {mod_name!r} (in {ref!r}).")
+            folder = str(path.resolve().parent)
+            if folder not in sys.path:   # the file's own imports of its sibling modules
+                sys.path.insert(0, folder)
             spec = importlib.util.spec_from_file_location(f"rti_tube_user_{path.stem}", path)
             if spec is None or spec.loader is None:
                 raise SettingsError(f"cannot load {mod_name!r} as a Python module.")
@@ -408,13 +437,53 @@ def import_object(ref: str) -> Any:
     return obj
 
 
+def _kind_of(obj: Any) -> str:
+    """What an object is, in words, for an error message."""
+    if isinstance(obj, type):
+        return f"the class {obj.__name__}"
+    if inspect.isroutine(obj):
+        return f"the function {getattr(obj, '__name__', '?')}{_signature(obj)}"
+    if inspect.ismodule(obj):
+        return f"the module {obj.__name__}"
+    return f"a {type(obj).__name__}"
+
+
+def _signature(obj: Any) -> str:
+    try:
+        return str(inspect.signature(obj))
+    except (TypeError, ValueError):
+        return "(...)"
+
+
+def _call_factory(obj: Any, ref: str, wanted: tuple[type, ...], what: str) -> Any:
+    """``obj`` itself when it is one of ``wanted`` (or not a function), else the result of calling it
+    without arguments: a user names an object or a factory of one by ``"module:attr"``.
+
+    A function that needs arguments (a model or design factory, named by mistake) or one whose
+    call fails is a ``SettingsError`` naming ``ref`` and ``what`` was expected, never a TypeError.
+    """
+    if isinstance(obj, wanted) or not inspect.isroutine(obj):
+        return obj
+    try:
+        inspect.signature(obj).bind()
+    except TypeError:
+        raise SettingsError(f"{ref!r} names {_kind_of(obj)}, which needs arguments; expected {what} (name the "
+                            f"object itself, e.g. the module-level `NAME = rt.System(...)`, or a function without "
+                            "arguments that returns one).") from None
+    except ValueError:   # no signature to check (a builtin): call it and see
+        pass
+    try:
+        return obj()
+    except Exception as exc:  # noqa: BLE001 - the user's factory: one line naming it, not a traceback
+        raise SettingsError(f"{ref!r}: calling {_kind_of(obj)} raised {type(exc).__name__}: {exc}") from None
+
+
 @functools.lru_cache(maxsize=64)
 def _import_system(ref: str) -> System:
-    obj = import_object(ref)
-    if callable(obj) and not isinstance(obj, System):
-        obj = obj()
+    obj = _call_factory(import_object(ref), ref, (System,), "an rti_tube System")
     if not isinstance(obj, System):
-        raise SettingsError(f"{ref!r} is a {type(obj).__name__}, not an rti_tube System.")
+        raise SettingsError(f"{ref!r} is {_kind_of(obj)}, not an rti_tube System (expected a System, or a function "
+                            "without arguments that returns one).")
     object.__setattr__(obj, "_ref", ref)
     return obj
 
