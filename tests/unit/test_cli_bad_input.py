@@ -42,8 +42,12 @@ def files(tmp_path: Path) -> dict[str, str]:
     from rti_tube.studies.campaign import load_spec
 
     assert len(load_spec(good).cases()) == 1   # the spec is fine: only the option under test is bad
+    from rti_tube.studies.experiment import default_controller
+    from rti_tube.studies.scenarios import get_scenario
+
     out = tmp_path / "outdir"
-    (out / "two_mass_p3.json").mkdir(parents=True)      # the metrics path is a directory
+    own = default_controller(get_scenario("two_mass"))    # `run two_mass` writes two_mass_<its own controller>.json
+    (out / f"two_mass_{own}.json").mkdir(parents=True)   # the metrics path is a directory
     (tmp_path / "table_dir.csv").mkdir()
     (tmp_path / "hist_dir.png").mkdir()
     (tmp_path / "docs.md").mkdir()

@@ -25,6 +25,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .experiment import default_controller as default_controller
     from .experiment import make_controller as make_controller
     from .experiment import run_scenario as run_scenario
+    from .experiment import verdict_line as verdict_line
     from .experiment import wire as wire
     from .plots import plot_comparison as plot_comparison
     from .plots import plot_run as plot_run
@@ -45,7 +46,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .system import resolve_system as resolve_system
 
 __all__ = ["CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metrics", "default_controller",
-           "make_controller", "run_scenario", "wire", "run_realtime", "SCENARIOS", "ReferenceSpec", "Scenario",
+           "make_controller", "run_scenario", "verdict_line", "wire", "run_realtime", "SCENARIOS", "ReferenceSpec", "Scenario",
            "get_scenario", "scenario_names", "INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units",
            "derive_scale", "resolve_system", "plot_run", "plot_comparison", "plot_tick_histogram", "load_spec",
            "run_campaign", "read_table", "CampaignSpec"]
@@ -53,7 +54,7 @@ __all__ = ["CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metric
 #: The module of each public name.
 _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metrics", "default_controller",
-                     "make_controller", "run_scenario", "wire"), "experiment"),
+                     "make_controller", "run_scenario", "verdict_line", "wire"), "experiment"),
     "run_realtime": "realtime",
     **dict.fromkeys(("SCENARIOS", "ReferenceSpec", "Scenario", "get_scenario", "scenario_names"), "scenarios"),
     **dict.fromkeys(("INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units", "derive_scale",

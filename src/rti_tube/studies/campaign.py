@@ -418,19 +418,23 @@ class CampaignSpec:
         return out
 
 
-def spread(cases: list[Case], k: int) -> list[Case]:
+def spread(cases: list[Case], k: int, first: Mapping[str, str] | None = None) -> list[Case]:
     """At most ``k`` of ``cases``, chosen to cover every controller first and every scenario as far as ``k`` allows.
 
     The cases are grouped by (scenario, controller) pair, each group in case order. Round ``r``
     takes the ``r``-th case of every pair that still has one; within a round the pairs are taken
     greedily, each time the first pair (in case order) that brings a controller not yet taken since
-    all were last covered, and among those a scenario not yet taken likewise. So the first
-    ``n_controllers`` cases cover every controller, and the scenarios rotate under them; the first
-    round's cases are the first missing sample of each pair (the controllers compared on the same
-    sample, as the campaign is). Deterministic: a repeated ``--limit`` run continues with the next.
+    all were last covered, among those one that brings a scenario not yet taken likewise, and among
+    those the scenario's own controller (``first[scenario]``, e.g. its
+    :func:`~rti_tube.studies.experiment.default_controller`) before the others. So the first
+    ``n_controllers`` cases cover every controller, the scenarios rotate under them, and a ``k``
+    below the number of controllers still reaches the scenario's own; the first round's cases are
+    the first missing sample of each pair (the controllers compared on the same sample, as the
+    campaign is). Deterministic: a repeated ``--limit`` run continues with the next cases.
     """
     if k <= 0:
         return []
+    own = dict(first or {})
     groups: dict[tuple[str, str], list[Case]] = {}
     for c in cases:
         groups.setdefault((c.scenario, c.controller), []).append(c)
@@ -442,7 +446,8 @@ def spread(cases: list[Case], k: int) -> list[Case]:
     seen_s: set[str] = set()
     left = list(pairs)
     while left:
-        i = max(range(len(left)), key=lambda j: (left[j][1] not in seen_c, left[j][0] not in seen_s, -j))
+        i = max(range(len(left)), key=lambda j: (left[j][1] not in seen_c, left[j][0] not in seen_s,
+                                                 own.get(left[j][0]) == left[j][1], -j))
         best = left.pop(i)
         order.append(best)
         seen_c.add(best[1])
@@ -563,8 +568,9 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         Address of a running Dask scheduler (``tcp://host:port``); ``workers`` is then ignored.
     limit : int, optional
         Compute at most this many missing cases, then stop: a sample of the missing cases that
-        covers every controller of the spec and, as far as ``limit`` allows, every scenario
-        (:func:`spread`), so that a quick trial reaches every controller.
+        covers every controller of the spec and, as far as ``limit`` allows, every scenario, the
+        scenario's own controller first (:func:`spread`), so that a quick trial reaches every
+        controller (or, with fewer cases than controllers, the scenario's own among them).
     progress : callable, optional
         ``progress(k, K, what)`` after each row.
     on_row : callable, optional
@@ -588,7 +594,8 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         pending = [c for c in cases if c.id not in done]
         n_skipped = len(cases) - len(pending)
         if limit is not None:
-            pending = spread(pending, limit)
+            own = {sc: experiment.default_controller(spec.nominal(sc)) for sc in spec.scenarios}
+            pending = spread(pending, limit, first=own)
 
         def write(row: dict[str, Any]) -> None:
             nonlocal computed

@@ -468,6 +468,10 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     workers = 0 if args.scheduler else (args.workers if args.workers is not None else max(1, min(2, os.cpu_count() or 1)))
     where = args.scheduler or (f"a local Dask cluster of {workers} worker processes" if workers else "this process")
     print(f"campaign {spec.name}: {len(spec.cases())} cases -> {out} on {where}", file=sys.stderr)
+    kinds = sorted({c for s in spec.scenarios for c in spec.controllers_of(s)})
+    if args.limit is not None and 0 < args.limit < len(kinds):
+        print(f"note: --limit {args.limit} is fewer cases than the spec's {len(kinds)} controllers: each case takes "
+              f"another controller (the scenario's own first); --limit {len(kinds)} covers every one", file=sys.stderr)
     try:
         rep = run_campaign(spec, out, workers=workers, scheduler=args.scheduler, limit=args.limit,
                            progress=_Progress(f"campaign {spec.name}"))
@@ -652,7 +656,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the table, .csv or .parquet (default: out/campaign/NAME.csv)")
     cp.add_argument("--limit", type=int, default=None, metavar="K",
                     help="compute at most K missing cases, then stop: a sample that covers every controller of "
-                         "the spec and, as far as K allows, every scenario (default: all)")
+                         "the spec (the scenario's own first) and, as far as K allows, every scenario (default: all)")
     cp.set_defaults(func=_cmd_campaign)
     fl = sub.add_parser("faults", help="inject faults into both examples' loops; print the table of docs/robustness.md",
                         description=_para("Inject faults (sensor outliers, NaN, bursts, solver failures, clock faults, "

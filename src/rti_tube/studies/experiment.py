@@ -34,7 +34,8 @@ from .scenarios import Scenario
 from .system import SCALE_KINDS, System, Units, derive_scale
 
 __all__ = ["CONTROLLERS", "Setup", "RunResult", "Loop", "build", "make_controller", "wire", "run_scenario",
-           "compute_metrics", "default_controller", "check_controller", "verdict_line", "diverged", "output_trajectory",
+           "compute_metrics", "default_controller", "check_controller", "verdict_line",
+           "unactuated_coordinates", "diverged", "output_trajectory",
            "PlantInputObserver"]
 
 #: The controller kinds (:data:`~rti_tube.studies.catalog.CONTROLLER_HELP` says what each is).
@@ -517,9 +518,7 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
     for i in range(n):
         qi = res.x[:, i][np.isfinite(res.x[:, i])]
         ranges[f"{sym}{i + 1}"] = [float(qi.min()), float(qi.max())] if qi.size else None
-    # the coordinates no input acts on: the rows of the input matrix A(q) that are identically zero
-    A = setup.model.A_sym
-    unact = [i for i in range(n) if all(a == 0 for a in A.row(i))]
+    unact = unactuated_coordinates(setup.model)
     y_viol, y_worst = _limit_excess(y, sc.y_limits)
     u_all = np.asarray(res.log["u_peak"], dtype=np.float64)
     u_viol, u_worst = _limit_excess(u_all.ravel(), None if sc.u_max is None else (-sc.u_max, sc.u_max))
@@ -568,6 +567,17 @@ def compute_metrics(res: RunResult, setup: Setup, *, diverged_at: float | None =
         }
         m["qp_failures"] = int(np.sum(res.log["status"] == RTIStatus.FAILED))
     return m
+
+
+def unactuated_coordinates(model: SymbolicModel) -> list[int]:
+    """The coordinates no input acts on: the rows of the input matrix ``A(q)`` (eq. 8) that are identically zero.
+
+    Two-mass: ``[1]`` (the force acts on ``x1``, the output is ``x2``); inertia wheel and the
+    flexible joint: ``[0]``. Empty when every row has an input, e.g. an input that acts on a
+    combination of coordinates (the unactuated direction is then not a coordinate).
+    """
+    A = model.A_sym
+    return [i for i in range(model.n) if all(a == 0 for a in A.row(i))]
 
 
 def _limit_excess(v: FloatArray, limits: tuple[float, float] | None) -> tuple[int | None, float | None]:

@@ -19,6 +19,7 @@ from ..control.rti import RTISettings
 from ..control.supervisor import Supervisor
 from ..errors import SettingsError, SolveError
 from ..sim.runner import FixedRateRunner, FixedRateSettings, RealtimeResult
+from . import experiment as _experiment
 from .experiment import CONTROLLERS, Phase, Setup, build, check_controller, default_controller, diverged, wire
 from .scenarios import Scenario
 
@@ -110,7 +111,8 @@ def run_realtime(sc: Scenario, controller: str | None = None, *, settings: Fixed
     ``controller=None`` is the scenario's own (:func:`~rti_tube.studies.experiment.default_controller`);
     ``phase``, when given, is told the name of each setup phase as it begins (progress output).
     """
-    controller = default_controller(sc) if controller is None else controller
+    # looked up on the module at call time: the one function that decides, wherever it is changed
+    controller = _experiment.default_controller(sc) if controller is None else controller
     one_of(controller, "controller", tuple(c for c in CONTROLLERS if c != "ff"))
     check_controller(sc, controller)
     for name, v in (("k_m", k_m), ("k_a", k_a)):   # refused before any setup, as the scenario's own gains

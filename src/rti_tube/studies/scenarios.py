@@ -458,13 +458,13 @@ def get_scenario(name: str) -> Scenario:
 
 @functools.lru_cache(maxsize=64)
 def _import_scenario(ref: str) -> Scenario:
-    obj = _call_factory(import_object(ref), ref, (Scenario, System), "an rti_tube Scenario or System")
+    obj, gave = _call_factory(import_object(ref), ref, (Scenario, System), "an rti_tube Scenario or System")
     if isinstance(obj, System):
         object.__setattr__(obj, "_ref", ref)
         obj = obj.scenario()
     if not isinstance(obj, Scenario):
-        raise SettingsError(f"{ref!r} is {_kind_of(obj)}, not an rti_tube Scenario or System (expected one, or a "
-                            "function without arguments that returns one).")
+        raise SettingsError(f"{ref!r} {gave} {_kind_of(obj)}, not an rti_tube Scenario or System (expected one, or "
+                            "a function without arguments that returns one).")
     return obj
 
 

@@ -449,21 +449,25 @@ def _kind_of(obj: Any) -> str:
 
 
 def _signature(obj: Any) -> str:
+    """``(m, *, k_p=2.0)``: the parameters without their annotations."""
     try:
-        return str(inspect.signature(obj))
+        sig = inspect.signature(obj)
     except (TypeError, ValueError):
         return "(...)"
+    plain = [p.replace(annotation=inspect.Parameter.empty) for p in sig.parameters.values()]
+    return str(sig.replace(parameters=plain, return_annotation=inspect.Signature.empty))
 
 
-def _call_factory(obj: Any, ref: str, wanted: tuple[type, ...], what: str) -> Any:
+def _call_factory(obj: Any, ref: str, wanted: tuple[type, ...], what: str) -> tuple[Any, str]:
     """``obj`` itself when it is one of ``wanted`` (or not a function), else the result of calling it
-    without arguments: a user names an object or a factory of one by ``"module:attr"``.
+    without arguments (a user names an object or a factory of one by ``"module:attr"``), with the
+    words for what ``ref`` gave (``"is"`` or ``"returned"``) for the caller's error message.
 
     A function that needs arguments (a model or design factory, named by mistake) or one whose
     call fails is a ``SettingsError`` naming ``ref`` and ``what`` was expected, never a TypeError.
     """
     if isinstance(obj, wanted) or not inspect.isroutine(obj):
-        return obj
+        return obj, "is"
     try:
         inspect.signature(obj).bind()
     except TypeError:
@@ -473,17 +477,17 @@ def _call_factory(obj: Any, ref: str, wanted: tuple[type, ...], what: str) -> An
     except ValueError:   # no signature to check (a builtin): call it and see
         pass
     try:
-        return obj()
+        return obj(), f"names {_kind_of(obj)}, which returned"
     except Exception as exc:  # noqa: BLE001 - the user's factory: one line naming it, not a traceback
         raise SettingsError(f"{ref!r}: calling {_kind_of(obj)} raised {type(exc).__name__}: {exc}") from None
 
 
 @functools.lru_cache(maxsize=64)
 def _import_system(ref: str) -> System:
-    obj = _call_factory(import_object(ref), ref, (System,), "an rti_tube System")
+    obj, gave = _call_factory(import_object(ref), ref, (System,), "an rti_tube System")
     if not isinstance(obj, System):
-        raise SettingsError(f"{ref!r} is {_kind_of(obj)}, not an rti_tube System (expected a System, or a function "
-                            "without arguments that returns one).")
+        raise SettingsError(f"{ref!r} {gave} {_kind_of(obj)}, not an rti_tube System (expected a System, or a "
+                            "function without arguments that returns one).")
     object.__setattr__(obj, "_ref", ref)
     return obj
 
