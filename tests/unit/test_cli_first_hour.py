@@ -407,3 +407,28 @@ def test_campaign_limit_below_the_number_of_controllers_says_so(tmp_path: Path, 
     assert main(["campaign", str(spec), "--workers", "0", "--limit", "2", "--out", str(tmp_path / "t.csv")]) == 0
     err = " ".join(capsys.readouterr().err.split())
     assert "--limit 2 is fewer cases than the spec's 6 controllers" in err and "--limit 6 covers every one" in err
+
+
+@pytest.mark.parametrize("package", ["rti_tube", "rti_tube.studies"])
+def test_the_lazy_namespaces_agree_with_their_type_checking_imports(package: str) -> None:
+    """`import rti_tube` loads nothing heavy: each public name loads its module on first use (PEP 562). The
+    table that says where a name lives and the imports type checkers read must name the same objects."""
+    import ast
+    import importlib
+
+    mod = importlib.import_module(package)
+    path = Path(mod.__file__ or "")
+    tree = ast.parse(path.read_text())
+    block = next(n for n in tree.body if isinstance(n, ast.If) and getattr(n.test, "id", "") == "TYPE_CHECKING")
+    typed: dict[str, str] = {}
+    for node in block.body:
+        assert isinstance(node, ast.ImportFrom) and node.level == 1
+        for a in node.names:
+            assert a.asname == a.name
+            typed[a.name] = node.module or ""
+    exports = {k: (v or k if package == "rti_tube" else v) for k, v in mod._EXPORTS.items()}
+    typed = {k: (v or k) for k, v in typed.items()}
+    assert typed == exports
+    assert set(mod.__all__) <= set(exports) and set(mod.__all__) <= set(dir(mod))
+    with pytest.raises(AttributeError):
+        getattr(mod, "no_such_name")

@@ -178,7 +178,7 @@ def _run_case(case: Case) -> dict[str, Any]:
         t1 = time.perf_counter()
         std = np.asarray(case.noise_std, dtype=np.float64)
         sensor = _noisy_sensor(std, case.noise_seed) if np.any(std > 0.0) else None
-        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)  # type: ignore[arg-type]
+        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)
         row["wall_s"] = time.perf_counter() - t1
         row.update(_row_metrics(res, dict(case.limits)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table: one bad case does not stop a campaign

@@ -211,10 +211,14 @@ def _wants_field_help(args: argparse.Namespace) -> bool:
     return any(item.strip() == "help" for item in (args.set or ()))
 
 
-def _short(v: Any, width: int = 60) -> str:
-    text = json.dumps(v) if isinstance(v, (int, float, str, bool, type(None))) else str(v)
+def _short(v: Any, width: int = 70) -> str:
+    """A field's value as ``--set`` takes it (JSON; a reference as its object), shortened to ``width``."""
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
-        text = f"{type(v).__name__}(" + ", ".join(f"{f.name}={getattr(v, f.name)!r}" for f in dataclasses.fields(v)) + ")"
+        v = dataclasses.asdict(v)
+    try:
+        text = json.dumps(v)
+    except (TypeError, ValueError):
+        text = str(v)
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
@@ -271,7 +275,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     prog = _Progress(f"{sc.name}/{controller}", every_line=False)
     setup = build(sc, phase=prog.phase)
-    res = run_scenario(sc, controller, setup=setup, progress=prog, phase=prog.phase)  # type: ignore[arg-type]
+    res = run_scenario(sc, controller, setup=setup, progress=prog, phase=prog.phase)
     (out / f"{stem}.json").write_text(json.dumps(res.metrics, indent=2))
     prog.phase("drawing the figure")
     from .plots import plot_run
