@@ -82,14 +82,17 @@ def _plant(case: Case, st: experiment.Setup) -> tuple[Any, np.ndarray]:
     """The case's true plant model and disturbance force.
 
     The system's own perturbations apply first, in the order the system declares them, then the
-    ``param.NAME`` offsets (added to the nominal model's value).
+    ``param.NAME`` offsets, added to the value of the scenario's plant (its ``plant_params``, else the
+    model's value): an uncertainty about the plant the scenario describes, as ``x0_offset`` is
+    about its ``x0``.
     """
     pm, delta = st.plant_model, st.delta
     given = dict(case.plant)
     for name, perturb in st.system.perturbations.items():
         if name in given:
             pm = perturb(pm, given[name], st.model)
-    offsets = {k[len("param."):]: st.model.param(k[len("param."):]) + v for k, v in case.plant if k.startswith("param.")}
+    offsets = {k[len("param."):]: st.plant_model.param(k[len("param."):]) + v for k, v in case.plant
+               if k.startswith("param.")}
     if offsets:
         pm = pm.with_params(**offsets)
     if case.disturbance_scale is not None:
@@ -175,7 +178,7 @@ def _run_case(case: Case) -> dict[str, Any]:
         t1 = time.perf_counter()
         std = np.asarray(case.noise_std, dtype=np.float64)
         sensor = _noisy_sensor(std, case.noise_seed) if np.any(std > 0.0) else None
-        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)  # type: ignore[arg-type]
+        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)
         row["wall_s"] = time.perf_counter() - t1
         row.update(_row_metrics(res, dict(case.limits)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table: one bad case does not stop a campaign
