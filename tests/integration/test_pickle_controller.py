@@ -59,7 +59,8 @@ def _flexible_joint() -> rt.Scenario:
         from examples.flexible_joint import FLEXIBLE_JOINT
     finally:
         sys.path.remove(str(ROOT))
-    return FLEXIBLE_JOINT.scenario()
+    # a bound on the link's unknown torque: the sampled tube needs one (it refuses a tube of zero width)
+    return FLEXIBLE_JOINT.scenario().with_(tube_force=(0.005, 0.0))
 
 
 CASES = {
