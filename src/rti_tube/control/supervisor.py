@@ -75,6 +75,7 @@ from .fastlaw import TickLaw, midpoint_into
 from .feedforward import Feedforward
 from .gate import GateSettings, GateStatus, MeasurementGate, all_finite, default_gate_bounds, default_substeps
 from .rti import RTIController, RTIStatus
+from .switching import TubeSwitch
 
 __all__ = ["SupervisorSettings", "Supervisor", "SupervisorLog", "TickEvent", "tube_width_step", "FALLBACKS"]
 
@@ -118,6 +119,9 @@ class TickEvent(enum.IntFlag):
     FAULT = 1024
     #: the plan's ``alpha`` was below ``alpha_min`` (beyond :data:`ALPHA_TOL`) or NaN and was clamped (R3)
     ITERATE_CLAMPED = 2048
+    #: the error was inside the tolerance but the feed-forward alone could leave the output limits within the
+    #: look-ahead of :class:`~rti_tube.control.switching.TubeSwitch`: the MPC was kept on (D3)
+    LIMITS_AT_RISK = 1 << 20
 
     @classmethod
     def rejected_sample(cls) -> TickEvent:
@@ -339,11 +343,17 @@ class Supervisor:
     """
 
     def __init__(self, feedforward: Feedforward, controller: RTIController | None, settings: SupervisorSettings, *,
-                 observer: DisturbanceObserver | None = None, capacity: int = 4096) -> None:
+                 observer: DisturbanceObserver | None = None, capacity: int = 4096,
+                 switch: TubeSwitch | None = None) -> None:
         self.ff = feedforward
         self.ctrl = controller
         self.settings = settings
         self.observer = observer
+        if switch is not None and not isinstance(switch, TubeSwitch):
+            raise SettingsError(f"`switch` must be a TubeSwitch or None, got {type(switch).__name__}.")
+        #: Algorithm 1's tube criterion (docs/decisions.md D3): the MPC stays on while the feed-forward alone
+        #: could leave the output limits within its look-ahead, whatever the error
+        self.switch = switch
         if not isinstance(feedforward, Feedforward):
             raise SettingsError(f"`feedforward` must be a Feedforward (solve_feedforward), got {type(feedforward).__name__}.")
         if not isinstance(settings, SupervisorSettings):
@@ -762,7 +772,12 @@ class Supervisor:
             self._active = False
             self._shadow_warm = False
             self._restart = False
-        use_mpc = (ctrl is not None and (s.mpc_always or e > s.tolerance) and ctrl.can_run(t))
+        # Algorithm 1 (step ii): the error beyond the tolerance, or (D3) the feed-forward's tube at the limits
+        at_risk = (ctrl is not None and not s.mpc_always and e <= s.tolerance and self.switch is not None
+                   and self.switch.at_risk(t, xg))
+        if at_risk:
+            ev |= int(TickEvent.LIMITS_AT_RISK)
+        use_mpc = (ctrl is not None and (s.mpc_always or e > s.tolerance or at_risk) and ctrl.can_run(t))
         i = self.log.next_row()
         lg = self.log
         lg.clear_row(i)

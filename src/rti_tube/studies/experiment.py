@@ -25,6 +25,7 @@ from ..control.feedforward import Feedforward, solve_feedforward
 from ..control.gate import GateSettings
 from ..control.rti import RTIController, RTISettings, RTIStatus, SolverSettings
 from ..control.supervisor import Supervisor, SupervisorSettings
+from ..control.switching import TubeSwitch
 from ..errors import SettingsError
 from ..models.base import MechanicalModel
 from ..models.symbolic import SymbolicModel
@@ -185,6 +186,28 @@ def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, flo
     return out
 
 
+def tube_bounds(setup: Setup, *, predicted: bool = False) -> tuple[TubeBounds, tuple[MechanicalModel, ...]]:
+    """What a scenario's tube holds for: ``(TubeBounds, plants)`` from its ``tube_*`` fields (D3).
+
+    ``tube_force`` bounds the unknown forces on the true plant. A plan that predicts with the
+    disturbance observer's estimate (``predicted``) leaves the force minus its estimate unknown; the
+    estimate is kept inside the same bound (:class:`PlantInputObserver` clips it), so that part is
+    bounded by twice ``tube_force``: a force that flips its sign leaves the lagging estimate on the
+    wrong side.
+    """
+    sc = setup.scenario
+    n = setup.model.n
+    force = tuple(float(v) for v in (sc.tube_force or (0.0,) * n))
+    if predicted:
+        force = tuple(2.0 * v for v in force)
+    bounds = TubeBounds(force=force, measurement=sc.tube_measurement, prediction=sc.tube_prediction)
+    try:
+        plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
+    except (KeyError, ValueError) as exc:
+        raise SettingsError(f"scenario {sc.name!r}: bad `tube_plant_params`: {exc}") from None
+    return bounds, plants
+
+
 def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float | None = None,
                     settings: RTISettings | None = None) -> RTIController | None:
     """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha, the coupled P3
@@ -222,12 +245,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
             # the tube's promise holds where the plan meets the tightened limits: an exact penalty keeps
             # the slack at zero wherever it can (the quadratic one alone lets an active limit be exceeded)
             limits["limit_l1"] = limits["limit_weight"]
-        bounds = TubeBounds(force=sc.tube_force or (0.0,) * n, measurement=sc.tube_measurement,
-                            prediction=sc.tube_prediction)
-        try:
-            plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
-        except (KeyError, ValueError) as exc:
-            raise SettingsError(f"scenario {sc.name!r}: bad `tube_plant_params`: {exc}") from None
+        bounds, plants = tube_bounds(setup, predicted=sc.observer_gamma > 0.0)
         prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R, scaling=setup.scaling,
                               tube="sampled", prediction="policy", terminal="soft",
                               tracking_Q=sc.p2_Q if sc.tube_Q is None else sc.tube_Q,
@@ -291,6 +309,15 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
     obs = None
     if sc.observer_gamma > 0.0 and controller in P3_KINDS:
         obs = PlantInputObserver(setup.model, observer_gain(setup.model, sc.observer_gamma))
+        if controller in SAMPLED_KINDS and sc.tube_force:
+            obs.clip = np.asarray(sc.tube_force, dtype=np.float64)   # the estimate inside the declared bound
+    switch = None
+    if controller in SAMPLED_KINDS and sc.y_limits is not None and not mpc_always:
+        # Algorithm 1 with the tube (D3): the MPC off only while the feed-forward keeps the limits
+        bounds, plants = tube_bounds(setup)
+        N = ctrl.tr.N if ctrl is not None else sc.N_receding
+        L = sc.switch_lookahead if sc.switch_lookahead is not None else min(N - 1, 40)
+        switch = TubeSwitch(setup.feedforward, sc.y_limits, bounds, plants=plants, lookahead=max(1, int(L)))
     if gate is None:
         # with an inner ancillary loop the plant's input is not held over the period: no
         # held-input consistency check there (docs/robustness.md R1)
@@ -299,7 +326,7 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
     sup = Supervisor(setup.feedforward, ctrl, SupervisorSettings(tolerance=sc.tolerance, k_m=km, k_a=ka,
                                                                  mpc_always=mpc_always, u_max=sc.u_max, gate=gate,
                                                                  fallback=fallback, shadow=shadow),  # type: ignore[arg-type]
-                     observer=obs, capacity=capacity or sc.n_intervals + 1)
+                     observer=obs, capacity=capacity or sc.n_intervals + 1, switch=switch)
     plant = Plant(setup.plant_model, delta=setup.delta, integrator=sc.plant_integrator)
     return Loop(setup, controller, sup, plant, obs)
 
@@ -450,11 +477,17 @@ class PlantInputObserver(DisturbanceObserver):
     """
 
     applied: FloatArray | None = None
+    #: ``|estimate_j| <= clip[j]``: the estimate kept inside a declared bound of the true force (None: not)
+    clip: FloatArray | None = None
 
     def update(self, x_prev: FloatArray, u_applied: FloatArray, x_next: FloatArray, h: float) -> FloatArray:
         u = u_applied if self.applied is None else self.applied
         self.applied = None
-        return super().update(x_prev, u, x_next, h)
+        d = super().update(x_prev, u, x_next, h)
+        if self.clip is not None:
+            # the projection onto the box moves the estimate towards any force inside it (componentwise)
+            d = np.clip(d, -self.clip, self.clip)
+        return d
 
 
 def diverged(x: FloatArray, setup: Setup) -> bool:

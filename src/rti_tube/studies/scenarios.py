@@ -209,6 +209,10 @@ class Scenario:
     tube_gain_step : float
         Proximal weight of a gain's change per tick (``TubeGain.step_weight``), for ``"p3_dynamic"``
         [-].
+    switch_lookahead : int, optional
+        Periods over which the feed-forward alone must keep the output limits (with its own tube) for
+        Algorithm 1 to leave the MPC off, for the sampled tubes with ``y_limits`` [-]; ``None``: the
+        MPC's window length less one, at most 40 (docs/decisions.md D3).
     notes : tuple of str
         Free-text remarks kept with the scenario (reports) [-].
     """
@@ -258,6 +262,7 @@ class Scenario:
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
     tube_gain_weight: float = 1e-2
     tube_gain_step: float = 1.0
+    switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -318,6 +323,8 @@ class Scenario:
             check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))  # type: ignore[union-attr]
         integer(self.N_receding, "N_receding", lo=2, hi=10**6)
+        if self.switch_lookahead is not None:
+            integer(self.switch_lookahead, "switch_lookahead", lo=1, hi=10**6)
         if self.horizon == "receding" and self.N_receding > self.n_intervals + 1:
             raise SettingsError(f"`horizon` 'receding' with `N_receding` = {self.N_receding} nodes exceeds the grid's "
                                 f"{self.n_intervals + 1} samples (`n_intervals` + 1).")
