@@ -90,6 +90,13 @@ class TubeGain:
         ``mu sum_i (kappa_i - kappa_i,bar)^2`` (the fixed points are unchanged; it keeps ADMM from
         crawling along the nearly flat cost of the gains and bounds the linearization error of the
         tightening per tick) [1/kappa^2].
+    initial : float
+        The gain of a plan that starts from scratch, as a share of ``kappa_max`` (the tightening is steepest at
+        zero gain, where its linearization is least accurate) [-].
+    max_step : float
+        The largest change of a gain per real-time iteration (a trust region: the tightening is convex
+        in each gain, so its linearization underestimates it further away; the plan's tube stays
+        close to the exact one) [-]. ``inf``: none.
     nodes_per_gain : int, optional
         Consecutive nodes that share one gain (piecewise-constant schedule; the tightening couples
         every gain to every later node, so fewer gains make a sparser QP). ``None``:
@@ -102,6 +109,8 @@ class TubeGain:
     output_weight: float | None = None
     reserve: float = 0.5
     step_weight: float = 1.0
+    initial: float = 0.5
+    max_step: float = 0.1
     nodes_per_gain: int | None = None
 
     def __post_init__(self) -> None:
@@ -114,6 +123,10 @@ class TubeGain:
         optional_real(self.output_weight, "output_weight", lo=0.0, lo_open=True, hi=1e16)
         real(self.reserve, "reserve", lo=0.0, lo_open=True, hi=1.0)
         real(self.step_weight, "step_weight", lo=0.0, hi=1e12)
+        real(self.initial, "initial", lo=0.0, hi=1.0)
+        if not (isinstance(self.max_step, (int, float)) and not isinstance(self.max_step, bool)
+                and self.max_step > 0.0):
+            raise SettingsError(f"`max_step` must be > 0 (inf: no trust region), got {self.max_step!r}.")
         if self.nodes_per_gain is not None:
             integer(self.nodes_per_gain, "nodes_per_gain", lo=1, hi=10**6)
 

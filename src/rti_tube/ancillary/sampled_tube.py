@@ -176,7 +176,7 @@ def _integrated_gain(R: FloatArray, Fs: FloatArray, A: FloatArray, E: FloatArray
 
 def sampled_tube(design: IdaPbcDesign, h: float, *, plants: Sequence[MechanicalModel] = (), n_sub: int = 1,
                  k_a: float = 1.0, r: ArrayLike | None = None, dtil: ArrayLike | None = None,
-                 margin: float = 0.5, method: str = "best") -> SampledTube:
+                 margin: float = 0.5, method: str = "best", allow_unstable: bool = False) -> SampledTube:
     """The sampled-data tube of ``design`` at period ``h`` (module docstring; docs/decisions.md F2).
 
     Parameters
@@ -197,6 +197,9 @@ def sampled_tube(design: IdaPbcDesign, h: float, *, plants: Sequence[MechanicalM
         ``l = rho + margin (1 - rho)`` of the discrete Lyapunov equation for ``F / l`` (0: the
         tightest contraction, ill-conditioned ``P``; 1: ``l = 1``). ``rho`` is the spectral
         radius of the model's loop.
+    allow_unstable : bool
+        Return a tube of a loop that does not contract (``a >= 1``: its width only grows) with
+        ``P = P_H`` instead of refusing it. The dynamic tube (D1) uses such a loop as its zero-gain end.
     method : {"lyapunov", "eigen", "best"}
         ``P`` from the discrete Lyapunov equation, or from the eigenbasis of the model's loop
         (``W = |V^-1 x|^2`` scaled to ``P >= P_H``, which attains ``||F||_P = rho`` and changes
@@ -206,7 +209,8 @@ def sampled_tube(design: IdaPbcDesign, h: float, *, plants: Sequence[MechanicalM
         raise SettingsError(f"`margin` must lie in (0, 1), got {margin}.")
     F, Fs, Gam, A, B = sampled_loop(design, None, h, n_sub, k_a=k_a, r=r, dtil=dtil)
     rho = float(np.max(np.abs(np.linalg.eigvals(F))))
-    if rho >= 1.0:
+    unstable = rho >= 1.0
+    if unstable and not allow_unstable:
         raise ModelError(f"the sampled loop of design {design.name!r} at h = {h} s (n_sub = {n_sub}, k_a = {k_a}) "
                          f"is unstable (spectral radius {rho:.6g}): no tube function contracts.")
     if method not in ("lyapunov", "eigen", "best"):
@@ -214,6 +218,9 @@ def sampled_tube(design: IdaPbcDesign, h: float, *, plants: Sequence[MechanicalM
     P_H = energy_hessian(design, r, dtil)
     loops = [F] + [sampled_loop(design, pl, h, n_sub, k_a=k_a, r=r, dtil=dtil)[0] for pl in plants]
     candidates = []
+    if unstable:
+        method = "none"
+        candidates.append(P_H)
     if method in ("lyapunov", "best"):
         lam = rho + margin * (1.0 - rho)
         candidates.append(scipy.linalg.solve_discrete_lyapunov((F / lam).T, P_H))
@@ -402,7 +409,7 @@ def _box_norm(R: FloatArray, m: FloatArray) -> float:
 
 def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBounds, *,
                        plants: Sequence[MechanicalModel] = (), k_a: float = 1.0, r: ArrayLike | None = None,
-                       dtil: ArrayLike | None = None) -> SampledTightening:
+                       dtil: ArrayLike | None = None, allow_unstable: bool = False) -> SampledTightening:
     """The output tightening and norm width of the sampled tube around the plan (docs/decisions.md F3).
 
     For each plant ``p`` (the design's model and ``plants``), with ``F_p`` its sampled loop under
@@ -441,7 +448,7 @@ def sampled_tightening(design: IdaPbcDesign, h: float, N: int, bounds: TubeBound
         raise SettingsError(f"`TubeBounds.force` has {len(bounds.force)} values; the model has n = {n} coordinates.")
     if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 2:
         raise SettingsError(f"`N` must be an integer >= 2, got {N!r}.")
-    tube = sampled_tube(design, h, plants=plants, k_a=k_a, r=r, dtil=dtil)
+    tube = sampled_tube(design, h, plants=plants, k_a=k_a, r=r, dtil=dtil, allow_unstable=allow_unstable)
     R = np.linalg.cholesky(tube.P).T
     eps = np.asarray(bounds.force, dtype=np.float64)
     meas = bounds.measurement_vector(n)

@@ -159,6 +159,9 @@ class QPAssembler:
         self._qscale = self.D.copy()
         self._pscale = self._pscale_unit.copy()
         self._prox = np.ascontiguousarray(2.0 * nlp.var_prox * self.D**2)
+        ok = np.isfinite(nlp.row_step)
+        self._step_rows = np.ascontiguousarray(np.flatnonzero(ok), dtype=np.int64)
+        self._step_size = np.ascontiguousarray(nlp.row_step[ok], dtype=np.float64)
         self._lin_q = np.ascontiguousarray(nlp.lin_cost * self.D)
         self._has_lin = bool(np.any(nlp.lin_cost))
         self._lin_value = 0.0
@@ -299,6 +302,8 @@ class QPAssembler:
         np.copyto(self.A_data, self._A_const)
         self._evaluate(self._con_block_list, xbar, g, self.A_data)
         K.bounds_delta(nlp.lo, nlp.hi, g, self.E, INF, self.l, self.u)
+        if self._step_rows.shape[0]:
+            K.step_limits_into(self._step_rows, self._step_size, self.E, self.l, self.u)
         # cost: weighted residuals, their Jacobian, the Gauss-Newton Hessian and the gradient
         rho = self.rho
         np.copyto(rho, nlp.res_offset)
@@ -354,6 +359,8 @@ class QPAssembler:
     def update_bounds(self) -> None:
         """Rewrite ``l, u`` from the NLP bounds and the stored ``g`` (after a change of data only)."""
         K.bounds_delta(self.nlp.lo, self.nlp.hi, self.g, self.E, INF, self.l, self.u)
+        if self._step_rows.shape[0]:
+            K.step_limits_into(self._step_rows, self._step_size, self.E, self.l, self.u)
 
     def unscale_step(self, dxt: FloatArray, out: FloatArray) -> None:
         """``out = D dxt``."""

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "drift_along_step", "shifted_scaled_step", "project_bounds",
+__all__ = ["bounds_delta", "step_limits_into", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "drift_along_step", "shifted_scaled_step", "project_bounds",
            "accept_step"]
 
 
@@ -27,6 +27,20 @@ def bounds_delta(lo, hi, g, row_scale, big, l, u):  # pragma: no cover - numba
             u[i] = big
         else:
             u[i] = row_scale[i] * (hi[i] - g[i])
+
+
+@njit(cache=True, nogil=True)
+def step_limits_into(rows, step, row_scale, l, u):  # pragma: no cover - numba
+    """A trust region on rows: ``-step_k <= dg_row <= step_k`` on top of their bounds (``l, u`` of the delta QP)."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        s = row_scale[i] * step[k]
+        if l[i] < -s:
+            l[i] = -s
+        if u[i] > s:
+            u[i] = s
+        if l[i] > u[i]:        # a linearization point outside the bounds: the bound itself wins
+            l[i] = u[i]
 
 
 @njit(cache=True, nogil=True)

@@ -38,6 +38,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .adversary import attacks_for as attacks_for
     from .adversary import run_attack as run_attack
     from .plots import plot_comparison as plot_comparison
+    from .plots import plot_method as plot_method
     from .plots import plot_run as plot_run
     from .plots import plot_tick_histogram as plot_tick_histogram
     from .realtime import run_realtime as run_realtime
@@ -59,7 +60,7 @@ __all__ = ["CONTROLLERS", "Loop", "RunResult", "Setup", "build", "compute_metric
            "make_controller", "run_scenario", "verdict_line", "wire", "LoopSummary", "summarize_loop", "loop_records",
            "plot_loop", "Attack", "AttackResult", "attacks_for", "run_attack", "run_realtime", "SCENARIOS", "ReferenceSpec", "Scenario",
            "get_scenario", "scenario_names", "INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units",
-           "derive_scale", "resolve_system", "plot_run", "plot_comparison", "plot_tick_histogram", "load_spec",
+           "derive_scale", "resolve_system", "plot_run", "plot_method", "plot_comparison", "plot_tick_histogram", "load_spec",
            "run_campaign", "read_table", "CampaignSpec"]
 
 #: The module of each public name.
@@ -72,7 +73,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("SCENARIOS", "ReferenceSpec", "Scenario", "get_scenario", "scenario_names"), "scenarios"),
     **dict.fromkeys(("INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units", "derive_scale",
                      "resolve_system"), "system"),
-    **dict.fromkeys(("plot_run", "plot_comparison", "plot_tick_histogram"), "plots"),
+    **dict.fromkeys(("plot_run", "plot_method", "plot_comparison", "plot_tick_histogram"), "plots"),
     **dict.fromkeys(("load_spec", "run_campaign", "read_table", "CampaignSpec"), "campaign"),
 }
 

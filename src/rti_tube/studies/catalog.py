@@ -38,8 +38,12 @@ CONTROLLERS: tuple[str, ...] = tuple(CONTROLLER_HELP)
 #: The shipped scenarios: name -> (the paper's figure it reproduces, one-line description), in the
 #: order ``rti-tube list`` prints them.
 SCENARIO_INDEX: dict[str, tuple[str, str]] = {
-    "two_mass": ("Fig. 3, 4", "two-mass-spring-damper, linear spring, smooth reference"),
-    "two_mass_free_ic": ("Fig. 3 (P1 free IC)", "as two_mass, but P1 chooses its own initial state (the paper's "
+    "two_mass": ("Fig. 3 with a limit", "two-mass-spring-damper, the paper's plant and reference, with an output "
+                 "limit below the reference's plateau (x2 <= 1.45 m): the tube-MPC keeps it, the feed-forward and P2 "
+                 "do not"),
+    "two_mass_paper": ("Fig. 3, 4", "two-mass-spring-damper as in the paper: linear spring, smooth reference, no "
+                       "limits, k_m = k_a = 1"),
+    "two_mass_free_ic": ("Fig. 3 (P1 free IC)", "as two_mass_paper, but P1 chooses its own initial state (the paper's "
                          "reading); the plant still starts at the printed x0"),
     "two_mass_linear_interp": ("Fig. 5", "two-mass-spring-damper, same passage points, linear interpolation"),
     "two_mass_pulse": ("Fig. 6", "two-mass-spring-damper, pulse command"),

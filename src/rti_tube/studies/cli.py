@@ -266,33 +266,51 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .experiment import build, check_controller, default_controller, run_scenario, verdict_line
 
     sc = _scenario_from_args(args)
-    controller = args.controller or default_controller(sc)
-    check_controller(sc, controller)
+    own = args.controller or default_controller(sc)
+    check_controller(sc, own)
+    # without --controller: the scenario's own controller beside the feed-forward alone and P2 on the same plant
+    kinds = [own] if args.controller else [c for c in ("ff", "p2", own) if c != own] + [own]
     out = _writable_dir(args.out, "--out")
-    stem = f"{sc.name}_{controller}"
-    for suffix in (".json", ".png"):
-        _writable_file(str(out / f"{stem}{suffix}"), "the output")
+    stem = f"{sc.name}_{own}"
+    files = [out / f"{stem}.json", out / f"{stem}.png"] + ([out / f"{sc.name}.json", out / f"{sc.name}.png"]
+                                                            if len(kinds) > 1 else [])
+    for f in files:
+        _writable_file(str(f), "the output")
     out.mkdir(parents=True, exist_ok=True)
-    prog = _Progress(f"{sc.name}/{controller}", every_line=False)
+    prog = _Progress(f"{sc.name}/{own}", every_line=False)
     setup = build(sc, phase=prog.phase)
-    res = run_scenario(sc, controller, setup=setup, progress=prog, phase=prog.phase)
+    results = {}
+    for kind in kinds:
+        prog.label = f"{sc.name}/{kind}"
+        results[kind] = run_scenario(sc, kind, setup=setup, progress=prog, phase=prog.phase)
+    res = results[own]
     (out / f"{stem}.json").write_text(json.dumps(res.metrics, indent=2))
-    prog.phase("drawing the figure")
-    from .plots import plot_run
+    prog.phase("drawing the figures")
+    from .plots import plot_method, plot_run
 
-    fig = plot_run(res, out / f"{stem}.png", title=f"{sc.name} ({sc.figure}): {controller}")
-    print(json.dumps(res.metrics, indent=2))
+    figs = [plot_run(res, out / f"{stem}.png", title=f"{sc.name} ({sc.figure}): {own}")]
+    if len(kinds) > 1:
+        summary = {"scenario": sc.name, "controller": own,
+                   "controllers": {k: r.metrics for k, r in results.items()}}
+        (out / f"{sc.name}.json").write_text(json.dumps(summary, indent=2))
+        figs.insert(0, plot_method([results[k] for k in kinds], out / f"{sc.name}.png",
+                                   title=f"{sc.name}: the feed-forward alone, P2 and {own} on the same plant"))
+        print(json.dumps(summary, indent=2))
+    else:
+        print(json.dumps(res.metrics, indent=2))
     m = res.metrics
-    if controller != "ff" and m.get("mpc_ticks") == 0 and m.get("finished"):
-        # Algorithm 1 never needed the MPC: say so, the figure's MPC and tube panels are empty
-        print(f"note: the output error stayed within the tolerance {m['tolerance']:g} (max {m['max_abs_error']:.4g}), "
-              "so Algorithm 1 never switched the MPC on and the feed-forward ran alone; the tube panel shows the "
-              "plant's own tube function. To see the MPC and its tube: a smaller --tolerance, or the P3 with the "
-              "sampled-data tube: --controller p3_tube --tolerance 0.01 --set k_m=2.0 (with k_m = k_a the plant "
-              "receives the ancillary law alone, whatever the MPC plans).", file=sys.stderr)
-    print(f"wrote {out / (stem + '.json')} and {fig}")
-    print("verdict: " + verdict_line(m, res.units), file=sys.stderr)
-    return EXIT_DIVERGED if m["verdict"] == "diverged" else 0
+    if own != "ff" and m.get("mpc_ticks") == 0 and m.get("finished"):
+        print(f"note: the output error stayed within the tolerance {m['tolerance']:g} (max {m['max_abs_error']:.4g}) "
+              "and no limit was at risk, so Algorithm 1 never switched the MPC on and the feed-forward ran alone; "
+              "a smaller --tolerance (or output limits, --set y_limits=[lo,hi]) brings the MPC in.", file=sys.stderr)
+    written = [str(f) for f in files if f.suffix == ".json"] + [str(f) for f in figs]
+    print("wrote " + ", ".join(written))
+    diverged = False
+    for kind in kinds:
+        mk = results[kind].metrics
+        diverged |= mk["verdict"] == "diverged"
+        print("verdict: " + verdict_line(mk, results[kind].units), file=sys.stderr)
+    return EXIT_DIVERGED if diverged else 0
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:

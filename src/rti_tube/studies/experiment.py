@@ -57,31 +57,20 @@ def default_controller(sc: Scenario) -> str:
     ``rti-tube run``, ``rti-tube realtime``, a campaign spec without ``controllers`` and the
     Python entry points (:func:`run_scenario`, :func:`wire`,
     :func:`~rti_tube.studies.realtime.run_realtime` with ``controller=None``) all ask this
-    function. Today: the P3 with the sampled-data tube (``"p3_tube"``) where the scenario bounds
-    the unknown forces of its plant (a ``tube_force`` entry > 0: the inertia wheel's working
-    tunings with the ancillary law in the loop, where the literal P3 does not track), the paper's
-    literal P3 (``"p3"``) otherwise. Every kind of :data:`CONTROLLERS` stays selectable by name.
+    function: the sampled dynamic tube-MPC (``"p3_dynamic"``, docs/decisions.md D1-D4) for every
+    scenario, shipped or a user's. Every kind of :data:`CONTROLLERS` stays selectable by name,
+    the paper's literal P3 as ``"p3"``.
     """
-    return "p3_tube" if any(float(v) > 0.0 for v in sc.tube_force) else "p3"
+    return "p3_dynamic"
 
 
 def check_controller(sc: Scenario, kind: str) -> None:
     """Refuse a controller kind the scenario cannot run (``SettingsError``), before any setup is built.
 
-    ``kind`` must be one of :data:`CONTROLLERS`; ``"p3_tube"`` needs a bound on something its plan
-    does not know (a ``tube_force``, ``tube_measurement`` or ``tube_prediction`` entry > 0, or a
-    ``tube_plant_params`` set): with none its sampled tube has zero width, and its "tightened"
-    limits would be the plain ones, a guarantee of nothing that looks like one.
+    ``kind`` must be one of :data:`CONTROLLERS`. (A sampled tube never has zero width: a scenario
+    that declares no prediction bound gets the derived one, :func:`derived_prediction_bound`.)
     """
     one_of(kind, "controller", CONTROLLERS)
-    if kind in SAMPLED_KINDS and not (any(v > 0.0 for v in (*sc.tube_force, *sc.tube_measurement, *sc.tube_prediction))
-                                  or sc.tube_plant_params):
-        raise SettingsError(
-            f"scenario {sc.name!r}: the controller {kind!r} (P3 with the sampled-data tube) needs bounds on what its "
-            "plan does not know, and the scenario declares none (every `tube_force`, `tube_measurement` and "
-            "`tube_prediction` entry is zero and `tube_plant_params` is empty), so its tube would have zero width and "
-            "its limits no tightening. Set at least one of them (`rti-tube run SCENARIO --set help` says what each "
-            "bounds) or run another controller.")
 
 
 def _tell(phase: Phase | None, what: str) -> None:
@@ -170,6 +159,9 @@ class RunResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     y: FloatArray = field(default_factory=lambda: np.zeros(0))   # tracked output h(q) at t_0 .. t_K, (K + 1, ny)
     units: Units = field(default_factory=Units)
+    #: the sampled tubes: per MPC tick ``(t, y_plan (iT + 1, ny), beta (iT + 1, ny), kappa (iT + 1,))``, the plan's
+    #: output, the tube's promised half-width about it (the tightening, D2/F3) and the gains (empty: static tube)
+    tube_plans: list[tuple[float, FloatArray, FloatArray, FloatArray]] = field(default_factory=list)
 
 
 def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, float]]:
@@ -186,6 +178,42 @@ def _windows(t: FloatArray, used: FloatArray, h: float) -> list[tuple[float, flo
     return out
 
 
+#: The derived one-step prediction bound is this multiple of the largest error measured along the feed-forward.
+PREDICTION_MARGIN = 1.5
+
+
+def derived_prediction_bound(setup: Setup) -> tuple[float, ...]:
+    """A bound on the plan's one-step prediction error, per state component, derived from the scenario (D3).
+
+    From every state of the feed-forward trajectory, one period under its input is marched with the
+    transcription's integrator (generalized-alpha, the scenario's sub-steps, the input held) and
+    integrated exactly (the plant's integrator) on the model; the bound is
+    :data:`PREDICTION_MARGIN` times the largest difference of each component. It is what a tube
+    must hold for even when the model is exact (the integrator is not). Allocates; cached on the setup.
+    """
+    cached = getattr(setup, "_prediction_bound", None)
+    if cached is not None:
+        return cached
+    sc = setup.scenario
+    ff, model = setup.feedforward, setup.model
+    from ..integrators.generalized_alpha import GeneralizedAlphaStepper
+
+    stepper = GeneralizedAlphaStepper(model, 0.9)
+    exact = Plant(model, integrator="DOP853" if sc.plant_integrator == "genalpha" else sc.plant_integrator)
+    n = model.n
+    worst = np.zeros(2 * n)
+    for k in range(ff.x.shape[0] - 1):
+        u = ff.u[min(k, ff.u.shape[0] - 1)]
+        g = stepper.march_grid(ff.x[k], np.stack([u, u]), sc.h, float(ff.t[k]), hold="zoh", substeps=sc.substeps)
+        xg = np.concatenate([g.q[1], g.dq[1]])
+        exact.reset(ff.x[k], float(ff.t[k]))
+        xe = exact.step(u, sc.h)
+        worst = np.maximum(worst, np.abs(xg - xe))
+    bound = tuple(float(PREDICTION_MARGIN * v) for v in worst)
+    object.__setattr__(setup, "_prediction_bound", bound)
+    return bound
+
+
 def tube_bounds(setup: Setup, *, predicted: bool = False) -> tuple[TubeBounds, tuple[MechanicalModel, ...]]:
     """What a scenario's tube holds for: ``(TubeBounds, plants)`` from its ``tube_*`` fields (D3).
 
@@ -193,14 +221,16 @@ def tube_bounds(setup: Setup, *, predicted: bool = False) -> tuple[TubeBounds, t
     disturbance observer's estimate (``predicted``) leaves the force minus its estimate unknown; the
     estimate is kept inside the same bound (:class:`PlantInputObserver` clips it), so that part is
     bounded by twice ``tube_force``: a force that flips its sign leaves the lagging estimate on the
-    wrong side.
+    wrong side. A scenario that declares no ``tube_prediction`` gets the derived one
+    (:func:`derived_prediction_bound`): the transcription's integrator is never exact.
     """
     sc = setup.scenario
     n = setup.model.n
     force = tuple(float(v) for v in (sc.tube_force or (0.0,) * n))
     if predicted:
         force = tuple(2.0 * v for v in force)
-    bounds = TubeBounds(force=force, measurement=sc.tube_measurement, prediction=sc.tube_prediction)
+    pred = sc.tube_prediction if sc.tube_prediction else derived_prediction_bound(setup)
+    bounds = TubeBounds(force=force, measurement=sc.tube_measurement, prediction=pred)
     try:
         plants = tuple(setup.model.with_params(**dict(pp)) for pp in sc.tube_plant_params)
     except (KeyError, ValueError) as exc:
@@ -312,8 +342,9 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
         if controller in SAMPLED_KINDS and sc.tube_force:
             obs.clip = np.asarray(sc.tube_force, dtype=np.float64)   # the estimate inside the declared bound
     switch = None
-    if controller in SAMPLED_KINDS and sc.y_limits is not None and not mpc_always:
-        # Algorithm 1 with the tube (D3): the MPC off only while the feed-forward keeps the limits
+    if controller != "ff" and controller in (*SAMPLED_KINDS, "p2") and sc.y_limits is not None and not mpc_always:
+        # Algorithm 1 with the tube (D3): the MPC off only while the feed-forward keeps the limits (P2 too: it has
+        # limits, no tube; the same switch makes the comparison about what each MPC does when it is on)
         bounds, plants = tube_bounds(setup)
         N = ctrl.tr.N if ctrl is not None else sc.N_receding
         L = sc.switch_lookahead if sc.switch_lookahead is not None else min(N - 1, 40)
@@ -379,6 +410,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, *,
     u_mean = np.full((K, m), np.nan)   # input the plant received, averaged over each tick
     u_peak = np.full((K, m), np.nan)   # largest |input| within each tick (inner loop)
     plans: list[tuple[float, FloatArray]] = []
+    tube_plans: list[tuple[float, FloatArray, FloatArray, FloatArray]] = []
     diverged_at: float | None = None
     for k in range(K):
         t = k * sc.h
@@ -387,7 +419,14 @@ def run_scenario(sc: Scenario, controller: str | None = None, *,
             if ctrl.tr.has_tube_state:
                 plans.append((t, ctrl.tr.node_values(ctrl.plan, "c")[: ctrl.tr.terminal_node + 1, 0].copy()))
             else:   # the sampled tube (F3): squared widths about the targets, as c
-                plans.append((t, ctrl.tr.planned_widths(ctrl.plan, sup.log.dtil[sup.log.n - 1])[: ctrl.tr.terminal_node + 1] ** 2))
+                tr = ctrl.tr
+                iT = tr.terminal_node
+                plans.append((t, tr.planned_widths(ctrl.plan, sup.log.dtil[sup.log.n - 1])[: iT + 1] ** 2))
+                q = tr.node_values(ctrl.plan, "q")[: iT + 1]
+                y_plan = np.array([st.model.output(qi) for qi in q])
+                beta = tr.promise_at(ctrl.plan)[0][: iT + 1]
+                kap = tr.node_values(ctrl.plan, "kappa")[: iT + 1, 0].copy() if "kappa" in tr.var else np.zeros(0)
+                tube_plans.append((t, y_plan, beta.copy(), kap))
         try:
             if sc.inner_substeps > 1 and sup.active:
                 acc: list[FloatArray] = []
@@ -429,7 +468,7 @@ def run_scenario(sc: Scenario, controller: str | None = None, *,
     res = RunResult(sc.name, controller, log["t"], xs, st.reference.values[: K + 1], log, plans,
                     ctrl.log.t_prepare.copy() if ctrl else np.zeros(0),
                     ctrl.log.t_feedback.copy() if ctrl else np.zeros(0),
-                    ctrl.log.qp_iter.copy() if ctrl else np.zeros(0), units=st.system.units)
+                    ctrl.log.qp_iter.copy() if ctrl else np.zeros(0), units=st.system.units, tube_plans=tube_plans)
     res.y = output_trajectory(xs, st.model)
     _tube_along_run(res, st, ctrl)
     res.metrics = compute_metrics(res, st, diverged_at=diverged_at)

@@ -173,8 +173,12 @@ class FaultRun:
 
 
 @functools.lru_cache(maxsize=8)
+#: The scenario of each example: the paper's settings (the two-mass example without its output limit).
+SCENARIO_OF = {"two_mass": "two_mass_paper", "inertia_wheel": "inertia_wheel"}
+
+
 def _setup(example: str, mode: str) -> Setup:
-    sc = get_scenario(example).with_(**GRIDS[(example, mode)])
+    sc = get_scenario(SCENARIO_OF[example]).with_(**GRIDS[(example, mode)])
     if mode == "umax":
         sc = sc.with_(u_max=U_MAX[example], terminal="soft")
     return build(sc)

@@ -33,7 +33,7 @@ from .scenarios import SCENARIOS, get_scenario
 __all__ = ["RunSpec", "FigureSpec", "FIGURES", "run_specs", "execute", "reproduce", "claims", "superiority",
            "iwp_tuning", "iwp_linear_analysis", "iwp_physics", "update_markdown_blocks"]
 
-TWO_MASS = ("two_mass", "two_mass_free_ic", "two_mass_linear_interp", "two_mass_pulse", "two_mass_nonlinear")
+TWO_MASS = ("two_mass_paper", "two_mass_free_ic", "two_mass_linear_interp", "two_mass_pulse", "two_mass_nonlinear")
 IWP = ("inertia_wheel_printed", "inertia_wheel", "inertia_wheel_q1_02_printed", "inertia_wheel_q1_02",
        "inertia_wheel_q1_1_printed", "inertia_wheel_q1_1")
 #: the inertia-wheel scenarios with the working tuning of F4 (the default design, the law in the loop)
@@ -97,7 +97,7 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
             add(sc, "p2", f"P2 baseline MPC, Q = {_fmt_q(q)}", overrides=(("p2_Q", q),))
         add(sc, "p3_fixed_alpha", "P3 tube-MPC, fixed alpha")
         add(sc, "p3", "P3 dynamic tube-MPC")
-    for sc in ("two_mass", "two_mass_free_ic"):
+    for sc in ("two_mass_paper", "two_mass_free_ic"):
         for km in FIG4_KM:
             add(sc, "p3", f"P3, k_m = {km:g}, k_a = 1", k_m=km, k_a=1.0, group="policy")
     for sc in IWP:
@@ -107,7 +107,7 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
         add(sc, "p3", "P3 dynamic tube-MPC")
         if sc in IWP_WORKING:   # the printed design's sampled loop is unstable (E18): it has no sampled tube
             add(sc, "p3_tube", "P3 with the sampled tube (F3)")
-    add("two_mass", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
+    add("two_mass_paper", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
         overrides=(("tolerance", 0.01),), k_m=2.0, k_a=1.0, group="tube")
     for label, changes, ov, km_c, ka_c, bases in IWP_CANDIDATES:
         for base in bases:
@@ -165,13 +165,13 @@ def _policy_keys(sc: str) -> tuple[str, ...]:
 
 
 FIGURES: tuple[FigureSpec, ...] = (
-    FigureSpec("fig03_two_mass.png", "Fig. 3", "run", (_key("two_mass", _P3),),
+    FigureSpec("fig03_two_mass.png", "Fig. 3", "run", (_key("two_mass_paper", _P3),),
                "Fig. 3 -- two-mass, smooth reference: dynamic tube-MPC (P3, P1 with the printed x0)"),
     FigureSpec("fig03_two_mass_free_ic.png", "Fig. 3 (P1 free IC)", "run", (_key("two_mass_free_ic", _P3),),
                "Fig. 3 variant -- P1 with a free initial state (the paper's reading); plant from the printed x0"),
-    FigureSpec("fig04_two_mass_comparison.png", "Fig. 4", "comparison", _cmp_keys("two_mass"),
+    FigureSpec("fig04_two_mass_comparison.png", "Fig. 4", "comparison", _cmp_keys("two_mass_paper"),
                "Fig. 4 -- two-mass, smooth reference: (a, b) controllers on the b = 9 plant; (c, d) policy gains",
-               second=_policy_keys("two_mass"), second_title="k_m varied, k_a = 1",
+               second=_policy_keys("two_mass_paper"), second_title="k_m varied, k_a = 1",
                second_first_label="P3, k_m = 1, k_a = 1 (printed)"),
     FigureSpec("fig04_two_mass_free_ic_comparison.png", "Fig. 4 (P1 free IC)", "comparison", _cmp_keys("two_mass_free_ic"),
                "Fig. 4 variant -- P1 with a free initial state: (a, b) controllers; (c, d) policy gains",
@@ -183,7 +183,7 @@ FIGURES: tuple[FigureSpec, ...] = (
                "Fig. 6 -- two-mass, pulse command: P3"),
     FigureSpec("fig07_two_mass_nonlinear.png", "Fig. 7", "run", (_key("two_mass_nonlinear", _P3),),
                "Fig. 7 -- two-mass, nonlinear spring k1 = k10 + k11 x1^2: P3"),
-    FigureSpec("fig03_two_mass_tube.png", "Fig. 3 (sampled tube)", "run", (_key("two_mass", _TUBE_TM),),
+    FigureSpec("fig03_two_mass_tube.png", "Fig. 3 (sampled tube)", "run", (_key("two_mass_paper", _TUBE_TM),),
                "Fig. 3 with the sampled tube (F3): k_m = 2, tolerance 0.01 m; panel (i): the width promised vs the plant"),
     FigureSpec("fig09_inertia_wheel.png", "Fig. 9", "run", (_key("inertia_wheel", _TUBE),),
                "Fig. 9 -- inertia wheel, working tuning (F4: k_m = 1.25, k_a = 0.25, receding 8 nodes): P3 with the sampled tube"),
@@ -496,7 +496,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
     def add(fig: str, claim: str, paper: str, ours: str, source: str) -> None:
         out.append({"figure": fig, "claim": claim, "paper": paper, "ours": ours, "source": source})
 
-    for sc, fig in (("two_mass", "Fig. 3"), ("two_mass_free_ic", "Fig. 3 (P1 free IC)")):
+    for sc, fig in (("two_mass_paper", "Fig. 3"), ("two_mass_free_ic", "Fig. 3 (P1 free IC)")):
         r = get(sc, _P3)
         if r is None:
             continue
@@ -525,7 +525,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
             add(fig, "feed-forward alone on the b = 9 plant", "not reported",
                 f"max |e| = {ff['max_abs_error']} m, RMS {ff['rms_error']} m; P3: {r['max_abs_error']} m, RMS {r['rms_error']} m",
                 ff["key"])
-    for sc in ("two_mass", "two_mass_free_ic"):
+    for sc in ("two_mass_paper", "two_mass_free_ic"):
         r = get(sc, _P3)
         if r is None:
             continue
@@ -541,7 +541,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
             add("Fig. 4c, d" + (" (P1 free IC)" if sc.endswith("free_ic") else ""), "varying k_m: small effect on the "
                 "initial transient, negligible after", "small / negligible",
                 f"vs k_m = 1 ({r['mpc_ticks']} ticks): " + "; ".join(diffs), r["key"])
-    r5, r3 = get("two_mass_linear_interp", _P3), get("two_mass", _P3)
+    r5, r3 = get("two_mass_linear_interp", _P3), get("two_mass_paper", _P3)
     if r5 is not None:
         add("Fig. 5", "MPC iterations (one more than Fig. 3)", "6",
             f"{r5['mpc_ticks']}" + (f" (Fig. 3: {r3['mpc_ticks']})" if r3 else ""), r5["key"])

@@ -395,6 +395,15 @@ _TM_TUBE = dict(tube_plant_params=((("b", 7.0),), (("b", 11.0),)), tube_force=(0
 _TM = dict(x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
            k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
 _TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
+#: The two-mass example with the method at work (the README's first command): the paper's plant (b = 9 against
+#: the model's 7), reference and tolerance, and an output limit below the reference's plateau, x2 <= 1.45 m, that
+#: every controller must ride for 18 s. Inside the MPCs: |u| <= 15 N, the limits elastic with W = 1e4 1/m^2 s (an
+#: exact penalty for the tube-MPCs), a soft terminal, 4 integrator steps per period (the plan's one-step error then
+#: 0.16 mm instead of 3.5 mm, T1); k_m = 2: the MPC's input on top of the law (with the paper's k_m = k_a = 1 the
+#: plant receives the law alone, A8). The tube holds for the damper range b in [7, 11] and the integrator's error
+#: (derived from the scenario: 1.5x the largest one-step error along the feed-forward).
+_TM_LIMIT = dict(y_limits=(0.8, 1.45), limit_weight=1e4, u_max=15.0, terminal="soft", substeps=4, k_m=2.0,
+                 tube_prediction=())
 
 #: Inertia wheel, Sect. 5.2 as printed: q(0) = (0, 0.01) rad, q'(0) = (0.1874, 0.1074) rad/s.
 _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
@@ -406,7 +415,7 @@ _IWP_DELTA = tuple(float(v) for v in iwp.paper_disturbance(iwp.inertia_wheel_pen
 #: The printed numbers of Sect. 5.2.1; the observer gain is the printed gamma = 3.5 with the library's
 #: default form Gamma = gamma I (E8).
 _IWP = dict(tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7, observer_gamma=3.5,
-            reference=_IWP_REF, disturbance=_IWP_DELTA)
+            reference=_IWP_REF, disturbance=_IWP_DELTA, tube_force=tuple(abs(v) for v in _IWP_DELTA))
 #: The paper's IDA-PBC numbers (m1 = 0.4, m3 = 5, psi = 1, k_p = 2, k_v = 0.8) for the printed scenarios; the
 #: others use the library's default design, stable with the plant's friction (docs/decisions.md F1).
 _PAPER = (("tuning", "paper"),)
@@ -439,7 +448,8 @@ def _iw(**kw: Any) -> Scenario:
     return INERTIA_WHEEL.scenario(**{**_IWP, **kw})
 
 
-_add(_tm(**about("two_mass"), reference=_TM_SMOOTH))
+_add(_tm(**about("two_mass"), reference=_TM_SMOOTH, **_TM_LIMIT))
+_add(_tm(**about("two_mass_paper"), reference=_TM_SMOOTH))
 _add(_tm(**about("two_mass_free_ic"), reference=_TM_SMOOTH, ff_ic="free"))
 _add(_tm(**about("two_mass_linear_interp"),
          reference=ReferenceSpec(kind="linear", times=_TM_POINTS_T, values=_TM_POINTS_Y)))

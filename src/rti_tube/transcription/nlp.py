@@ -164,6 +164,9 @@ class SparseNLP:
     lin_cost : ndarray, shape (n_var,)
         A linear cost term ``c^T x`` added to the sum of squares (the exact penalty of elastic limits: a
         slack then stays zero wherever the limit can be met; 0: none).
+    row_step : ndarray, shape (n_con,)
+        A trust region per row: the QP of a linearization keeps ``|g_i(x) - g_i(xbar)| <= row_step_i`` on top
+        of the row's bounds (``inf``: none; the dynamic tube's gains move at most this much per iteration).
     var_prox : ndarray, shape (n_var,)
         Proximal weight ``mu_j`` of each variable: the QP of a linearization adds ``mu_j dx_j^2`` to its
         cost (a step penalty that leaves the fixed points of the iteration unchanged; 0: none).
@@ -188,6 +191,7 @@ class SparseNLP:
         self.var_scale = np.ones(var.size)
         self.var_prox = np.zeros(var.size)
         self.lin_cost = np.zeros(var.size)
+        self.row_step = np.full(rows.size, np.inf)
         self.row_kind_scale: dict[str, float | None] = {k: None for k in rows.kinds}
         self.objective_scale: float | None = None
 

@@ -155,8 +155,10 @@ class Transcription:
             prob3 = problem
             assert isinstance(prob3, TubeMPCProblem) and self.design is not None
             bounds = prob3.tube_bounds if prob3.tube_bounds is not None else TubeBounds(force=(0.0,) * n)
+            # the dynamic tube chooses its gain: its zero-gain end (the static tube) may not contract (D1)
             self.sampled = sampled_tightening(self.design, h, self.N, bounds, plants=prob3.tube_plants,
-                                              k_a=float(prob3.k_a), r=self.reference.values[0])
+                                              k_a=float(prob3.k_a), r=self.reference.values[0],
+                                              allow_unstable=prob3.tube_gain is not None)
             self.dynamic = prob3.tube_gain is not None
             tightened = prob3.y_limits is not None or (self.dynamic and prob3.u_max is not None)
             if self.dynamic:
@@ -494,6 +496,7 @@ class Transcription:
         rk = nlp.rows.index("kappa_bound")[:, 0]
         nlp.con_lin.add(rk, kap, 1.0)
         nlp.lo[rk], nlp.hi[rk] = 0.0, self.gains.kappa_max
+        nlp.row_step[rk] = float(prob.tube_gain.max_step)   # the gains' trust region per iteration
         if "kappa_tie" in nlp.rows:   # kappa_i = kappa_{i-1} inside a gain block
             rt_ = nlp.rows.index("kappa_tie")[:, 0]
             blk = self._kappa_blocks
@@ -886,6 +889,11 @@ class Transcription:
                 u_mpc = (Uv[i] - ka * ui) / (km - ka) if km != ka else Uv[i]
                 x[var.at("u", i)] = u_mpc
                 x[var.at("u_aux", i)] = ui - u_mpc
+            if self.dynamic and self.gains is not None:
+                # the gains start mid-range: the tightening is convex in each gain and steepest at zero, where
+                # its linearization would promise more than a gain buys (D2)
+                assert isinstance(prob, TubeMPCProblem) and prob.tube_gain is not None
+                x[var.index("kappa")[:, 0]] = prob.tube_gain.initial * self.gains.kappa_max
             if "zeta" in var and self.sampled is not None:
                 if self.dynamic:
                     v = np.abs(np.hstack([Q, DQ]) @ self._mis_basis)
