@@ -172,11 +172,11 @@ class FaultRun:
     events: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
-@functools.lru_cache(maxsize=8)
 #: The scenario of each example: the paper's settings (the two-mass example without its output limit).
 SCENARIO_OF = {"two_mass": "two_mass_paper", "inertia_wheel": "inertia_wheel"}
 
 
+@functools.lru_cache(maxsize=8)
 def _setup(example: str, mode: str) -> Setup:
     sc = get_scenario(SCENARIO_OF[example]).with_(**GRIDS[(example, mode)])
     if mode == "umax":
