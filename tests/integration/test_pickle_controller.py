@@ -64,7 +64,9 @@ def _flexible_joint() -> rt.Scenario:
 
 
 CASES = {
-    "two_mass_p3": (lambda: rt.studies.get_scenario("two_mass"), "p3", 20),
+    "two_mass_p3": (lambda: rt.studies.get_scenario("two_mass_paper"), "p3", 20),
+    # the default controller, the sampled dynamic tube, at the binding limit (its tightening block and switch)
+    "two_mass_p3_dynamic": (lambda: rt.studies.get_scenario("two_mass"), "p3_dynamic", 12),
     "inertia_wheel_p3": (lambda: rt.studies.get_scenario("inertia_wheel"), "p3", 40),
     "flexible_joint_p3_tube": (_flexible_joint, "p3_tube", 40),
 }

@@ -37,7 +37,7 @@ def _common(res, *, mpc_expected: bool, tol: float = TOL) -> dict:
     return m
 
 
-@pytest.mark.parametrize("name, tol", [("two_mass", TIGHT), ("two_mass_pulse", TOL), ("two_mass_nonlinear", TIGHT)])
+@pytest.mark.parametrize("name, tol", [("two_mass_paper", TIGHT), ("two_mass_pulse", TOL), ("two_mass_nonlinear", TIGHT)])
 def test_p3_switches_on_where_the_feedforward_leaves_the_tolerance(name: str, tol: float) -> None:
     """Algorithm 1: the MPC's first tick is the first sample with |e| > tol under the feed-forward."""
     ff = run(name, "ff", tolerance=tol, **TWO_MASS_SHORT)
@@ -48,7 +48,7 @@ def test_p3_switches_on_where_the_feedforward_leaves_the_tolerance(name: str, to
     assert m["mpc_windows_s"][0][0] == pytest.approx(t_on)
 
 
-@pytest.mark.parametrize("name", ["two_mass", "two_mass_nonlinear"])
+@pytest.mark.parametrize("name", ["two_mass_paper", "two_mass_nonlinear"])
 def test_two_mass_smooth_reference_tracks_within_tolerance_with_the_feedforward_alone(name: str) -> None:
     """The held input is what P1 planned (T1): on the b = 9 plant the feed-forward's error stays below
     0.12 m (0.0907 m two_mass, 0.0909 m nonlinear), so the MPC never switches on. With the earlier
@@ -90,8 +90,8 @@ def test_literal_p3_keeps_alpha_at_alpha_min_while_alpha_c_stays_below_k_v() -> 
     """A7: the literal P3 decouples; alpha* = alpha_min. One RTI step is the exact QP solution (T5), so
     the logged alpha is alpha_min to 1e-6 (it was 0.02-0.044 away with the earlier proximal term and
     the ADMM tolerance; the bound here was 5e-5 on a run where alpha happened to stay close)."""
-    sc = get_scenario("two_mass")
-    res = run("two_mass", tolerance=TIGHT, **TWO_MASS_SHORT)
+    sc = get_scenario("two_mass_paper")
+    res = run("two_mass_paper", tolerance=TIGHT, **TWO_MASS_SHORT)
     used = res.log["used_mpc"]
     al = res.log["alpha"][used]
     assert al.size >= 1
@@ -102,7 +102,7 @@ def test_literal_p3_keeps_alpha_at_alpha_min_while_alpha_c_stays_below_k_v() -> 
 
 def test_literal_policy_applies_the_ida_pbc_law() -> None:
     """A8: with k_m = k_a = 1 the applied input is u_ida(x; alpha_1, c) -- the MPC input cancels."""
-    res = run("two_mass", tolerance=TIGHT, **TWO_MASS_SHORT)
+    res = run("two_mass_paper", tolerance=TIGHT, **TWO_MASS_SHORT)
     used = res.log["used_mpc"]
     assert used.any()
     np.testing.assert_allclose(res.log["u_plant"][used, 0], (res.log["u_aux"] + res.log["u_mpc"])[used, 0],
@@ -111,8 +111,8 @@ def test_literal_policy_applies_the_ida_pbc_law() -> None:
 
 def test_k_m_changes_the_response_once_the_mpc_is_on() -> None:
     """Fig. 4c, d: pi = (k_m - k_a) u + k_a u_ida, so k_m != k_a feeds the MPC input through."""
-    base = run("two_mass", tolerance=TIGHT, **TWO_MASS_SHORT)
-    other = run("two_mass", k_m=2.0, k_a=1.0, tolerance=TIGHT, **TWO_MASS_SHORT)
+    base = run("two_mass_paper", tolerance=TIGHT, **TWO_MASS_SHORT)
+    other = run("two_mass_paper", k_m=2.0, k_a=1.0, tolerance=TIGHT, **TWO_MASS_SHORT)
     t_on = base.metrics["mpc_windows_s"][0][0]
     k_on = int(round(t_on / 0.25))
     d = np.abs(other.x[:, 1] - base.x[:, 1])
@@ -122,8 +122,8 @@ def test_k_m_changes_the_response_once_the_mpc_is_on() -> None:
 
 def test_p2_depends_on_its_tracking_weight() -> None:
     """P2's Q is not given by the paper; two values give different closed loops (paper-errata 12)."""
-    lo = run("two_mass", "p2", p2_Q=1e2, tolerance=TIGHT, **TWO_MASS_SHORT)
-    hi = run("two_mass", "p2", p2_Q=1e4, tolerance=TIGHT, **TWO_MASS_SHORT)
+    lo = run("two_mass_paper", "p2", p2_Q=1e2, tolerance=TIGHT, **TWO_MASS_SHORT)
+    hi = run("two_mass_paper", "p2", p2_Q=1e4, tolerance=TIGHT, **TWO_MASS_SHORT)
     assert lo.metrics["finished"] and hi.metrics["finished"]
     assert hi.metrics["mpc_ticks"] > lo.metrics["mpc_ticks"]
     assert np.all(np.isfinite(hi.log["u_plant"]))
@@ -131,7 +131,7 @@ def test_p2_depends_on_its_tracking_weight() -> None:
 
 def test_feedforward_floor_on_the_nominal_plant_is_below_the_tolerance() -> None:
     """The feed-forward's own error on the nominal plant b = 7 (paper-errata 12): below 0.12 m, above 0."""
-    m = run("two_mass", "ff", plant_params=(), **TWO_MASS_SHORT).metrics
+    m = run("two_mass_paper", "ff", plant_params=(), **TWO_MASS_SHORT).metrics
     assert 0.01 < m["max_abs_error"] < TOL
 
 
@@ -140,8 +140,8 @@ def test_feedforward_on_the_nominal_plant_is_what_p1_planned() -> None:
     mismatch): its output error is within 1.5x of P1's own planned error, because the plant holds the
     input as P1 modelled it. Measured 0.0228 m against P1's 0.0191 m (x1.19); with the first-order-hold
     transcription 0.1017 m against 0.0198 m (x5.1)."""
-    res = run("two_mass", "ff", plant_params=())
-    ff = build(get_scenario("two_mass")).feedforward
+    res = run("two_mass_paper", "ff", plant_params=())
+    ff = build(get_scenario("two_mass_paper")).feedforward
     planned = float(np.max(np.abs(ff.y[:, 0] - ff.y_ref[:, 0])))
     m = res.metrics
     assert m["finished"] and m["mpc_ticks"] == 0
@@ -152,7 +152,7 @@ def test_feedforward_on_the_nominal_plant_is_what_p1_planned() -> None:
 
 def test_dop853_plant_agrees_with_radau() -> None:
     """The two-mass scenarios integrate the plant with DOP853; Radau gives the same states."""
-    a = run("two_mass", "ff", tf=5.0, n_intervals=20)
-    b = run("two_mass", "ff", tf=5.0, n_intervals=20, plant_integrator="Radau")
+    a = run("two_mass_paper", "ff", tf=5.0, n_intervals=20)
+    b = run("two_mass_paper", "ff", tf=5.0, n_intervals=20, plant_integrator="Radau")
     np.testing.assert_allclose(a.x, b.x, atol=1e-7)
     assert np.max(errors(a)) > 0.0

@@ -37,7 +37,7 @@ FLEX = f"{ROOT / 'examples' / 'flexible_joint.py'}"
 
 def _short_two_mass(**kw: object) -> Scenario:
     """The two-mass scenario on a 2 s, 8-interval grid (the same period h = 0.25 s): seconds, not minutes."""
-    return get_scenario("two_mass").with_(tf=2.0, n_intervals=8, **kw)
+    return get_scenario("two_mass_paper").with_(tf=2.0, n_intervals=8, **kw)
 
 
 def _one_error_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
@@ -140,7 +140,7 @@ def test_set_help_lists_every_scenario_field_with_its_meaning_unit_and_value(
     assert main(["run", "inertia_wheel", "--set", "help", "--set", "tf=0.1", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert not (tmp_path / "o").exists()                      # nothing ran
-    assert "own controller: p3_tube" in out and "[rad]" in out and "  tf = 0.1 " in out
+    assert "own controller: p3_dynamic" in out and "[rad]" in out and "  tf = 0.1 " in out
     for name in fields:
         assert f"\n  {name} = " in out, name
         assert " ".join(meaning[name][1].split()[:6]) in " ".join(out.split()), name
@@ -153,7 +153,7 @@ def test_default_controller_is_one_function_that_run_realtime_campaign_and_the_a
     from rti_tube.studies import realtime
 
     assert realtime.default_controller is experiment.default_controller
-    assert experiment.default_controller(get_scenario("inertia_wheel")) == "p3_tube"
+    assert experiment.default_controller(get_scenario("inertia_wheel")) == "p3_dynamic"
     assert inspect.signature(rt.run_scenario).parameters["controller"].default is None
     assert inspect.signature(rt.studies.run_realtime).parameters["controller"].default is None
     monkeypatch.setattr(experiment, "default_controller", lambda sc: "p2")
@@ -164,9 +164,9 @@ def test_default_controller_is_one_function_that_run_realtime_campaign_and_the_a
     assert sup.ctrl is not None and sup.ctrl.tr.kind == "P2"                            # realtime
     spec = cp.CampaignSpec.from_dict({"name": "d", "scenarios": ["two_mass"], "mode": "grid"})
     assert [c.controller for c in spec.cases()] == ["p2"]                               # a campaign without controllers
-    assert main(["run", "two_mass", "--set", "tf=2", "--set", "n_intervals=8", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "two_mass_p2.json").is_file()                                    # the command
-    assert "two_mass / p2: " in capsys.readouterr().err
+    assert main(["run", "two_mass_paper", "--set", "tf=2", "--set", "n_intervals=8", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "two_mass_paper_p2.json").is_file()                              # the command
+    assert "two_mass_paper / p2: " in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------------------------- verdicts
@@ -189,7 +189,7 @@ def test_metrics_count_limit_violations_and_the_band_after_the_mpc(tmp_path: Pat
     assert plain["output_limit_violations"] is None and plain["input_limit_violations"] is None
     assert plain["within_tolerance_after_mpc"] == (plain["max_abs_error"] <= sc.tolerance)
     line = experiment.verdict_line(m, res.units)
-    assert line.startswith("two_mass / ff: FAILED -- 0 MPC ticks; max |e| ") and " m against the tolerance 0.12 m" in line
+    assert line.startswith("two_mass_paper / ff: FAILED -- 0 MPC ticks; max |e| ") and " m against the tolerance 0.12 m" in line
     assert f"output limits [{lo:g}, {hi:g}] m: {m['output_limit_violations']} samples beyond" in line
     assert f"{m['input_limit_violations']} ticks beyond" in line and " N" in line
 
@@ -223,7 +223,8 @@ def test_every_run_ends_with_a_verdict_line(tmp_path: Path, capsys: pytest.Captu
 
 def test_a_diverged_run_says_so_and_exits_3(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The inertia wheel's printed tuning falls (it used to exit 0 with a silent stderr)."""
-    rc = main(["run", "inertia_wheel_printed", "--set", "tf=0.1", "--set", "n_intervals=80", "--out", str(tmp_path)])
+    rc = main(["run", "inertia_wheel_printed", "--controller", "p3", "--set", "tf=0.1", "--set", "n_intervals=80",
+               "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip().splitlines()
     m = json.loads((tmp_path / "inertia_wheel_printed_p3.json").read_text())
     assert rc == cli.EXIT_DIVERGED == 3
@@ -235,12 +236,13 @@ def test_realtime_prints_units_a_verdict_and_why_deadlines_were_missed(
         capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "getloadavg", lambda: (3.0, 2.0, 1.0))
     # 0.1 ms deadlines against a compute of milliseconds: misses on any machine (the numbers are not asserted)
-    rc = main(["realtime", "two_mass", "--ticks", "6", "--rate-scale", "0.0004", "--mpc-always"])
+    rc = main(["realtime", "two_mass_paper", "--controller", "p3", "--ticks", "6", "--rate-scale", "0.0004",
+               "--mpc-always"])
     out, err = capsys.readouterr()
     assert rc == 0
     assert "m against the tolerance 0.12 m" in out
     lines = err.strip().splitlines()
-    assert lines[-1].startswith("verdict: two_mass / p3 realtime: FAILED -- ") and "deadlines missed" in lines[-1]
+    assert lines[-1].startswith("verdict: two_mass_paper / p3 realtime: FAILED -- ") and "deadlines missed" in lines[-1]
     text = " ".join(err.split())
     assert "machine load (os.getloadavg, 1/5/15 min): 3.00 / 2.00 / 1.00" in text and "--rate-scale" in text
     assert "a quieter machine" in text and "prepare p99" in text and "feedback p99" in text
@@ -312,16 +314,26 @@ def test_a_factory_that_raises_is_a_one_line_error(tmp_path: Path, capsys: pytes
     assert "calling the function make() raised RuntimeError: no such lab" in err
 
 
-def test_p3_tube_without_bounds_is_refused_before_any_setup(capsys: pytest.CaptureFixture[str]) -> None:
-    flex = resolve_system(f"{FLEX}:FLEXIBLE_JOINT").scenario()
-    with pytest.raises(SettingsError, match="'p3_tube' .* needs bounds on what its plan does not know"):
-        experiment.check_controller(flex, "p3_tube")
-    experiment.check_controller(get_scenario("two_mass"), "p3_tube")        # bounded: accepted
-    experiment.check_controller(flex.with_(tube_measurement=(1e-4,) * 4), "p3_tube")
-    err = _one_error_line(capsys, ["run", "--system", f"{FLEX}:FLEXIBLE_JOINT", "--controller", "p3_tube"])
-    assert "zero width" in err
-    err = _one_error_line(capsys, ["realtime", "inertia_wheel_printed", "--controller", "p3_tube"])
-    assert "'p3_tube'" in err
+def test_a_sampled_tube_without_declared_bounds_holds_for_the_derived_integrator_error() -> None:
+    """A scenario that declares no tube bounds gets the derived prediction bound (1.5x the transcription's
+    largest one-step error along the feed-forward), never a tube of zero width."""
+    flex = resolve_system(f"{FLEX}:FLEXIBLE_JOINT").scenario().with_(tf=0.6, n_intervals=30)
+    experiment.check_controller(flex, "p3_tube")                              # accepted: the bound is derived
+    st = experiment.build(flex)
+    bounds, _ = experiment.tube_bounds(st)
+    derived = np.asarray(experiment.derived_prediction_bound(st))
+    assert np.all(np.asarray(bounds.prediction) == derived) and np.max(derived) > 0.0
+    # the derivation: from the feed-forward's states, one period of the transcription's integrator against the exact
+    from rti_tube.integrators.generalized_alpha import GeneralizedAlphaStepper
+    ff, k = st.feedforward, 7
+    g = GeneralizedAlphaStepper(st.model, 0.9).march_grid(ff.x[k], np.stack([ff.u[k], ff.u[k]]), flex.h,
+                                                           float(ff.t[k]), hold="zoh", substeps=flex.substeps)
+    pl = rt.Plant(st.model, integrator="DOP853")
+    pl.reset(ff.x[k], float(ff.t[k]))
+    err = np.abs(np.concatenate([g.q[1], g.dq[1]]) - pl.step(ff.u[k], flex.h))
+    assert np.all(err <= derived / experiment.PREDICTION_MARGIN + 1e-15)
+    declared = flex.with_(tube_prediction=(1e-3,) * 4)
+    assert experiment.tube_bounds(experiment.build(declared))[0].prediction == (1e-3,) * 4   # a declared one wins
 
 
 def test_param_offsets_are_added_to_the_plants_value() -> None:
@@ -387,12 +399,13 @@ def test_campaign_limit_reaches_every_controller_of_the_spec(tmp_path: Path, mon
 
     monkeypatch.setattr(cp, "run_case", fake)
     spec = cp.load_spec(ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml")
-    assert len(spec.controllers) == 6 and spec.controllers[-1] == "p3_tube"
+    nc = len(spec.controllers)
+    assert nc >= 6 and "p3_dynamic" in spec.controllers
     rep = cp.run_campaign(spec, tmp_path / "t.csv", workers=0, limit=4)
-    assert rep.n_computed == 4 and len({c.controller for c in ran}) == 4 and "p3_tube" in {c.controller for c in ran}
+    assert rep.n_computed == 4 and len({c.controller for c in ran}) == 4 and "p3_dynamic" in {c.controller for c in ran}
     assert {c.sample for c in ran} == {0}                            # the controllers compared on the same sample
-    cp.run_campaign(spec, tmp_path / "t.csv", workers=0, limit=6)    # the next six: every controller once
-    assert len({c.id for c in ran}) == 10 and {c.controller for c in ran[4:]} == set(spec.controllers)
+    cp.run_campaign(spec, tmp_path / "t.csv", workers=0, limit=nc)   # the next round: every controller once
+    assert len({c.id for c in ran}) == 4 + nc and {c.controller for c in ran[4:]} == set(spec.controllers)
     two = cp.CampaignSpec.from_dict({"name": "two", "scenarios": ["inertia_wheel", "inertia_wheel_q1_02"],
                                      "controllers": ["ff", "p2", "p3"], "n_samples": 2})
     ran.clear()
@@ -406,7 +419,7 @@ def test_campaign_limit_below_the_number_of_controllers_says_so(tmp_path: Path, 
     spec = ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml"
     assert main(["campaign", str(spec), "--workers", "0", "--limit", "2", "--out", str(tmp_path / "t.csv")]) == 0
     err = " ".join(capsys.readouterr().err.split())
-    assert "--limit 2 is fewer cases than the spec's 6 controllers" in err and "--limit 6 covers every one" in err
+    assert "--limit 2 is fewer cases than the spec's 7 controllers" in err and "--limit 7 covers every one" in err
 
 
 @pytest.mark.parametrize("package", ["rti_tube", "rti_tube.studies"])

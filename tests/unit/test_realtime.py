@@ -475,7 +475,7 @@ def two_mass_setup():
     from rti_tube.studies.experiment import build
     from rti_tube.studies.scenarios import get_scenario
 
-    sc = get_scenario("two_mass")
+    sc = get_scenario("two_mass_paper")
     return sc, build(sc)
 
 
@@ -632,11 +632,11 @@ def test_realtime_command_runs_the_preset_with_set_and_a_sparse_progress(capsys)
     and a sparse progress on a stream that is not a terminal."""
     from rti_tube.studies.cli import main
 
-    rc = main(["realtime", "two_mass", "--ticks", "12", "--rate-scale", "0.004", "--mpc-always", "--k-m", "1",
-               "--k-a", "0", "--set", "N_receding=10", "--set", 'horizon="receding"'])
+    rc = main(["realtime", "two_mass_paper", "--controller", "p3", "--ticks", "12", "--rate-scale", "0.004",
+               "--mpc-always", "--k-m", "1", "--k-a", "0", "--set", "N_receding=10", "--set", 'horizon="receding"'])
     out, err = capsys.readouterr()
     assert rc == 0
-    assert "RTISettings.realtime(0.25)" in out and "receding N = 10" in out and "two_mass / p3 " in out
+    assert "RTISettings.realtime(0.25)" in out and "receding N = 10" in out and "two_mass_paper / p3 " in out
     assert "deadline misses" in out and "compute [ms]" in out and "feedback [ms]" in out
     assert "OSQP factorization" in out and "our code" in out
     progress = [ln for ln in err.splitlines() if "realtime [" in ln]
@@ -648,9 +648,8 @@ def test_realtime_command_picks_the_scenarios_controller() -> None:
     from rti_tube.studies.realtime import default_controller
     from rti_tube.studies.scenarios import get_scenario
 
-    assert default_controller(get_scenario("inertia_wheel")) == "p3_tube"   # the working tuning bounds its forces (F4)
-    assert default_controller(get_scenario("inertia_wheel_printed")) == "p3"
-    assert default_controller(get_scenario("two_mass")) == "p3"
+    for name in ("inertia_wheel", "inertia_wheel_printed", "two_mass", "two_mass_paper"):   # the product, everywhere
+        assert default_controller(get_scenario(name)) == "p3_dynamic"
 
 
 def test_run_realtime_primes_right_before_the_first_tick(two_mass_setup, monkeypatch) -> None:

@@ -122,6 +122,9 @@ class TickEvent(enum.IntFlag):
     #: the error was inside the tolerance but the feed-forward alone could leave the output limits within the
     #: look-ahead of :class:`~rti_tube.control.switching.TubeSwitch`: the MPC was kept on (D3)
     LIMITS_AT_RISK = 1 << 20
+    #: the error was inside the tolerance but the feed-forward's own prediction leaves the tolerance band within
+    #: the switch's look-ahead: the MPC was kept on instead of chattering off and on (D3)
+    DRIFT_PREDICTED = 1 << 21
 
     @classmethod
     def rejected_sample(cls) -> TickEvent:
@@ -776,7 +779,8 @@ class Supervisor:
         at_risk = (ctrl is not None and not s.mpc_always and e <= s.tolerance and self.switch is not None
                    and self.switch.at_risk(t, xg))
         if at_risk:
-            ev |= int(TickEvent.LIMITS_AT_RISK)
+            assert self.switch is not None
+            ev |= int(TickEvent.LIMITS_AT_RISK if self.switch.reason == 1 else TickEvent.DRIFT_PREDICTED)
         use_mpc = (ctrl is not None and (s.mpc_always or e > s.tolerance or at_risk) and ctrl.can_run(t))
         i = self.log.next_row()
         lg = self.log

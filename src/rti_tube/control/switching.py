@@ -52,8 +52,9 @@ def linearize_plant(model: MechanicalModel, x: FloatArray, u: FloatArray) -> tup
 
 
 @njit(cache=True, nogil=True)
-def _at_risk(e, k, L, y_ff, G, beta, lo, hi):  # pragma: no cover - numba
-    """Whether ``y_ff[k+i] + G[k, i] e +- beta[k, i]`` leaves ``[lo, hi]`` for some ``i = 1 .. L``."""
+def _at_risk(e, k, L, y_ff, G, beta, lo, hi, y_ref, tol):  # pragma: no cover - numba
+    """1 if ``y_ff[k+i] + G[k, i] e +- beta[k, i]`` leaves ``[lo, hi]`` for some ``i = 1 .. L``; 2 if the nominal
+    prediction ``y_ff[k+i] + G[k, i] e`` leaves the band ``y_ref[k+i] +- tol`` (``tol < 0``: no band); else 0."""
     ny = y_ff.shape[1]
     nx = e.shape[0]
     for i in range(1, L + 1):
@@ -63,8 +64,10 @@ def _at_risk(e, k, L, y_ff, G, beta, lo, hi):  # pragma: no cover - numba
                 y += G[k, i, j, a] * e[a]
             b = beta[k, i, j]
             if y + b > hi or y - b < lo:
-                return True
-    return False
+                return 1
+            if tol >= 0.0 and abs(y_ref[k + i, j] - y) > tol:
+                return 2
+    return 0
 
 
 class TubeSwitch:
@@ -92,16 +95,20 @@ class TubeSwitch:
         Ticks the criterion was asked about, and those at which the limits were at risk.
     """
 
-    def __init__(self, feedforward: Feedforward, y_limits: tuple[float, float], bounds: TubeBounds, *,
-                 plants: Sequence[MechanicalModel] = (), lookahead: int = 8) -> None:
+    def __init__(self, feedforward: Feedforward, y_limits: tuple[float, float] | None, bounds: TubeBounds, *,
+                 plants: Sequence[MechanicalModel] = (), lookahead: int = 8, tolerance: float | None = None) -> None:
         if not isinstance(feedforward, Feedforward):
             raise SettingsError(f"`feedforward` must be a Feedforward, got {type(feedforward).__name__}.")
         if not isinstance(bounds, TubeBounds):
             raise SettingsError(f"`bounds` must be a TubeBounds, got {type(bounds).__name__}.")
         L = integer(lookahead, "lookahead", lo=1, hi=10**5)
-        lo, hi = (float(v) for v in y_limits)
+        lo, hi = (-np.inf, np.inf) if y_limits is None else (float(v) for v in y_limits)
         if not lo < hi:
             raise SettingsError(f"`y_limits` must be (low, high) with low < high, got {y_limits}.")
+        if tolerance is not None and not (np.isfinite(tolerance) and tolerance > 0.0):
+            raise SettingsError(f"`tolerance` must be a finite number > 0, got {tolerance}.")
+        #: the band the feed-forward's nominal prediction must stay in for the MPC to go off (None: none)
+        self.tolerance = None if tolerance is None else float(tolerance)
         ff = feedforward
         model = ff.model
         n, ny = model.n, model.ny
@@ -169,19 +176,26 @@ class TubeSwitch:
                 Phi = Fa[0, k + i - 1] @ Phi
                 self.G[k, i] = Cy[k + i] @ Phi
         self._y_ff = np.ascontiguousarray(np.vstack([ff.y, np.repeat(ff.y[-1:], L + 1, axis=0)]))
+        self._y_ref = np.ascontiguousarray(np.vstack([ff.y_ref, np.repeat(ff.y_ref[-1:], L + 1, axis=0)]))
         self._e = np.zeros(nx)
         self.checks = 0
         self.risks = 0
+        #: why the last :meth:`at_risk` was true: 1 the limits, 2 the tolerance band; 0 not at risk
+        self.reason = 0
 
     def at_risk(self, t: float, x: FloatArray) -> bool:
         """Whether the feed-forward alone, from the measured state ``x`` at time ``t``, may leave the limits
-        within the look-ahead (its prediction plus its tube). Beyond the grid's end: never."""
+        within the look-ahead (its prediction plus its tube), or, with a ``tolerance``, whether its nominal
+        prediction leaves the tolerance band about the reference (the MPC would be switched on again at once:
+        it stays on instead). Beyond the grid's end: never."""
+        self.reason = 0
         k = self.ff.index(t)
         self.checks += 1
         if k < 0 or k >= self.K - 1:
             return False
         L = min(self.L, self.K - 1 - k)
         np.subtract(x, self.ff.x[k], out=self._e)
-        risk = bool(_at_risk(self._e, k, L, self._y_ff, self.G, self.beta, self.lo, self.hi))
-        self.risks += int(risk)
-        return risk
+        tol = -1.0 if self.tolerance is None else self.tolerance
+        self.reason = int(_at_risk(self._e, k, L, self._y_ff, self.G, self.beta, self.lo, self.hi, self._y_ref, tol))
+        self.risks += int(self.reason == 1)
+        return self.reason > 0

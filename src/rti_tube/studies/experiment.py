@@ -30,6 +30,7 @@ from ..errors import SettingsError
 from ..models.base import MechanicalModel
 from ..models.symbolic import SymbolicModel
 from ..sim.plant import Plant
+from ..transcription.transcribe import transcribe
 from ..transcription.problems import (BaselineMPCProblem, FeedforwardProblem, Horizon, Reference, Scaling,
                                      TubeMPCProblem)
 from .catalog import CONTROLLERS as _CONTROLLERS
@@ -247,7 +248,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     continuous tube's width is capped by the system's
     :attr:`~rti_tube.studies.system.System.tube_width_limit`. ``"p3_tube"`` (F3): the sampled
     tube with the scenario's ``tube_force``, ``tube_measurement``, ``tube_prediction`` and
-    ``tube_plant_params``, the policy prediction, a tracking term (``tube_Q``, default P2's ``p2_Q``),
+    ``tube_plant_params``, the policy prediction, a tracking term (:meth:`Scenario.tracking_weight`),
     a soft terminal, and the observer's estimate
     in the prediction when the scenario has an observer. A scenario that bounds none of these is
     refused for ``"p3_tube"`` (``SettingsError``): its tube would have zero width.
@@ -264,7 +265,8 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     limits: dict[str, Any] = dict(u_max=sc.u_max, y_limits=sc.y_limits,
                                   limit_weight=sc.limit_weight if sc.y_limits is not None else None,
                                   input_hold=sc.input_hold, substeps=sc.substeps)
-    k_m, k_a = (sc.k_m if km is None else km), (sc.k_a if ka is None else ka)
+    k_m0, k_a0 = sc.policy_gains(kind)
+    k_m, k_a = (k_m0 if km is None else km), (k_a0 if ka is None else ka)
     prob: BaselineMPCProblem | TubeMPCProblem
     if kind == "p2":
         prob = BaselineMPCProblem(model=setup.model, reference=setup.reference, horizon=hz, Q=sc.p2_Q, R=sc.p2_R,
@@ -275,14 +277,25 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
             # the tube's promise holds where the plan meets the tightened limits: an exact penalty keeps
             # the slack at zero wherever it can (the quadratic one alone lets an active limit be exceeded)
             limits["limit_l1"] = limits["limit_weight"]
-        bounds, plants = tube_bounds(setup, predicted=sc.observer_gamma > 0.0)
-        prob = TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R, scaling=setup.scaling,
-                              tube="sampled", prediction="policy", terminal="soft",
-                              tracking_Q=sc.p2_Q if sc.tube_Q is None else sc.tube_Q,
-                              tube_bounds=bounds, tube_plants=plants, predict_disturbance=sc.observer_gamma > 0.0,
-                              tube_gain=TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step)
-                              if kind == "p3_dynamic" else None,
-                              k_m=k_m, k_a=k_a, **limits)
+        gain = TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step) if kind == "p3_dynamic" else None
+
+        def tube_problem(predicted: bool) -> TubeMPCProblem:
+            bounds, plants = tube_bounds(setup, predicted=predicted)
+            return TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
+                                  scaling=setup.scaling, tube="sampled", prediction="policy", terminal="soft",
+                                  tracking_Q=sc.tracking_weight(), tube_bounds=bounds, tube_plants=plants,
+                                  predict_disturbance=predicted, tube_gain=gain, k_m=k_m, k_a=k_a, **limits)
+
+        prob = tube_problem(sc.observer_gamma > 0.0)
+        if kind == "p3_dynamic" and sc.observer_gamma > 0.0 and (sc.u_max is not None or sc.y_limits is not None):
+            # the estimate in the plan doubles the force the tube must hold for (tube_bounds); where that tube no
+            # longer fits the limits, the plan does without the estimate and its tube holds for the force itself
+            try:
+                tr_ = transcribe(prob)
+                if tr_.tube_fits_nodes < tr_.N:
+                    raise SettingsError("the doubled tube does not fit")
+            except SettingsError:
+                prob = tube_problem(False)
     else:
         lim = setup.system.tube_width_limit
         c_max = lim(setup.design) if lim is not None else None
@@ -331,8 +344,9 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
     """
     sc = setup.scenario
     controller = default_controller(sc) if controller is None else controller
-    km = sc.k_m if k_m is None else float(k_m)
-    ka = sc.k_a if k_a is None else float(k_a)
+    k_m0, k_a0 = sc.policy_gains(controller)
+    km = k_m0 if k_m is None else float(k_m)
+    ka = k_a0 if k_a is None else float(k_a)
     ctrl = make_controller(setup, controller, km, ka, rti_settings)
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
@@ -342,13 +356,14 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
         if controller in SAMPLED_KINDS and sc.tube_force:
             obs.clip = np.asarray(sc.tube_force, dtype=np.float64)   # the estimate inside the declared bound
     switch = None
-    if controller != "ff" and controller in (*SAMPLED_KINDS, "p2") and sc.y_limits is not None and not mpc_always:
+    if controller != "ff" and controller in (*SAMPLED_KINDS, "p2") and not mpc_always:
         # Algorithm 1 with the tube (D3): the MPC off only while the feed-forward keeps the limits (P2 too: it has
         # limits, no tube; the same switch makes the comparison about what each MPC does when it is on)
         bounds, plants = tube_bounds(setup)
         N = ctrl.tr.N if ctrl is not None else sc.N_receding
         L = sc.switch_lookahead if sc.switch_lookahead is not None else min(N - 1, 40)
-        switch = TubeSwitch(setup.feedforward, sc.y_limits, bounds, plants=plants, lookahead=max(1, int(L)))
+        switch = TubeSwitch(setup.feedforward, sc.y_limits, bounds, plants=plants, lookahead=max(1, int(L)),
+                            tolerance=sc.tolerance)
     if gate is None:
         # with an inner ancillary loop the plant's input is not held over the period: no
         # held-input consistency check there (docs/robustness.md R1)

@@ -456,7 +456,7 @@ def iwp_tuning(specs: list[RunSpec], rows: dict[str, dict[str, Any]], metrics: d
             continue
         m = metrics[s.key]
         sc = SCENARIOS[s.scenario]
-        cand.append({**rows[s.key], "changes": s.changes, "k_m": s.k_m if s.k_m is not None else sc.k_m,
+        cand.append({**rows[s.key], "changes": s.changes, "k_m": s.k_m if s.k_m is not None else sc.policy_gains(s.controller)[0],
                      "k_a": s.k_a if s.k_a is not None else sc.k_a, "works": _works_iwp(m)})
     return {"linear": iwp_linear_analysis(), "physics": iwp_physics(), "candidates": cand}
 
@@ -691,7 +691,7 @@ def scenario_table() -> str:
         bound = sc.tube_bound if sc.tube_bound is not None else design.param("tube_bound")
         body.append([f"`{n}`", sc.figure, f"{ref.kind}: t = {list(ref.times)}, y = {list(ref.values)}",
                      list(sc.x0), f"{sc.tf:g} s / {sc.n_intervals} (h = {sc.h:.6g} s)", sc.tolerance,
-                     f"({sc.k_m:g}, {sc.k_a:g})", k_v, bound, f"{sc.R:g} / {sc.gamma_obj:g}",
+                     f"({sc.policy_gains('p3')[0]:g}, {sc.k_a:g})", k_v, bound, f"{sc.R:g} / {sc.gamma_obj:g}",
                      sc.horizon + (f" N = {sc.N_receding}" if sc.horizon == "receding" else ""),
                      ", ".join(f"{k} = {v:g}" for k, v in sc.plant_params) or "nominal",
                      f"{sc.ff_ic}, Q/R = {sc.ff_Q / sc.ff_R:g}", f"{sc.p2_Q:g} / {sc.p2_R:g}", sc.fixed_alpha,

@@ -196,7 +196,8 @@ class Scenario:
         velocity]; ``()``: none. For ``"p3_tube"``: the transcription's integrator against the
         exact sampled model (``TubeBounds.prediction``).
     tube_Q : float, optional
-        Weight of the tracking term of ``"p3_tube"`` [1/output^2 s]; ``None``: P2's ``p2_Q``.
+        Weight of the tracking term of the tube-MPCs (``"p3_tube"``, ``"p3_dynamic"``) [1/output^2 s];
+        ``None``: the feed-forward's trade-off ``R ff_Q / ff_R`` (:meth:`tracking_weight`).
     tube_plant_params : tuple of parameter sets
         The true plants the tube of ``"p3_tube"`` must hold for, each as ``(name, value)`` pairs
         of the model's parameters [the model's parameter units], e.g. the ends of a damping range.
@@ -232,7 +233,7 @@ class Scenario:
     tube_bound: float | None = None
     plant_params: tuple[tuple[str, float], ...] = ()
     disturbance: tuple[float, ...] = ()
-    k_m: float = 1.0
+    k_m: float | None = None
     k_a: float = 1.0
     R: float = 0.5
     gamma_obj: float = 0.7
@@ -299,8 +300,9 @@ class Scenario:
             object.__setattr__(self, "disturbance", tuple(float(v) for v in d))
         for name in ("k_v", "tube_bound", "u_max", "limit_weight", "tube_Q"):
             optional_real(getattr(self, name), name, lo=0.0, lo_open=True, hi=1e12)
-        for name in ("k_m", "k_a"):
-            real(getattr(self, name), name, lo=-1e6, hi=1e6)
+        if self.k_m is not None:
+            real(self.k_m, "k_m", lo=-1e6, hi=1e6)
+        real(self.k_a, "k_a", lo=-1e6, hi=1e6)
         for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R", "tube_gain_weight", "tube_gain_step"):
             real(getattr(self, name), name, lo=0.0, hi=1e12)
         real(self.alpha_min, "alpha_min", lo=0.0, lo_open=True, hi=1e6)
@@ -379,6 +381,24 @@ class Scenario:
             raise SettingsError(f"the reference of {self.name!r} is not finite on [0, {self.tf}] s.")
         return Reference(vals, self.h)
 
+    def policy_gains(self, controller: str) -> tuple[float, float]:
+        """``(k_m, k_a)`` of eq. (52) for a controller kind: ``k_m`` as given, else the paper's 1 for its literal P3
+        (``"p3"``, ``"p3_fixed_alpha"``) and ``k_a + 1`` for the P3 variants whose plan is driven by the policy: the
+        MPC's input on top of the law (with ``k_m = k_a`` the plant receives the law alone, whatever the MPC
+        plans, A8)."""
+        if self.k_m is not None:
+            return float(self.k_m), float(self.k_a)
+        if controller in ("p3", "p3_fixed_alpha"):
+            return 1.0, float(self.k_a)
+        return float(self.k_a) + 1.0, float(self.k_a)
+
+    def tracking_weight(self) -> float:
+        """The tube-MPC's tracking weight: ``tube_Q`` as given, else the feed-forward's trade-off ``R ff_Q / ff_R``
+        between the output error and the input [1/output^2 s]."""
+        if self.tube_Q is not None:
+            return float(self.tube_Q)
+        return float(self.R) * float(self.ff_Q) / float(self.ff_R) if self.ff_R > 0.0 else float(self.p2_Q)
+
     def with_(self, **changes: object) -> Scenario:
         """A modified copy (``dataclasses.replace``)."""
         return replace(self, **changes)  # type: ignore[arg-type]
@@ -393,7 +413,7 @@ _TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
 _TM_TUBE = dict(tube_plant_params=((("b", 7.0),), (("b", 11.0),)), tube_force=(0.0, 0.0),
                 tube_prediction=(0.0126, 0.0053, 0.1, 0.037))
 _TM = dict(x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
-           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
+           k_a=1.0, R=0.5, gamma_obj=0.7, tube_Q=100.0, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
 _TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
 #: The two-mass example with the method at work (the README's first command): the paper's plant (b = 9 against
 #: the model's 7), reference and tolerance, and an output limit below the reference's plateau, x2 <= 1.45 m, that

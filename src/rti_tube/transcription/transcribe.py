@@ -131,6 +131,8 @@ class Transcription:
         self.gains: GainDirections | None = None
         self.tube_window: TubeWindow | None = None
         self.tight_kernel: TighteningKernel | None = None
+        #: the dynamic tube: the nodes over which its narrowest tube fits inside the output limits (N: all)
+        self.tube_fits_nodes = int(N)
         self._n_zeta = 0
         self.N, self.h = int(N), float(h)
         self.dynamic = False
@@ -492,6 +494,7 @@ class Transcription:
         self.tube_window = tube_window(self.design, h, N, bounds, K0=self.gains.K0, K1=self.gains.K1,
                                        plants=prob.tube_plants, k_a=float(prob.k_a), r=r0,
                                        kappa_max=self.gains.kappa_max)
+        self._check_tube_fits(prob)
         kap = var.index("kappa")[:, 0]
         rk = nlp.rows.index("kappa_bound")[:, 0]
         nlp.con_lin.add(rk, kap, 1.0)
@@ -508,6 +511,39 @@ class Transcription:
         nlp.res_lin.add(rr, kap, 1.0)
         nlp.res_weight[rr] = np.sqrt(h * float(prob.tube_gain.weight))
         nlp.var_prox[kap] = float(prob.tube_gain.step_weight)
+
+    def _check_tube_fits(self, prob: TubeMPCProblem) -> None:
+        """Refuse bounds that no admissible input can meet (D2): with ``u_max``, when the ancillary action's reserve
+        exceeds the input range at some node for every constant gain; with ``y_limits``, when the one-step tube
+        alone is wider than the limits. Records :attr:`tube_fits_nodes`, the nodes over which the narrowest tube
+        (the best constant gain) fits inside the limits."""
+        from ..ancillary.dynamic_tube import evaluate_tightening
+
+        assert self.tube_window is not None and self.gains is not None
+        N = self.N
+        cands = [evaluate_tightening(self.tube_window, np.full(N, k * self.gains.kappa_max))[:2] for k in (0.0, 0.5, 1.0)]
+        if prob.u_max is not None:
+            need = [float(np.max(bu[1:])) for _, bu in cands]
+            if min(need) >= float(prob.u_max):
+                best = cands[int(np.argmin(need))][1]
+                i = int(np.argmax(np.max(best, axis=1) >= float(prob.u_max)))
+                raise SettingsError(
+                    f"the tube's declared bounds (forces {tuple(round(v, 6) for v in (prob.tube_bounds.force if prob.tube_bounds else ()))}, "
+                    "measurement and prediction errors, the plant set) need more than the whole input range for the "
+                    f"ancillary action alone: {min(need):.4g} at the best gain against u_max = {float(prob.u_max):g} "
+                    f"(from node {i} of {N}). No admissible input can keep this tube: declare smaller bounds, a larger "
+                    "u_max, or a shorter window.")
+        self.tube_fits_nodes = N
+        if prob.y_limits is not None:
+            half = 0.5 * (float(prob.y_limits[1]) - float(prob.y_limits[0]))
+            by = np.min(np.stack([c[0] for c in cands]), axis=0)     # (N, ny), the narrowest of the candidates
+            wide = np.flatnonzero(np.max(by, axis=1) >= half)
+            if wide.size and wide[0] <= 1:
+                raise SettingsError(
+                    f"the tube's one-step bound ({float(np.max(by[1])):.4g}) is wider than half the output limits' "
+                    f"span ({half:.4g}): no plan can keep the next sample inside them for every disturbance inside the "
+                    "declared bounds. Declare smaller bounds or wider limits.")
+            self.tube_fits_nodes = int(wide[0]) if wide.size else N
 
     def _build_tightening(self) -> None:
         """The tightening block (D2): ``+- beta_i(kappa, zeta)`` into the output and input limit rows."""
