@@ -12,6 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from rti_tube._threads import limit_blas_threads
+
+# BLAS on one thread in every test process: with xdist's workers on two cores OpenBLAS's pool made a 4 x 4
+# expm 400x slower (the tiny matrices of a tick want no pool)
+limit_blas_threads(1)
+
 from rti_tube.ancillary.ida_pbc import IdaPbcDesign
 from rti_tube.models.symbolic import SymbolicModel
 from rti_tube.systems import (inertia_wheel_design, inertia_wheel_pendulum, two_mass_design,

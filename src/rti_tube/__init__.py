@@ -75,6 +75,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.gate import GateSettings as GateSettings
     from .control.gate import GateStatus as GateStatus
     from .control.gate import MeasurementGate as MeasurementGate
+    from ._threads import limit_blas_threads as limit_blas_threads
     from .errors import ModelError as ModelError
     from .errors import RtiTubeError as RtiTubeError
     from .errors import SettingsError as SettingsError
@@ -164,6 +165,7 @@ _EXPORTS: dict[str, str] = {
     "GateSettings": "control.gate",
     "GateStatus": "control.gate",
     "MeasurementGate": "control.gate",
+    "limit_blas_threads": "_threads",
     "ModelError": "errors",
     "RtiTubeError": "errors",
     "SettingsError": "errors",
@@ -219,6 +221,7 @@ __all__ = [
     "QPBackend", "QPResult", "QPStatus", "OSQPSettings", "TangentialPredictor", "QuasiDefiniteLDL",
     # simulation
     "Plant", "FixedRateRunner", "VirtualClock", "FixedRateSettings", "RealtimeResult", "RealtimeSummary", "TickLog",
+    "limit_blas_threads",
     # errors
     "RtiTubeError", "ModelError", "SettingsError", "SolveError", "UsageError",
     # the application layer (rti_tube.studies): a user's system, scenarios, closed-loop runs

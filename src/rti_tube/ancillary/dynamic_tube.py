@@ -35,7 +35,7 @@ signed sums ``v_l = d|.|/d psi``, one forward pass ``Y_{j+1} = F_j Y_j + v_j`` f
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -51,7 +51,8 @@ from .conditions import linearize_closed_loop
 from .ida_pbc import IdaPbcDesign
 from .sampled_tube import TubeBounds, _zoh
 
-__all__ = ["TubeGain", "GainDirections", "gain_directions", "TubeWindow", "tube_window", "mismatch_basis", "tightening_into",
+__all__ = ["TubeGain", "GainDirections", "gain_directions", "TubeWindow", "tube_window", "mismatch_basis",
+           "WindowAlongPlan", "tightening_into",
            "evaluate_tightening", "dynamic_tightening", "QUADRATURE_POINTS"]
 
 #: Midpoint quadrature points per period of the forces' and damper's responses ``int_0^h |psi e^{As} E| ds``.
@@ -105,10 +106,10 @@ class TubeGain:
 
     kind: Literal["fast", "damping"] = "fast"
     kappa_max: float | None = None
-    weight: float = 1e-3
+    weight: float = 0.1
     output_weight: float | None = None
     reserve: float = 0.5
-    step_weight: float = 1.0
+    step_weight: float = 0.0
     initial: float = 0.5
     max_step: float = 0.1
     nodes_per_gain: int | None = None
@@ -373,6 +374,106 @@ def tube_window(design: IdaPbcDesign, h: float, N: int, bounds: TubeBounds, *, K
                       Zm=np.ascontiguousarray(Zm), pred=bounds.prediction_vector(n).copy(),
                       meas=bounds.measurement_vector(n).copy(), Cy=Cy, Ku0=Ku0, Ku1=Ku1, mismatch_basis=V,
                       kappa_max=float(kappa_max))
+
+
+class WindowAlongPlan:
+    """The tightening's window linearized along the plan's own states, node by node (docs/decisions.md D2).
+
+    :func:`tube_window` linearizes every interval at the target of the first node's reference. For a
+    nonlinear model (the inertia wheel's ``sin q1``) that is only exact at the target: a plan that
+    leans under a disturbance needs the loop of its own states. Called with the plan's states (the
+    linearization point of a tick), this object re-linearizes the intervals whose state moved by
+    more than ``tol`` (relative to ``x_scale``) since they were last linearized, after shifting the
+    stored data by one node when the plan was shifted (the real-time iteration's shift: usually one
+    new node per tick). The fast gain ``K_f`` is kept; ``K_0`` (the law's linearization) and the
+    plants' open loops follow the states. Returns the updated :class:`TubeWindow`, or ``None`` when
+    nothing moved.
+
+    Parameters
+    ----------
+    design, h, N, bounds, plants, k_a : as :func:`tube_window`
+    gains : GainDirections
+    data : callable
+        ``data() -> (r (N, ny), dtil (n,))``: the reference at the window's nodes and the estimate (the
+        target of the law at each node).
+    x_scale : array_like, shape (2n,)
+    tol : float
+    """
+
+    def __init__(self, design: IdaPbcDesign, h: float, N: int, bounds: TubeBounds, gains: GainDirections, *,
+                 plants: Sequence[MechanicalModel] = (), k_a: float = 1.0, data: Callable[[], tuple[FloatArray, FloatArray]],
+                 x_scale: ArrayLike, tol: float = 1e-2, kind: str = "fast", S: int = QUADRATURE_POINTS,
+                 window: TubeWindow) -> None:
+        self.design, self.h, self.N, self.bounds = design, float(h), int(N), bounds
+        self.plants: list[MechanicalModel | None] = [None, *plants]
+        self.k_a, self.data, self.tol, self.kind, self.S = float(k_a), data, float(tol), kind, int(S)
+        self.K_fast = gains.K0 + gains.K1 if kind == "fast" else None
+        self.K1_damping = gains.K1 if kind != "fast" else None
+        self.window = window
+        n = design.model.n
+        self.x_scale = np.where(np.abs(np.asarray(x_scale, dtype=np.float64)) > 0,
+                                np.abs(np.asarray(x_scale, dtype=np.float64)), 1.0)
+        self._lin_x = np.full((self.N, 2 * n), np.nan)
+        self._lin_t = np.full((self.N, design.model.ny + n), np.nan)   # (r_i, dtil) of each node's linearization
+        self.relinearized = 0       # nodes linearized so far (a counter for tests and benchmarks)
+
+    def _node(self, i: int, x: FloatArray, r: FloatArray, dtil: FloatArray) -> None:
+        """Re-linearize node ``i`` (its rows) and interval ``i`` (when ``i < N - 1``) at state ``x``."""
+        design, model, w = self.design, self.design.model, self.window
+        n = model.n
+        V = w.mismatch_basis
+        eps = np.asarray(self.bounds.force, dtype=np.float64)
+        q = x[:n]
+        _, A_m, _, K0 = linearize_closed_loop(design, None, x=x, r=r, dtil=dtil, k_a=self.k_a)
+        K1 = self.K_fast - K0 if self.K_fast is not None else self.K1_damping
+        assert K1 is not None
+        w.Cy[i] = _output_rows(model, q)
+        w.Ku0[i] = K0
+        w.Ku1[i] = K1
+        if i < self.N - 1:
+            Minv = np.linalg.inv(model.mass_matrix(q))
+            E = np.vstack([np.zeros((n, n)), Minv]) * eps[None, :]
+            for p, pl in enumerate(self.plants):
+                _, A_p, B_p, _ = linearize_closed_loop(design, pl, x=x, r=r, dtil=dtil, k_a=self.k_a)
+                Phi, Gam = _zoh(A_p, B_p, self.h)
+                w.Fa[p, i] = Phi + Gam @ K0
+                w.Fb[p, i] = Gam @ K1
+                w.Zf[p, i] = _responses(A_p, E, self.h, self.S)
+                if V.shape[1]:
+                    w.Zm[p, i] = _responses(A_p, (A_p - A_m) @ V, self.h, self.S)
+        self._lin_x[i] = x
+        self._lin_t[i, :model.ny] = r
+        self._lin_t[i, model.ny:] = dtil
+        self.relinearized += 1
+
+    def _moved(self, a: FloatArray, b: FloatArray) -> bool:
+        return not bool(np.all(np.abs(a - b) <= self.tol * self.x_scale))
+
+    def __call__(self, states: FloatArray) -> TubeWindow | None:
+        r, dtil = self.data()
+        N = self.N
+        w = self.window
+        tgt = np.concatenate([r, np.broadcast_to(dtil, (N, dtil.shape[0]))], axis=1)
+        same_t = np.all(np.abs(tgt - self._lin_t) <= 1e-9 * (1.0 + np.abs(tgt)), axis=1)
+        stay = np.array([same_t[i] and not self._moved(states[i], self._lin_x[i]) for i in range(N)])
+        if not stay[:-1].all() and N > 1:
+            # the shift of a real-time iteration: node i holds what node i + 1 held
+            tgt_s = np.concatenate([tgt[:-1], tgt[-1:]])
+            shifted = [not self._moved(states[i], self._lin_x[i + 1])
+                       and bool(np.all(np.abs(tgt_s[i] - self._lin_t[i + 1]) <= 1e-9 * (1.0 + np.abs(tgt_s[i]))))
+                       for i in range(N - 1)]
+            if sum(shifted) > sum(stay[:-1]):
+                for arr in (w.Cy, w.Ku0, w.Ku1, self._lin_x, self._lin_t):
+                    arr[:-1] = arr[1:].copy()
+                for arr in (w.Fa, w.Fb, w.Zf, w.Zm):
+                    arr[:, :-1] = arr[:, 1:].copy()
+                self._lin_x[-1] = np.nan
+                stay = np.array([same_t[i] and not self._moved(states[i], self._lin_x[i]) for i in range(N)])
+        if stay.all():
+            return None
+        for i in np.flatnonzero(~stay):
+            self._node(int(i), states[i], r[i], dtil)
+        return w
 
 
 # ---------------------------------------------------------------------------------------------- kernel

@@ -695,6 +695,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def argv_list(argv: Sequence[str] | None) -> list[str]:
+    return list(sys.argv[1:] if argv is None else argv)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``rti-tube``; bad input gives a one-line error and exit code 2."""
     global _T0
@@ -704,6 +708,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.path.insert(0, os.getcwd())
     parser = _parser()
     args = parser.parse_args(argv)
+    if args.command not in ("list",) and "help" not in argv_list(argv):
+        from .._threads import limit_blas_threads
+
+        limit_blas_threads(1)
     try:
         return int(args.func(args))
     except (RtiTubeError, ValueError, OSError) as exc:

@@ -315,7 +315,11 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         # (sampled tubes: OSQP's relative tolerance at 1e-6, its absolute one at the default 1e-4: with the default
         # 1e-4 the inexact dynamics rows of the last ticks of a shrinking horizon moved the plan's next node by
         # up to 3.8x the tube's one-step bound, at no measurable cost)
-        settings = RTISettings(solver=SolverSettings(exact_kkt=False, osqp=OSQPSettings(eps_rel=1e-6)))
+        # (and on a short window, 12 nodes or fewer, the exact KKT refinement, T5: there the one-step tube is of the
+        # order of ADMM's own error, 35 micro-rad on the inertia wheel's 8 nodes, whose plan was off by up to 4 % of it
+        # without; on longer windows the refinement's factorizations cost 3-5x the tick at the same closed loop, and
+        # the tube is wider: 20-node flexible-joint and elastic-drive windows keep their promise with ADMM alone)
+        settings = RTISettings(solver=SolverSettings(exact_kkt=N <= 12, osqp=OSQPSettings(eps_rel=1e-6)))
     return RTIController(prob, settings or RTISettings())
 
 

@@ -261,8 +261,8 @@ class Scenario:
     tube_prediction: tuple[float, ...] = ()
     tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
-    tube_gain_weight: float = 1e-2
-    tube_gain_step: float = 1.0
+    tube_gain_weight: float = 0.1
+    tube_gain_step: float = 0.0
     switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 

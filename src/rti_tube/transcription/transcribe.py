@@ -43,6 +43,8 @@ from .tube_block import TighteningKernel
 __all__ = ["Transcription", "transcribe"]
 
 MECH_KINDS = ("q", "dq", "ddq", "a")
+#: Interior points per interval at which the dynamic tube bounds the plan's velocity through a damper mismatch.
+ZETA_INNER = 3
 #: Lags of the sampled tube's damper-mismatch term taken exactly; longer ones are bounded by a
 #: geometric envelope through an accumulator (F3.4), which keeps the KKT matrix banded.
 ZETA_LAGS = 8
@@ -136,6 +138,7 @@ class Transcription:
         self._n_zeta = 0
         self.N, self.h = int(N), float(h)
         self.dynamic = False
+        self._dtil = np.zeros(model.n)   # the estimate of the last set_estimate (the dynamic tube's targets)
         if self.kind != "P1" and self.N > self.reference.K and problem.horizon.mode == "shrinking":  # type: ignore[union-attr]
             raise SettingsError(f"a shrinking horizon of N={self.N} nodes exceeds the reference ({self.reference.K}).")
         self.mode = "shrinking" if self.kind == "P1" else problem.horizon.mode  # type: ignore[union-attr]
@@ -223,6 +226,8 @@ class Transcription:
                 row_kinds += [("y_lim", 2 * ny, nodes)]   # plain output rows, bounds tightened by beta (F3)
             if self._n_zeta:
                 row_kinds += [("zeta_bound", 4 * self._n_zeta, intervals)]
+                if self.dynamic:   # and at interior points of each interval (D2)
+                    row_kinds += [("zeta_inner", 2 * ZETA_INNER * self._n_zeta, intervals)]
                 res_kinds += [("zeta", self._n_zeta, nodes)]
                 if "sigma" in var_kinds_of(kinds):
                     row_kinds += [("sigma_rec", self._n_zeta, intervals), ("sigma_init", self._n_zeta, [0])]
@@ -545,6 +550,26 @@ class Transcription:
                     "declared bounds. Declare smaller bounds or wider limits.")
             self.tube_fits_nodes = int(wide[0]) if wide.size else N
 
+    def _tube_loop_is_linear(self, prob: TubeMPCProblem) -> bool:
+        """Whether the loop the tube linearizes is the same at every state and target (a linear model and law)."""
+        from ..ancillary.conditions import linearize_closed_loop
+
+        assert self.design is not None
+        d, n = self.design, self.model.n
+        r0 = np.asarray(self.reference.values[0], dtype=np.float64)
+        base = linearize_closed_loop(d, None, r=r0, k_a=float(prob.k_a))
+        rng = np.random.default_rng(7)
+        sc = prob.scaling
+        xs = np.concatenate([d.q_star(r0), np.zeros(n)])
+        for _ in range(2):
+            dx = rng.uniform(-1, 1, 2 * n) * np.concatenate([np.full(n, sc.of("q")), np.full(n, sc.of("dq"))])
+            dt = rng.uniform(-1, 1, n) * 0.1
+            other = linearize_closed_loop(d, None, x=xs + dx, r=r0 + 0.1 * sc.of("q"), dtil=dt, k_a=float(prob.k_a))
+            for a, b in zip(base[1:], other[1:]):
+                if not np.allclose(a, b, rtol=1e-9, atol=1e-12):
+                    return False
+        return True
+
     def _build_tightening(self) -> None:
         """The tightening block (D2): ``+- beta_i(kappa, zeta)`` into the output and input limit rows."""
         prob = self.problem
@@ -555,7 +580,21 @@ class Transcription:
             return
         if self._n_zeta != self.tube_window.nz:
             raise SettingsError("internal: the tube's damper columns differ between the window and the layout.")
-        kern = TighteningKernel(self.tube_window, outputs=outputs, inputs=inputs, blocks=self._kappa_blocks)
+        relin = None
+        if not self._tube_loop_is_linear(prob):
+            # a nonlinear model: the window follows the plan's own states (D2), not only the first target
+            from ..ancillary.dynamic_tube import WindowAlongPlan
+
+            assert self.gains is not None and self.design is not None and prob.tube_gain is not None
+            sc = prob.scaling
+            x_scale = np.concatenate([np.full(self.model.n, sc.of("q")), np.full(self.model.n, sc.of("dq"))])
+            bounds = prob.tube_bounds if prob.tube_bounds is not None else TubeBounds(force=(0.0,) * self.model.n)
+            relin = WindowAlongPlan(self.design, self.h, N, bounds, self.gains, plants=prob.tube_plants,
+                                    k_a=float(prob.k_a), data=lambda: (self._yref, self._dtil), x_scale=x_scale,
+                                    kind=prob.tube_gain.kind, window=self.tube_window)
+            self.window_along_plan = relin
+        kern = TighteningKernel(self.tube_window, outputs=outputs, inputs=inputs, blocks=self._kappa_blocks,
+                                relinearize=relin)
         self.tight_kernel = kern
         rows = np.full((1, kern.n_out), -1, dtype=np.int64)
         rcoef = np.zeros((1, kern.n_out))
@@ -575,6 +614,8 @@ class Transcription:
         src: dict[str, list[tuple[IntArray, float]]] = {"kappa": [(kstart.reshape(1, kern.nb), 1.0)]}
         if self._n_zeta:
             src["zeta"] = [(var.index("zeta")[:-1].reshape(1, -1), 1.0)]
+        if relin is not None:   # the plan's states: the linearization point of the window (data, no derivative)
+            src["x"] = [(np.hstack([var.index("q"), var.index("dq")]).reshape(1, -1), 1.0)]
         blk = KernelBlock("dynamic_tightening", kern, np.zeros(0), kern.point, np.zeros(1, dtype=np.int64), src,  # type: ignore[arg-type]
                           rows, rcoef)
         nlp.con_blocks.append(blk)
@@ -642,6 +683,7 @@ class Transcription:
                     for a in nzr:
                         nlp.con_lin.add(r_, xi[node_off:N - 1 + node_off, a], sign * float(V[a, c]))
                     nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+            self._build_zeta_inner()
             cols = np.zeros(0, dtype=np.int64)
         for c, k in enumerate(cols):
             kq = int(k) - n
@@ -653,6 +695,69 @@ class Transcription:
         rr = nlp.res_rows.index("zeta")
         nlp.res_lin.add(rr.ravel(), z.ravel(), 1.0)
         nlp.res_weight[rr.ravel()] = np.sqrt(self.h) * 1e-3   # a regularization, not a design weight
+
+    def _build_zeta_inner(self) -> None:
+        """``zeta_l >= |V^T x(t)|`` at interior points ``t`` of interval ``l`` too (D2): the velocity between two nodes
+        can exceed both ends' (a plan that swings within a period), and the damper's force acts all along.
+
+        ``x(t) - x*_l = Phi(t) (x_l - x*_l) + Gamma(t) (pi_l - u*_l)`` for the model linearized at the target
+        (the input ``pi = k_m u + k_a u_aux`` held), ``x*_l`` the law's target at node ``l`` and ``u*_l`` its
+        holding input; the rows' bounds carry ``V^T (Phi(t) x*_l + Gamma(t) u*_l)``, zero for a linear model
+        without constant forces (:meth:`set_window` rewrites them otherwise).
+        """
+        from ..ancillary.conditions import linearize_closed_loop
+        from ..ancillary.sampled_tube import _zoh
+
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.design is not None
+        nlp, var, N, n, m = self.nlp, self.var, self.N, self.model.n, self.model.m
+        r0 = self.reference.values[0]
+        _, A, B, _ = linearize_closed_loop(self.design, None, r=r0, k_a=float(prob.k_a))
+        V = self._mis_basis
+        nc = self._n_zeta
+        ts = self.h * np.arange(1, ZETA_INNER + 1) / (ZETA_INNER + 1)
+        self._zeta_maps = [(V.T @ Ph, V.T @ Ga) for Ph, Ga in (_zoh(A, B, float(t)) for t in ts)]   # (nc, 2n), (nc, m)
+        xi = np.hstack([var.index("q"), var.index("dq")])[:-1]       # (N-1, 2n): the interval's first node
+        rows = nlp.rows.index("zeta_inner")                          # (N-1, 2 P nc)
+        z = var.index("zeta")[:-1]
+        for p, (VP, VG) in enumerate(self._zeta_maps):
+            for sd, sign in enumerate((1.0, -1.0)):
+                for c in range(nc):
+                    r_ = rows[:, (2 * p + sd) * nc + c]
+                    nlp.con_lin.add(r_, z[:, c], 1.0)
+                    for a in np.flatnonzero(VP[c] != 0.0):
+                        nlp.con_lin.add(r_, xi[:, a], -sign * float(VP[c, a]))
+                    for j in np.flatnonzero(VG[c] != 0.0):
+                        nlp.con_lin.add(r_, var.index("u")[:-1, j], -sign * float(prob.k_m) * float(VG[c, j]))
+                        nlp.con_lin.add(r_, var.index("u_aux")[:-1, j], -sign * float(prob.k_a) * float(VG[c, j]))
+                    nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+        # the constant part V^T (Phi x* + Gamma u*): zero for a linear model without constant forces
+        self._zeta_affine = not self._zeta_offsets_vanish()
+
+    def _zeta_offsets_vanish(self) -> bool:
+        assert self.design is not None
+        d = self.design
+        for r in (self.reference.values[0], self.reference.values[-1]):
+            xs = np.concatenate([d.q_star(r), np.zeros(self.model.n)])
+            us = d.u_ida(xs, r=r)
+            for VP, VG in self._zeta_maps:
+                if np.max(np.abs(VP @ xs + VG @ us)) > 1e-12 * (1.0 + np.max(np.abs(xs)) + np.max(np.abs(us))):
+                    return False
+        return True
+
+    def _set_zeta_offsets(self) -> None:
+        """The bounds of the interior rows for this window's targets (a model with constant forces, D2)."""
+        assert self.design is not None
+        d, nlp, nc = self.design, self.nlp, self._n_zeta
+        rows = nlp.rows.index("zeta_inner")
+        for l in range(self.N - 1):
+            r = self._yref[l]
+            xs = np.concatenate([d.q_star(r, self._dtil), np.zeros(self.model.n)])
+            us = d.u_ida(xs, r=r, dtil=self._dtil)
+            for p, (VP, VG) in enumerate(self._zeta_maps):
+                g = VP @ xs + VG @ us
+                for sd, sign in enumerate((1.0, -1.0)):
+                    nlp.lo[rows[l, (2 * p + sd) * nc:(2 * p + sd + 1) * nc]] = -sign * g
 
     def _build_limits(self) -> None:
         """Output limits (C1, C2, C5): tightened by the tube in P3, plain in P2; hard or elastic.
@@ -778,6 +883,8 @@ class Transcription:
         rt = nlp.rows.index("terminal")
         yT = self._yref[iT]
         rr = nlp.res_rows
+        if getattr(self, "_zeta_affine", False):   # the dynamic tube's interior velocity rows follow the targets
+            self._set_zeta_offsets()
         if self._window_pattern == (iT, soft):
             # the same terminal node and kind as the last window (every tick of a receding horizon): the
             # bound and weight patterns below are unchanged; only the values that follow y_d are rewritten
@@ -839,6 +946,7 @@ class Transcription:
     def set_estimate(self, dtil: ArrayLike) -> None:
         """Disturbance estimate used by the ancillary law (and by the prediction if enabled)."""
         d = np.asarray(dtil, dtype=np.float64)
+        self._dtil[:] = d
         lay = self.model.layout
         if self.kind == "P3":
             self.aux_block.zdata[:, lay.dtil] = d

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from collections.abc import Callable
+
 from .._typing import FloatArray, IntArray
 from ..ancillary.dynamic_tube import TubeWindow, tightening_into
 
@@ -22,12 +24,14 @@ __all__ = ["TighteningKernel", "TighteningPoint"]
 
 
 class TighteningPoint:
-    """The point layout of the tightening block: ``z = (kappa of each gain block, zeta_0 .. zeta_{N-2}, t)``."""
+    """The point layout of the tightening block: ``z = (kappa of each gain block, zeta_0 .. zeta_{N-2}, the plan's
+    states x_0 .. x_{N-1}, t)``; the states are data of the linearization (no derivative is taken in them)."""
 
-    def __init__(self, nb: int, N: int, nz: int) -> None:
+    def __init__(self, nb: int, N: int, nz: int, nx: int = 0) -> None:
         self.kappa = slice(0, nb)
         self.zeta = slice(nb, nb + (N - 1) * nz)
-        self.t = nb + (N - 1) * nz
+        self.x = slice(self.zeta.stop, self.zeta.stop + N * nx)
+        self.t = self.x.stop
         self.size = self.t + 1
 
 
@@ -120,7 +124,8 @@ class TighteningKernel:
     name = "dynamic_tightening"
     has_jacobian = True
 
-    def __init__(self, window: TubeWindow, *, outputs: bool, inputs: bool, blocks: IntArray | None = None) -> None:
+    def __init__(self, window: TubeWindow, *, outputs: bool, inputs: bool, blocks: IntArray | None = None,
+                 relinearize: Callable[[FloatArray], TubeWindow | None] | None = None) -> None:
         self.window = window
         N, ny, nx = window.Cy.shape
         m, nz = window.Ku0.shape[1], window.nz
@@ -133,7 +138,11 @@ class TighteningKernel:
         self.nb = nb
         #: the first node of each block (whose kappa variable the block reads)
         self.block_starts = np.ascontiguousarray(np.searchsorted(blk, np.arange(nb)), dtype=np.int64)
-        self.point = TighteningPoint(nb, N, nz)
+        #: ``relinearize(states (N, 2n)) -> TubeWindow | None``: the window linearized along the plan's states
+        #: (called when they moved; ``None`` back: the current one still holds). ``None``: a window that does not
+        #: depend on the plan (a linear model).
+        self.relinearize = relinearize
+        self.point = TighteningPoint(nb, N, nz, nx if relinearize is not None else 0)
         self.n_z = self.point.size
         k = 0
         self.out_y = np.full((N, ny, 2), -1, dtype=np.int64)
@@ -238,6 +247,11 @@ class TighteningKernel:
         if np.array_equal(z, self._z_last):
             return
         N, nz, nb = self.N, self.nz, self.nb
+        if self.relinearize is not None:
+            pt = self.point
+            win = self.relinearize(z[pt.x].reshape(N, -1))
+            if win is not None:
+                self.window = win
         _expand_blocks(z, self.blocks, self._kappa)
         self._zeta.reshape(-1)[:] = z[nb:nb + (N - 1) * nz]
         w = self.window
