@@ -71,6 +71,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.supervisor import SupervisorLog as SupervisorLog
     from .control.supervisor import SupervisorSettings as SupervisorSettings
     from .control.supervisor import TickEvent as TickEvent
+    from .control.switching import TubeSwitch as TubeSwitch
     from .control.supervisor import tube_width_step as tube_width_step
     from .control.gate import GateSettings as GateSettings
     from .control.gate import GateStatus as GateStatus
@@ -161,6 +162,7 @@ _EXPORTS: dict[str, str] = {
     "SupervisorLog": "control.supervisor",
     "SupervisorSettings": "control.supervisor",
     "TickEvent": "control.supervisor",
+    "TubeSwitch": "control.switching",
     "tube_width_step": "control.supervisor",
     "GateSettings": "control.gate",
     "GateStatus": "control.gate",
@@ -215,6 +217,7 @@ __all__ = [
     "Feedforward", "solve_feedforward", "SQPSettings", "SQPResult", "SQPStatus", "solve_sqp",
     "RTISettings", "SolverSettings", "IterationSettings", "FrozenJacobian", "PresolveSettings", "BudgetSettings",
     "RowSettings", "StableRows", "RTIStatus", "RTILog", "RTIController", "SupervisorSettings", "SupervisorLog", "Supervisor",
+    "TubeSwitch",
     # the safety layer (docs/robustness.md)
     "GateSettings", "GateStatus", "MeasurementGate", "TickEvent", "tube_width_step",
     # QP backend

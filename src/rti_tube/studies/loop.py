@@ -138,7 +138,9 @@ class LoopSummary:
             ("MPC ticks", f"{self.mpc_ticks} of {self.ticks}"),
             ("MPC on [s]", wins),
             ("max |u|", g(self.max_abs_input)),
-            ("tube", self.tube + ("" if self.tube == "none" else f", width {width}")),
+            ("tube", self.tube + ("" if self.tube == "none" else
+                                  f", width {width}" if self.tube == "continuous" else
+                                  f" (about the plan), squared norm width about the target r_0^2 {width}")),
             ("QPs", f"{self.qp_ok} solved, {self.qp_inaccurate} inaccurate, {self.qp_failed} failed"),
             ("safety layer", f"{self.fallbacks} fallback, {self.faults} fault, {self.saturated} saturated, "
                              f"{self.rejected_samples} rejected samples"),
