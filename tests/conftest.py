@@ -12,6 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from rti_tube._threads import limit_blas_threads
+
+# BLAS on one thread in every test process: with xdist's workers on two cores OpenBLAS's pool made a 4 x 4
+# expm 400x slower (the tiny matrices of a tick want no pool)
+limit_blas_threads(1)
+
 from rti_tube.ancillary.ida_pbc import IdaPbcDesign
 from rti_tube.models.symbolic import SymbolicModel
 from rti_tube.systems import (inertia_wheel_design, inertia_wheel_pendulum, two_mass_design,
@@ -34,7 +40,7 @@ class System:
     name: str
     model: SymbolicModel          # the controller's (nominal) model
     plant_model: SymbolicModel    # the true plant: 2MSD b = 9; IWP = nominal (its uncertainty is delta)
-    design: IdaPbcDesign          # corrected design (seed-math E1 / E10-E13)
+    design: IdaPbcDesign          # corrected design (the checked mathematics (docs/paper-errata.md) E1 / E10-E13)
     printed: IdaPbcDesign         # the paper's printed tuning / reading
     q_scale: float                # typical |q| of a random test point [m or rad]
     dq_scale: float               # typical |dq| [m/s or rad/s]
@@ -53,7 +59,7 @@ def two_mass() -> System:
 @pytest.fixture(scope="session")
 def inertia_wheel() -> System:
     model = inertia_wheel_pendulum()
-    # the paper's tuning: the numbers of seed-math 9/10 are for it (the library's default is FRICTION_TUNING)
+    # the paper's tuning: the numbers of paper-errata 9/10 are for it (the library's default is FRICTION_TUNING)
     return System("inertia_wheel", model, model, inertia_wheel_design(model, tuning="paper"),
                   inertia_wheel_design(model, reading="printed"), q_scale=0.6, dq_scale=0.5, r_scale=0.5,
                   dtil_scale=0.1)

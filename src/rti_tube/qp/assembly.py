@@ -87,6 +87,14 @@ class QPAssembler:
         Whether the last linearization changed ``P``'s values.
     """
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Unpickling (and ``copy.deepcopy``): the CSC matrices ``A`` and ``P`` write through to ``A_data`` and
+        ``P_data`` again. Pickle stores a view as an array of its own, so without this the kernels would
+        fill ``A_data`` while the backend reads a stale copy in ``A.data``."""
+        self.__dict__.update(state)
+        self.A.data = self.A_data
+        self.P.data = self.P_data
+
     def __init__(self, nlp: SparseNLP, *, reg: float = 0.0) -> None:
         self.nlp = nlp
         self.reg = float(reg)
@@ -150,6 +158,13 @@ class QPAssembler:
         self.obj_scale = 1.0
         self._qscale = self.D.copy()
         self._pscale = self._pscale_unit.copy()
+        self._prox = np.ascontiguousarray(2.0 * nlp.var_prox * self.D**2)
+        ok = np.isfinite(nlp.row_step)
+        self._step_rows = np.ascontiguousarray(np.flatnonzero(ok), dtype=np.int64)
+        self._step_size = np.ascontiguousarray(nlp.row_step[ok], dtype=np.float64)
+        self._lin_q = np.ascontiguousarray(nlp.lin_cost * self.D)
+        self._has_lin = bool(np.any(nlp.lin_cost))
+        self._lin_value = 0.0
         self.P_changed = True
         self._scaled = False
         self.A = pat.matrix(self.A_data)
@@ -174,6 +189,11 @@ class QPAssembler:
             b.set_targets(mult=np.where(b.pos >= 0, coef * self.E[br] * self.D[bc], 0.0))
         self._pscale = self.obj_scale * self._pscale_unit
         self._qscale = self.obj_scale * self.D
+        # the NLP's proximal weights (mu |dx_j|^2 in its own units) on the scaled diagonal
+        self._prox = np.ascontiguousarray(2.0 * self.obj_scale * self.nlp.var_prox * self.D**2)
+        # the NLP's linear cost c^T x: its gradient in the scaled step
+        self._lin_q = np.ascontiguousarray(self.obj_scale * self.nlp.lin_cost * self.D)
+        self._has_lin = bool(np.any(self.nlp.lin_cost))
 
     def equilibrate(self, iterations: int, *, min_scaling: float = 1e-4, max_scaling: float = 1e4) -> None:
         """Modified Ruiz equilibration of the current QP, folded into ``D``, ``E`` and the objective factor.
@@ -282,6 +302,8 @@ class QPAssembler:
         np.copyto(self.A_data, self._A_const)
         self._evaluate(self._con_block_list, xbar, g, self.A_data)
         K.bounds_delta(nlp.lo, nlp.hi, g, self.E, INF, self.l, self.u)
+        if self._step_rows.shape[0]:
+            K.step_limits_into(self._step_rows, self._step_size, self.E, self.l, self.u)
         # cost: weighted residuals, their Jacobian, the Gauss-Newton Hessian and the gradient
         rho = self.rho
         np.copyto(rho, nlp.res_offset)
@@ -292,9 +314,12 @@ class QPAssembler:
         rho *= nlp.res_weight
         K.weight_entries(self._J, self._J_rows, nlp.res_weight)
         K.gauss_newton_hessian(self._J, self._pa, self._pb, self._ppos, self._pscale, self._reg_pos, self.reg,
-                               self._P_new)
+                               self._P_new, self._prox)
         self.P_changed = bool(K.copy_if_changed(self._P_new, self.P_data))
         K.gauss_newton_gradient(self._J_rows, self._J_cols, self._J, rho, self._qscale, self.q)
+        if self._has_lin:   # the linear cost term (exact penalties): a constant gradient
+            self.q += self._lin_q
+            self._lin_value = float(nlp.lin_cost @ xbar)
 
     def freeze_matrix(self) -> None:
         """Record the current ``A`` as the matrix the backend holds."""
@@ -334,6 +359,8 @@ class QPAssembler:
     def update_bounds(self) -> None:
         """Rewrite ``l, u`` from the NLP bounds and the stored ``g`` (after a change of data only)."""
         K.bounds_delta(self.nlp.lo, self.nlp.hi, self.g, self.E, INF, self.l, self.u)
+        if self._step_rows.shape[0]:
+            K.step_limits_into(self._step_rows, self._step_size, self.E, self.l, self.u)
 
     def unscale_step(self, dxt: FloatArray, out: FloatArray) -> None:
         """``out = D dxt``."""
@@ -341,7 +368,7 @@ class QPAssembler:
 
     def cost(self) -> float:
         """Cost at the last linearization point."""
-        return float(self.rho @ self.rho)
+        return float(self.rho @ self.rho) + (self._lin_value if self._has_lin else 0.0)
 
     def dense_qp(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(P_full, q, A, l, u)`` as dense arrays (for checks; allocates)."""

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["bounds_delta", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "drift_along_step", "shifted_scaled_step", "project_bounds",
+__all__ = ["bounds_delta", "step_limits_into", "gauss_newton_hessian", "weight_entries", "copy_if_changed", "gauss_newton_gradient", "take_into", "scale_into", "drift_and_adjoint", "drift_along_step", "shifted_scaled_step", "project_bounds",
            "accept_step"]
 
 
@@ -30,14 +30,29 @@ def bounds_delta(lo, hi, g, row_scale, big, l, u):  # pragma: no cover - numba
 
 
 @njit(cache=True, nogil=True)
-def gauss_newton_hessian(Jdata, pa, pb, ppos, pscale, reg_pos, reg, Pdata):  # pragma: no cover - numba
-    """``P = 2 J^T J`` on a fixed pattern (``P[ppos[k]] += 2 pscale[k] J[pa[k]] J[pb[k]]``) plus ``reg`` on the diagonal."""
+def step_limits_into(rows, step, row_scale, l, u):  # pragma: no cover - numba
+    """A trust region on rows: ``-step_k <= dg_row <= step_k`` on top of their bounds (``l, u`` of the delta QP)."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        s = row_scale[i] * step[k]
+        if l[i] < -s:
+            l[i] = -s
+        if u[i] > s:
+            u[i] = s
+        if l[i] > u[i]:        # a linearization point outside the bounds: the bound itself wins
+            l[i] = u[i]
+
+
+@njit(cache=True, nogil=True)
+def gauss_newton_hessian(Jdata, pa, pb, ppos, pscale, reg_pos, reg, Pdata, prox):  # pragma: no cover - numba
+    """``P = 2 J^T J`` on a fixed pattern (``P[ppos[k]] += 2 pscale[k] J[pa[k]] J[pb[k]]``) plus ``reg + prox[j]`` on
+    the diagonal entry ``reg_pos[j]`` of variable ``j``."""
     for k in range(Pdata.shape[0]):
         Pdata[k] = 0.0
     for k in range(ppos.shape[0]):
         Pdata[ppos[k]] += 2.0 * pscale[k] * Jdata[pa[k]] * Jdata[pb[k]]
     for k in range(reg_pos.shape[0]):
-        Pdata[reg_pos[k]] += reg
+        Pdata[reg_pos[k]] += reg + prox[k]
 
 
 @njit(cache=True, nogil=True)

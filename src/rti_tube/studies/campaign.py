@@ -5,7 +5,7 @@ or a JSON file with the same keys::
 
     name = "two_mass"
     scenarios = ["two_mass"]                     # rti_tube.scenarios names
-    controllers = ["ff", "p2", "p3"]             # experiment.CONTROLLERS kinds, as strings
+    controllers = ["ff", "p2", "p3"]             # experiment.CONTROLLERS kinds (omitted: each scenario's own)
     mode = "sample"                              # or "grid"
     n_samples = 125
     seed = 2021
@@ -29,10 +29,13 @@ changing a controller.
 Uncertainty dimensions (``[uncertainty]``), each a constant, a list of values (``values``), a
 ``uniform = [lo, hi]`` or a ``normal = [mean, std]`` range:
 
-* ``param.NAME``: the plant's parameter ``NAME`` is the model's value plus this offset (any
-  system whose model has that parameter);
+* ``param.NAME``: the plant's parameter ``NAME`` is the scenario's plant value plus this offset
+  (its ``plant_params`` entry, else the model's value; any system whose model has that
+  parameter). The two-mass scenarios' plant has ``b = 9`` against the model's 7, so
+  ``param.b = 1`` gives a plant with ``b = 10``;
 * a perturbation the system declares (:attr:`rti_tube.studies.system.System.perturbations`);
-  the two-mass system: ``delta_b`` (the damper is ``b_model + delta_b`` [N s/m], paper 2) and
+  the two-mass system: ``delta_b`` (the damper is ``b_model + delta_b`` [N s/m], paper 2: the
+  model's value, not the plant's, as the paper defines it) and
   ``k11`` (the spring is ``k1 = k10 + k11 x1^2`` with ``k10`` the model's ``k1`` [N/m^3], on
   the linear-spring scenarios an unmodelled nonlinearity);
 * ``disturbance_scale``: the plant's force is ``scale * delta`` (scenarios with a disturbance;
@@ -94,7 +97,7 @@ from ..errors import SettingsError
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["Dimension", "Limits", "CampaignSpec", "Case", "CampaignReport", "COLUMNS", "COLUMN_NAMES", "load_spec",
-           "run_case", "run_campaign", "read_table", "summarize", "spec_rows", "MAX_LISTED"]
+           "run_case", "run_campaign", "read_table", "summarize", "spec_rows", "spread", "MAX_LISTED"]
 
 #: The most cases (or samples) :meth:`CampaignSpec.cases` lists; above it, :meth:`CampaignSpec.iter_cases`.
 MAX_LISTED = 1_000_000
@@ -261,7 +264,8 @@ class CampaignSpec:
         scenario is the campaign's scenario.
     controllers : tuple of str
         Controller kinds of :data:`rti_tube.experiment.CONTROLLERS` (checked at run time, so a kind
-        added there works here unchanged).
+        added there works here unchanged). Empty (the key omitted): each scenario runs its own,
+        :func:`~rti_tube.studies.experiment.default_controller` (:meth:`controllers_of`).
     uncertainty : tuple of Dimension
     mode : {"sample", "grid"}
     n_samples : int
@@ -276,7 +280,7 @@ class CampaignSpec:
     """
 
     name: str
-    controllers: tuple[str, ...]
+    controllers: tuple[str, ...] = ()
     scenarios: tuple[str, ...] = ()
     system: str | None = None
     uncertainty: tuple[Dimension, ...] = ()
@@ -295,8 +299,8 @@ class CampaignSpec:
                 raise SettingsError(f"`system` must be a name or 'package.module:attr', got {self.system!r}.")
             if not self.scenarios:
                 object.__setattr__(self, "scenarios", (self.system,))
-        if not self.scenarios or not self.controllers:
-            raise SettingsError("a campaign needs at least one scenario (or a `system`) and one controller.")
+        if not self.scenarios:
+            raise SettingsError("a campaign needs at least one scenario (or a `system`).")
         for c in self.controllers:
             if c not in experiment.CONTROLLERS:
                 raise SettingsError(f"unknown controller {c!r}; known: {', '.join(experiment.CONTROLLERS)}.")
@@ -390,6 +394,10 @@ class CampaignSpec:
         """The scenario with the spec's overrides (what the controllers are designed for)."""
         return apply_overrides(get_scenario(scenario), self.overrides)
 
+    def controllers_of(self, scenario: str) -> tuple[str, ...]:
+        """The controllers run on ``scenario``: the spec's, or the scenario's own when the spec names none."""
+        return self.controllers or (experiment.default_controller(self.nominal(scenario)),)
+
     # ------------------------------------------------------------------ the cases, generated lazily
     def _grid_axes(self) -> list[list[Any]]:
         nx = self._nx
@@ -406,7 +414,7 @@ class CampaignSpec:
     @property
     def n_cases(self) -> int:
         """Cases of the campaign: samples x scenarios x controllers (computed, not listed)."""
-        return self.n_samples_total * len(self.scenarios) * len(self.controllers)
+        return self.n_samples_total * len(self.scenarios) * (len(self.controllers) or 1)
 
     def sample(self, i: int) -> dict[str, Any]:
         """Uncertainty sample ``i`` (a grid point or a random draw), computed on its own."""
@@ -459,18 +467,20 @@ class CampaignSpec:
         """Case ``index`` = ``(sample * n_scenarios + scenario) * n_controllers + controller``, computed on its own."""
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_cases:
             raise SettingsError(f"case {index!r} is outside the campaign's {self.n_cases} cases.")
-        nc, ns = len(self.controllers), len(self.scenarios)
+        nc, ns = len(self.controllers) or 1, len(self.scenarios)   # no controllers named: each scenario's own
         i, rest = divmod(int(index), ns * nc)
         j, k = divmod(rest, nc)
-        return self._case(int(index), i, self.sample(i), self.scenarios[j], self.controllers[k], self._limits_key())
+        sc = self.scenarios[j]
+        return self._case(int(index), i, self.sample(i), sc, self.controllers_of(sc)[k], self._limits_key())
 
     def iter_cases(self) -> Iterator[Case]:
         """Every case in index order, generated one at a time (a campaign of any size)."""
         lim = self._limits_key()
+        ctrls = {sc: self.controllers_of(sc) for sc in self.scenarios}
         index = 0
         for i, s in enumerate(self.iter_samples()):
             for sc in self.scenarios:
-                for c in self.controllers:
+                for c in ctrls[sc]:
                     yield self._case(index, i, s, sc, c, lim)
                     index += 1
 
@@ -489,6 +499,85 @@ class CampaignSpec:
         if len(set(ids)) != len(ids):
             raise SettingsError("the spec gives the same case twice (a grid value repeated?).")
         return out
+
+
+def _first_missing(pending: Iterator[Case], limit: int, spec: CampaignSpec) -> list[Case]:
+    """Up to ``limit`` missing cases of every (scenario, controller) pair, read lazily in case order.
+
+    What :func:`spread` needs to choose ``limit`` cases without listing a campaign of any size: the
+    scan stops once every pair has ``limit``, or (a pair with few or no cases missing) once ``limit``
+    cases are in hand and ``limit`` times the pairs' count more have been read since.
+    """
+    n_pairs = sum(len(spec.controllers_of(sc)) for sc in spec.scenarios)
+    got: dict[tuple[str, str], int] = {}
+    out: list[Case] = []
+    full = 0
+    patience: int | None = None
+    for c in pending:
+        key = (c.scenario, c.controller)
+        n = got.get(key, 0)
+        if n < limit:
+            got[key] = n + 1
+            out.append(c)
+            full += n + 1 == limit
+            if full >= n_pairs:
+                break
+        if patience is None:
+            if len(out) >= limit:
+                patience = limit * n_pairs
+        else:
+            patience -= 1
+            if patience <= 0:
+                break
+    return out
+
+
+def spread(cases: list[Case], k: int, first: Mapping[str, str] | None = None) -> list[Case]:
+    """At most ``k`` of ``cases``, chosen to cover every controller first and every scenario as far as ``k`` allows.
+
+    The cases are grouped by (scenario, controller) pair, each group in case order. Round ``r``
+    takes the ``r``-th case of every pair that still has one; within a round the pairs are taken
+    greedily, each time the first pair (in case order) that brings a controller not yet taken since
+    all were last covered, among those one that brings a scenario not yet taken likewise, and among
+    those the scenario's own controller (``first[scenario]``, e.g. its
+    :func:`~rti_tube.studies.experiment.default_controller`) before the others. So the first
+    ``n_controllers`` cases cover every controller, the scenarios rotate under them, and a ``k``
+    below the number of controllers still reaches the scenario's own; the first round's cases are
+    the first missing sample of each pair (the controllers compared on the same sample, as the
+    campaign is). Deterministic: a repeated ``--limit`` run continues with the next cases.
+    """
+    if k <= 0:
+        return []
+    own = dict(first or {})
+    groups: dict[tuple[str, str], list[Case]] = {}
+    for c in cases:
+        groups.setdefault((c.scenario, c.controller), []).append(c)
+    pairs = list(groups)
+    all_c = {c for _, c in pairs}
+    all_s = {s for s, _ in pairs}
+    order: list[tuple[str, str]] = []
+    seen_c: set[str] = set()
+    seen_s: set[str] = set()
+    left = list(pairs)
+    while left:
+        i = max(range(len(left)), key=lambda j: (left[j][1] not in seen_c, left[j][0] not in seen_s,
+                                                 own.get(left[j][0]) == left[j][1], -j))
+        best = left.pop(i)
+        order.append(best)
+        seen_c.add(best[1])
+        seen_s.add(best[0])
+        if seen_c >= all_c:
+            seen_c = set()
+        if seen_s >= all_s:
+            seen_s = set()
+    out: list[Case] = []
+    for r in range(max(len(g) for g in groups.values()) if groups else 0):
+        for p in order:
+            if r < len(groups[p]):
+                out.append(groups[p][r])
+                if len(out) == k:
+                    return out
+    return out
 
 
 def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
@@ -593,7 +682,10 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:port``); ``workers`` is then ignored.
     limit : int, optional
-        Compute at most this many missing cases (in case order), then stop.
+        Compute at most this many missing cases, then stop: a sample of the missing cases that
+        covers every controller of the spec and, as far as ``limit`` allows, every scenario, the
+        scenario's own controller first (:func:`spread`), so that a quick trial reaches every
+        controller (or, with fewer cases than controllers, the scenario's own among them).
     progress : callable, optional
         ``progress(k, K, what)`` after each row.
     on_row : callable, optional
@@ -621,7 +713,8 @@ def run_campaign(spec: CampaignSpec, out: str | os.PathLike[str], *, workers: in
         # a campaign of any size (n_samples = 1e12) starts at once and in bounded memory
         pending: Iterator[Case] = (c for c in spec.iter_cases() if c.id not in done)
         if limit is not None:
-            pending = itertools.islice(pending, limit)
+            own = {sc: experiment.default_controller(spec.nominal(sc)) for sc in spec.scenarios}
+            pending = iter(spread(_first_missing(pending, limit, spec), limit, first=own))
 
         def write(row: dict[str, Any]) -> None:
             nonlocal computed

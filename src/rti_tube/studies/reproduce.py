@@ -2,7 +2,7 @@
 
 :func:`reproduce` runs the closed loops listed by :func:`run_specs` (in parallel processes),
 writes each run's metrics as JSON, draws the figures of :data:`FIGURES`, and writes
-``summary.md`` / ``summary.json``: the table of every run, the paper-vs-ours table of the claims
+``summary.md`` / ``summary.json``: the table of every run, the paper-vs-rti_tube table of the claims
 of Sect. 5 (:func:`claims`), the controller ranking per scenario "in the paper's sense"
 (:func:`superiority`) and the evidence for the inertia-wheel tuning (:func:`iwp_tuning`).
 With ``docs=PATH`` the generated blocks of a markdown file (between ``<!-- BEGIN name -->`` and
@@ -33,12 +33,12 @@ from .scenarios import SCENARIOS, get_scenario
 __all__ = ["RunSpec", "FigureSpec", "FIGURES", "run_specs", "execute", "reproduce", "claims", "superiority",
            "iwp_tuning", "iwp_linear_analysis", "iwp_physics", "update_markdown_blocks"]
 
-TWO_MASS = ("two_mass", "two_mass_free_ic", "two_mass_linear_interp", "two_mass_pulse", "two_mass_nonlinear")
+TWO_MASS = ("two_mass_paper", "two_mass_free_ic", "two_mass_linear_interp", "two_mass_pulse", "two_mass_nonlinear")
 IWP = ("inertia_wheel_printed", "inertia_wheel", "inertia_wheel_q1_02_printed", "inertia_wheel_q1_02",
        "inertia_wheel_q1_1_printed", "inertia_wheel_q1_1")
 #: the inertia-wheel scenarios with the working tuning of F4 (the default design, the law in the loop)
 IWP_WORKING = ("inertia_wheel", "inertia_wheel_q1_02", "inertia_wheel_q1_1")
-#: The two values of the P2 tracking weight compared (the paper gives none; seed-math 12).
+#: The two values of the P2 tracking weight compared (the paper gives none; paper-errata 12).
 P2_Q_VALUES = (1e2, 1e4)
 #: Policy gains of the Fig. 4c, d comparison (k_a = 1 as printed; k_m varied).
 FIG4_KM = (0.5, 2.0, 5.0)
@@ -97,7 +97,7 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
             add(sc, "p2", f"P2 baseline MPC, Q = {_fmt_q(q)}", overrides=(("p2_Q", q),))
         add(sc, "p3_fixed_alpha", "P3 tube-MPC, fixed alpha")
         add(sc, "p3", "P3 dynamic tube-MPC")
-    for sc in ("two_mass", "two_mass_free_ic"):
+    for sc in ("two_mass_paper", "two_mass_free_ic"):
         for km in FIG4_KM:
             add(sc, "p3", f"P3, k_m = {km:g}, k_a = 1", k_m=km, k_a=1.0, group="policy")
     for sc in IWP:
@@ -107,7 +107,7 @@ def run_specs(only: Iterable[str] | None = None) -> list[RunSpec]:
         add(sc, "p3", "P3 dynamic tube-MPC")
         if sc in IWP_WORKING:   # the printed design's sampled loop is unstable (E18): it has no sampled tube
             add(sc, "p3_tube", "P3 with the sampled tube (F3)")
-    add("two_mass", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
+    add("two_mass_paper", "p3_tube", "P3 with the sampled tube (F3), k_m = 2, tolerance 0.01",
         overrides=(("tolerance", 0.01),), k_m=2.0, k_a=1.0, group="tube")
     for label, changes, ov, km_c, ka_c, bases in IWP_CANDIDATES:
         for base in bases:
@@ -136,7 +136,7 @@ IWP_CANDIDATES: tuple[tuple[str, str, tuple[tuple[str, Any], ...], float | None,
     ("k_m = 1, k_a = 0", "pi = u (the MPC input alone)", (), 1.0, 0.0, _IWP_ALL),
     ("k_a = 0, receding N = 8", "pi = k_m u; receding 8-node P3", _REC + (("N_receding", 8),), None, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 6", "pi = u; receding 6-node P3", _REC + (("N_receding", 6),), 1.0, 0.0, _IWP_ALL),
-    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before F4)",
+    ("k_m = 1, k_a = 0, receding N = 8", "pi = u; receding 8-node P3 (the working tuning before the law was kept in the loop, F4)",
      _REC + (("N_receding", 8),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 12", "pi = u; receding 12-node P3", _REC + (("N_receding", 12),), 1.0, 0.0, _IWP_ALL),
     ("k_m = 1, k_a = 0, receding N = 16", "pi = u; receding 16-node P3", _REC + (("N_receding", 16),), 1.0, 0.0, _IWP_BASE),
@@ -165,13 +165,13 @@ def _policy_keys(sc: str) -> tuple[str, ...]:
 
 
 FIGURES: tuple[FigureSpec, ...] = (
-    FigureSpec("fig03_two_mass.png", "Fig. 3", "run", (_key("two_mass", _P3),),
+    FigureSpec("fig03_two_mass.png", "Fig. 3", "run", (_key("two_mass_paper", _P3),),
                "Fig. 3 -- two-mass, smooth reference: dynamic tube-MPC (P3, P1 with the printed x0)"),
     FigureSpec("fig03_two_mass_free_ic.png", "Fig. 3 (P1 free IC)", "run", (_key("two_mass_free_ic", _P3),),
                "Fig. 3 variant -- P1 with a free initial state (the paper's reading); plant from the printed x0"),
-    FigureSpec("fig04_two_mass_comparison.png", "Fig. 4", "comparison", _cmp_keys("two_mass"),
+    FigureSpec("fig04_two_mass_comparison.png", "Fig. 4", "comparison", _cmp_keys("two_mass_paper"),
                "Fig. 4 -- two-mass, smooth reference: (a, b) controllers on the b = 9 plant; (c, d) policy gains",
-               second=_policy_keys("two_mass"), second_title="k_m varied, k_a = 1",
+               second=_policy_keys("two_mass_paper"), second_title="k_m varied, k_a = 1",
                second_first_label="P3, k_m = 1, k_a = 1 (printed)"),
     FigureSpec("fig04_two_mass_free_ic_comparison.png", "Fig. 4 (P1 free IC)", "comparison", _cmp_keys("two_mass_free_ic"),
                "Fig. 4 variant -- P1 with a free initial state: (a, b) controllers; (c, d) policy gains",
@@ -183,7 +183,7 @@ FIGURES: tuple[FigureSpec, ...] = (
                "Fig. 6 -- two-mass, pulse command: P3"),
     FigureSpec("fig07_two_mass_nonlinear.png", "Fig. 7", "run", (_key("two_mass_nonlinear", _P3),),
                "Fig. 7 -- two-mass, nonlinear spring k1 = k10 + k11 x1^2: P3"),
-    FigureSpec("fig03_two_mass_tube.png", "Fig. 3 (sampled tube)", "run", (_key("two_mass", _TUBE_TM),),
+    FigureSpec("fig03_two_mass_tube.png", "Fig. 3 (sampled tube)", "run", (_key("two_mass_paper", _TUBE_TM),),
                "Fig. 3 with the sampled tube (F3): k_m = 2, tolerance 0.01 m; panel (i): the width promised vs the plant"),
     FigureSpec("fig09_inertia_wheel.png", "Fig. 9", "run", (_key("inertia_wheel", _TUBE),),
                "Fig. 9 -- inertia wheel, working tuning (F4: k_m = 1.25, k_a = 0.25, receding 8 nodes): P3 with the sampled tube"),
@@ -456,7 +456,7 @@ def iwp_tuning(specs: list[RunSpec], rows: dict[str, dict[str, Any]], metrics: d
             continue
         m = metrics[s.key]
         sc = SCENARIOS[s.scenario]
-        cand.append({**rows[s.key], "changes": s.changes, "k_m": s.k_m if s.k_m is not None else sc.k_m,
+        cand.append({**rows[s.key], "changes": s.changes, "k_m": s.k_m if s.k_m is not None else sc.policy_gains(s.controller)[0],
                      "k_a": s.k_a if s.k_a is not None else sc.k_a, "works": _works_iwp(m)})
     return {"linear": iwp_linear_analysis(), "physics": iwp_physics(), "candidates": cand}
 
@@ -487,7 +487,7 @@ def _ticks_per_window(ws: list[Any], h: float) -> str:
 
 
 def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> list[dict[str, Any]]:
-    """The quantitative claims of Sect. 5, the paper's value beside ours (only for runs present)."""
+    """The quantitative claims of Sect. 5, the paper's value beside rti_tube's (only for runs present)."""
     out: list[dict[str, Any]] = []
 
     def get(sc: str, lab: str) -> dict[str, Any] | None:
@@ -496,7 +496,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
     def add(fig: str, claim: str, paper: str, ours: str, source: str) -> None:
         out.append({"figure": fig, "claim": claim, "paper": paper, "ours": ours, "source": source})
 
-    for sc, fig in (("two_mass", "Fig. 3"), ("two_mass_free_ic", "Fig. 3 (P1 free IC)")):
+    for sc, fig in (("two_mass_paper", "Fig. 3"), ("two_mass_free_ic", "Fig. 3 (P1 free IC)")):
         r = get(sc, _P3)
         if r is None:
             continue
@@ -517,7 +517,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
         if f is not None:
             ffp = build(get_scenario(sc)).feedforward
             plan_err = float(np.max(np.abs(ffp.y_ref[:, 0] - ffp.y[:, 0])))
-            add(fig, "feed-forward error on the nominal plant (the floor, seed-math 12)", "not reported",
+            add(fig, "feed-forward error on the nominal plant (the floor)", "not reported",
                 f"max |e| = {f['max_abs_error']} m (tolerance {f['tolerance']} m); P1's own planned "
                 f"output error {_r(plan_err, 3)} m", f["key"])
         ff = get(sc, _FF)
@@ -525,7 +525,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
             add(fig, "feed-forward alone on the b = 9 plant", "not reported",
                 f"max |e| = {ff['max_abs_error']} m, RMS {ff['rms_error']} m; P3: {r['max_abs_error']} m, RMS {r['rms_error']} m",
                 ff["key"])
-    for sc in ("two_mass", "two_mass_free_ic"):
+    for sc in ("two_mass_paper", "two_mass_free_ic"):
         r = get(sc, _P3)
         if r is None:
             continue
@@ -541,7 +541,7 @@ def claims(rows: dict[str, dict[str, Any]], results: dict[str, RunResult]) -> li
             add("Fig. 4c, d" + (" (P1 free IC)" if sc.endswith("free_ic") else ""), "varying k_m: small effect on the "
                 "initial transient, negligible after", "small / negligible",
                 f"vs k_m = 1 ({r['mpc_ticks']} ticks): " + "; ".join(diffs), r["key"])
-    r5, r3 = get("two_mass_linear_interp", _P3), get("two_mass", _P3)
+    r5, r3 = get("two_mass_linear_interp", _P3), get("two_mass_paper", _P3)
     if r5 is not None:
         add("Fig. 5", "MPC iterations (one more than Fig. 3)", "6",
             f"{r5['mpc_ticks']}" + (f" (Fig. 3: {r3['mpc_ticks']})" if r3 else ""), r5["key"])
@@ -631,7 +631,7 @@ def markdown_blocks(summary: dict[str, Any]) -> dict[str, str]:
           r["max_abs_error"], r["max_rel_error_pct"], r["rms_error"], r["max_abs_error_after_mpc"], r["mpc_ticks"],
           _win(r["mpc_windows_s"], h_of[r["scenario"]]), r["input_effort"], r["max_abs_input"], r["alpha_range"],
           r["tube_width_range"], r["qp_failures"], r["tick_median_ms"]] for r in runs])
-    blocks["claims"] = _table(["figure", "claim", "paper", "ours", "run"],
+    blocks["claims"] = _table(["figure", "claim", "paper", "rti_tube", "run"],
                               [[c["figure"], c["claim"], c["paper"], c["ours"], f"`{c['source']}`"] for c in summary["claims"]])
     blocks["superiority"] = _table(
         ["scenario", "P3 against", "verdict", "max e: P3 / other", "RMS e: P3 / other", "MPC ticks: P3 / other"],
@@ -691,12 +691,12 @@ def scenario_table() -> str:
         bound = sc.tube_bound if sc.tube_bound is not None else design.param("tube_bound")
         body.append([f"`{n}`", sc.figure, f"{ref.kind}: t = {list(ref.times)}, y = {list(ref.values)}",
                      list(sc.x0), f"{sc.tf:g} s / {sc.n_intervals} (h = {sc.h:.6g} s)", sc.tolerance,
-                     f"({sc.k_m:g}, {sc.k_a:g})", k_v, bound, f"{sc.R:g} / {sc.gamma_obj:g}",
+                     f"({sc.policy_gains('p3')[0]:g}, {sc.k_a:g})", k_v, bound, f"{sc.R:g} / {sc.gamma_obj:g}",
                      sc.horizon + (f" N = {sc.N_receding}" if sc.horizon == "receding" else ""),
                      ", ".join(f"{k} = {v:g}" for k, v in sc.plant_params) or "nominal",
                      f"{sc.ff_ic}, Q/R = {sc.ff_Q / sc.ff_R:g}", f"{sc.p2_Q:g} / {sc.p2_R:g}", sc.fixed_alpha,
                      sc.observer_gamma])
-    return _table(["scenario", "paper", "reference (our design)", "x0 = (q, dq)", "t_f / intervals", "tol",
+    return _table(["scenario", "paper", "reference (rti_tube's design)", "x0 = (q, dq)", "t_f / intervals", "tol",
                    "(k_m, k_a)", "k_v", "eps or mu", "R / gamma_obj", "P2/P3 horizon", "plant", "P1 initial state",
                    "P2 Q / R", "fixed alpha", "observer gamma"], body)
 

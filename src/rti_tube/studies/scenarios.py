@@ -10,7 +10,9 @@ the system at rest for ``6 < t < 24`` where "c is constant", and a return at the
 from __future__ import annotations
 
 import functools
+import inspect
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -23,9 +25,10 @@ from .._validate import as_vector, integer, is_real, one_of, optional_real, real
 from ..errors import SettingsError
 from ..systems import inertia_wheel as iwp
 from ..transcription.problems import Reference, check_output_limits
-from .system import INERTIA_WHEEL, TWO_MASS, System, call_user, import_object, resolve_system
+from .catalog import about
+from .system import INERTIA_WHEEL, TWO_MASS, System, _kind_of, _call_factory, import_object, resolve_system
 
-__all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names"]
+__all__ = ["ReferenceSpec", "Scenario", "SCENARIOS", "get_scenario", "scenario_names", "field_help"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,84 +88,134 @@ class ReferenceSpec:
 class Scenario:
     """One closed-loop study: a system, its plant, grid, reference and tuning.
 
+    Seven fields have no default: ``name``, ``system``, ``x0``, ``tf``, ``n_intervals``,
+    ``reference`` and ``tolerance`` (a :class:`~rti_tube.studies.system.System`'s ``defaults``
+    supply them for :meth:`System.scenario`); every other field has the default shown in the
+    signature. On the command line every field is set with ``--set KEY=VALUE`` (a JSON value);
+    ``rti-tube run SCENARIO --set help`` prints this list with the scenario's values. The first
+    sentence of each entry below is its one-line meaning, with its unit in brackets
+    (``[output]``: the unit of the tracked output, ``[position]``, ``[velocity]``, ``[input]``:
+    the system's :class:`~rti_tube.studies.system.Units`; ``[-]``: dimensionless).
+
     Attributes
     ----------
     name : str
+        Name of the study, used in file names and labels [-].
     system : str or System
-        A :class:`~rti_tube.studies.system.System`, a shipped system's name (``"two_mass"``,
-        ``"inertia_wheel"``) or a user's ``"package.module:attr"``.
+        The system under study: a :class:`~rti_tube.studies.system.System`, a shipped system's name
+        (``"two_mass"``, ``"inertia_wheel"``) or a user's ``"package.module:attr"`` [-].
     x0 : tuple
-        Initial state ``(q, dq)`` of the plant [the system's position and velocity units].
+        Initial state ``(q, dq)`` of the plant, ``2 n`` values [position, velocity].
     tf, n_intervals : float, int
-        Time grid ``t_k = k tf / n_intervals`` (A10: 120 intervals, 121 nodes).
+        Time grid ``t_k = k tf / n_intervals``: the horizon ``tf`` [s] and its number of sampling
+        intervals [-]. The sampling period is ``h = tf / n_intervals`` (A10: 120 intervals, 121 nodes).
     reference : ReferenceSpec
-        The output reference ``y_d(t)``.
+        The output reference ``y_d(t)`` through passage points [output]. On the command line a JSON
+        object ``{"kind": ..., "times": [...], "values": [...]}`` (times [s]).
     tolerance : float
-        Output error that switches the MPC on (Algorithm 1) [the output's unit].
+        Output error ``|y_d - y|`` above which Algorithm 1 switches the MPC on [output]. It is
+        also the band the verdict of a run checks after the MPC phase.
     figure, description : str
+        The paper's figure the scenario reproduces, and a one-line description (labels only) [-].
     model_options, design_options : tuple of (name, value)
-        Structural options of the system's model and design factories (two-mass: ``spring``;
-        ``tuning``; inertia wheel: ``reading``, ``m1``, ...).
+        Structural options of the system's model and design factories, as ``(name, value)`` pairs [-].
+        Two-mass: ``spring``; ``tuning``; inertia wheel: ``reading``, ``m1``, ...
     k_v, tube_bound : float, optional
-        Override the design's damping injection ``k_v`` and tube bound (``eps`` of eq. 25 or
-        ``mu`` of eq. 36); ``None``: the design's own value.
+        Override the design's damping injection ``k_v`` and its tube bound ``eps`` (eq. 25) or
+        ``mu`` (eq. 36) [the design's own units]; ``None``: the design's own value.
     plant_params : tuple of (name, value)
-        Parameters of the true plant that differ from the model (two-mass ``b = 9``).
+        Parameters of the true plant that differ from the model, ``(name, value)`` pairs [the
+        model's parameter units]. The two-mass plant has ``b = 9`` N s/m against the model's 7.
     disturbance : tuple of float
-        Constant generalized force on the plant [N or N m] (``()``: none). Its length is the
-        number of coordinates.
+        Constant generalized force on the plant, one value per coordinate [input] (``()``: none).
     k_m, k_a : float
-        Policy gains (eq. 52).
+        Policy gains of eq. (52): the plant receives ``pi = k_m u + k_a u_aux``, the MPC's input
+        ``u`` and the IDA-PBC law's ``u_aux`` [-].
     R, gamma_obj, alpha_min : float
-        P3 weights and the alpha bound.
+        P3's cost ``sum [gamma_obj alpha^2 + R u^2] h``: the input weight ``R`` [1/input^2 s], the
+        weight of the tube rate ``gamma_obj`` [-] and the lower bound ``alpha_min`` of the tube
+        rate ``alpha`` [-].
     ff_Q, ff_R : float
-        P1 weights; ``ff_ic`` fixed/free initial state of P1 (seed-math 6.1).
+        Weights of the feed-forward problem P1 on the output error [1/output^2 s] and the input
+        [1/input^2 s].
+    ff_ic : {"fixed", "free"}
+        Initial state of P1: the plant's ``x0`` (``"fixed"``) or its own choice (``"free"``,
+        the paper's reading; paper-errata 6.1) [-].
     p2_Q, p2_R : float
-        P2 weights (not given by the paper).
+        Weights of the baseline MPC P2 on the output error [1/output^2 s] and the input's change
+        [1/input^2 s] (not given by the paper).
     fixed_alpha : float
-        The tube rate of the "tube-MPC with fixed alpha" comparison.
+        The constant tube rate of the controller ``p3_fixed_alpha`` [-].
     observer_gamma : float
-        I&I gain (``Gamma = gamma I``); 0 disables the observer.
+        Gain of the disturbance observer (immersion and invariance, ``Gamma = gamma I``) [-]; 0
+        disables the observer.
     inner_substeps : int
-        Inner-loop rate of the ancillary part (1: zero-order hold at ``h``; E18).
+        Ancillary-law evaluations per sampling period while the MPC is on [-] (1: the input held
+        over the period, zero-order hold; E18).
     horizon : {"shrinking", "receding"}
+        The MPC's window: from the current tick to ``tf`` (``"shrinking"``) or ``N_receding``
+        nodes ahead (``"receding"``) [-].
     N_receding : int
+        Nodes of the receding window, the current one included [-].
     blowup_bound : float
-        The run stops (diverged) when ``max |x|`` exceeds it, or when the state leaves the
-        system's :class:`~rti_tube.studies.system.Envelope` (inertia wheel: fallen).
+        The run stops, counted as diverged, when ``max |x|`` exceeds this [position, velocity];
+        also when the state leaves the system's
+        :class:`~rti_tube.studies.system.Envelope` (inertia wheel: fallen).
     plant_integrator : {"Radau", "BDF", "DOP853", "genalpha"}
-        Integrator of the true plant (``Plant(integrator=...)``). Under a zero-order hold the plant
-        sees its open-loop dynamics, which are not stiff for either example; the two-mass
+        Integrator of the true plant (``Plant(integrator=...)``) [-]. Under a zero-order hold the
+        plant sees its open-loop dynamics, which are not stiff for either example; the two-mass
         scenarios use ``"DOP853"`` (ten times faster than Radau, same states to ~1e-9:
         ``tests/paper``), the inertia wheel keeps Radau.
     u_max : float, optional
-        Input limit imposed inside the MPCs (not in the paper): ``|u| <= u_max`` in P2,
-        ``|k_m u + k_a u_aux| <= u_max`` in P3 [N or N m]. The feed-forward is not limited.
+        Input limit imposed inside the MPCs and on the supervisor's input [input]: ``|u| <= u_max``
+        in P2, ``|k_m u + k_a u_aux| <= u_max`` in P3 (not in the paper; ``None``: no limit).
     y_limits : (float, float), optional
-        Output limits imposed inside the MPCs: plain in P2, tightened by the tube in P3 (C1).
+        Output limits ``(lo, hi)`` imposed inside the MPCs [output]: plain in P2, tightened by the
+        tube in P3 (C1); ``None``: none.
     limit_weight : float, optional
-        ``None``: hard output limits; else elastic with this weight (``TubeMPCProblem.limit_weight``).
+        Weight of the elastic output limits' slack [1/output^2 s]; ``None``: hard output limits
+        (``TubeMPCProblem.limit_weight``).
     terminal : {"hard", "soft"}
-        Terminal condition of P2 and P3 (``"p3_coupled"`` is always soft). With input limits a
-        hard terminal equality on a short window can make the QP infeasible (C4).
+        Terminal condition of P2 and P3 [-] (``"p3_coupled"`` is always soft). With input limits
+        a hard terminal equality on a short window can make the QP infeasible (C4).
     input_hold : {"zoh", "foh"}
-        How P1-P3 model the input between nodes (T1): held (the default, what ``step()``
-        returns) or ramped to the next node's (the plant then ramps it too).
+        How P1-P3 model the input between nodes [-]: held (``"zoh"``, the default, what
+        ``step()`` returns) or ramped to the next node's (``"foh"``; the plant then ramps it too; T1).
     substeps : int
-        Integrator steps of the transcription per control interval (T1).
+        Integrator steps of the transcription per sampling period [-] (T1).
     tube_force : tuple of float
-        ``"p3_tube"`` (the sampled tube, docs/decisions.md F3): bounds on the unknown generalized
-        forces of the true plant per coordinate [N or N m] (``TubeBounds.force``; ``()``: none).
+        Bounds on the unknown generalized forces on the true plant, one per coordinate [input];
+        ``()``: none. What the sampled tube of ``"p3_tube"`` must hold for
+        (``TubeBounds.force``; docs/decisions.md F3); a bound > 0 also makes ``"p3_tube"`` the
+        scenario's own controller.
     tube_measurement : tuple of float
-        ``"p3_tube"``: bounds on the measurement error per state component (``()``: none).
+        Bounds on the measurement error, one per state component [position, velocity]; ``()``:
+        none. For ``"p3_tube"`` (``TubeBounds.measurement``).
     tube_prediction : tuple of float
-        ``"p3_tube"``: bounds on the plan's one-step prediction error per state component (the
-        transcription's integrator against the exact sampled model; ``TubeBounds.prediction``).
+        Bounds on the plan's one-step prediction error, one per state component [position,
+        velocity]; ``()``: none. For ``"p3_tube"``: the transcription's integrator against the
+        exact sampled model (``TubeBounds.prediction``).
     tube_Q : float, optional
-        ``"p3_tube"``: weight of its tracking term [1/m^2 s or 1/rad^2 s] (``None``: ``p2_Q``, P2's).
+        Weight of the tracking term of the tube-MPCs (``"p3_tube"``, ``"p3_dynamic"``) [1/output^2 s];
+        ``None``: the feed-forward's trade-off ``R ff_Q / ff_R`` (:meth:`tracking_weight`).
     tube_plant_params : tuple of parameter sets
-        ``"p3_tube"``: the true plants the tube must hold for, each as ``(name, value)`` pairs of
-        the model's parameters (e.g. the ends of a damping range).
+        The true plants the tube of ``"p3_tube"`` must hold for, each as ``(name, value)`` pairs
+        of the model's parameters [the model's parameter units], e.g. the ends of a damping range.
+        ``"p3_tube"`` needs at least one of ``tube_force``, ``tube_measurement``,
+        ``tube_prediction`` > 0 or a ``tube_plant_params`` entry: with none its tube has zero width
+        and it is refused.
+    tube_gain_weight : float
+        Cost of the dynamic tube's gain, ``weight sum_i kappa_i^2 h`` (``TubeGain.weight``), for
+        ``"p3_dynamic"`` [1/s].
+    tube_gain_step : float
+        Proximal weight of a gain's change per tick (``TubeGain.step_weight``), for ``"p3_dynamic"``
+        [-].
+    switch_lookahead : int, optional
+        Periods over which the feed-forward alone must keep the output limits (with its own tube) for
+        Algorithm 1 to leave the MPC off, for the sampled tubes with ``y_limits`` [-]; ``None``: the
+        MPC's window length less one, at most 40 (docs/decisions.md D3).
+    notes : tuple of str
+        Free-text remarks kept with the scenario (reports) [-].
     """
 
     name: str
@@ -180,7 +233,7 @@ class Scenario:
     tube_bound: float | None = None
     plant_params: tuple[tuple[str, float], ...] = ()
     disturbance: tuple[float, ...] = ()
-    k_m: float = 1.0
+    k_m: float | None = None
     k_a: float = 1.0
     R: float = 0.5
     gamma_obj: float = 0.7
@@ -208,6 +261,9 @@ class Scenario:
     tube_prediction: tuple[float, ...] = ()
     tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
+    tube_gain_weight: float = 0.1
+    tube_gain_step: float = 0.0
+    switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -244,9 +300,10 @@ class Scenario:
             object.__setattr__(self, "disturbance", tuple(float(v) for v in d))
         for name in ("k_v", "tube_bound", "u_max", "limit_weight", "tube_Q"):
             optional_real(getattr(self, name), name, lo=0.0, lo_open=True, hi=1e12)
-        for name in ("k_m", "k_a"):
-            real(getattr(self, name), name, lo=-1e6, hi=1e6)
-        for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R"):
+        if self.k_m is not None:
+            real(self.k_m, "k_m", lo=-1e6, hi=1e6)
+        real(self.k_a, "k_a", lo=-1e6, hi=1e6)
+        for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R", "tube_gain_weight", "tube_gain_step"):
             real(getattr(self, name), name, lo=0.0, hi=1e12)
         real(self.alpha_min, "alpha_min", lo=0.0, lo_open=True, hi=1e6)
         real(self.fixed_alpha, "fixed_alpha", lo=0.0, lo_open=True, hi=1e6)
@@ -268,6 +325,8 @@ class Scenario:
             check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))  # type: ignore[union-attr]
         integer(self.N_receding, "N_receding", lo=2, hi=10**6)
+        if self.switch_lookahead is not None:
+            integer(self.switch_lookahead, "switch_lookahead", lo=1, hi=10**6)
         if self.horizon == "receding" and self.N_receding > self.n_intervals + 1:
             raise SettingsError(f"`horizon` 'receding' with `N_receding` = {self.N_receding} nodes exceeds the grid's "
                                 f"{self.n_intervals + 1} samples (`n_intervals` + 1).")
@@ -322,6 +381,24 @@ class Scenario:
             raise SettingsError(f"the reference of {self.name!r} is not finite on [0, {self.tf}] s.")
         return Reference(vals, self.h)
 
+    def policy_gains(self, controller: str) -> tuple[float, float]:
+        """``(k_m, k_a)`` of eq. (52) for a controller kind: ``k_m`` as given, else the paper's 1 for its literal P3
+        (``"p3"``, ``"p3_fixed_alpha"``) and ``k_a + 1`` for the P3 variants whose plan is driven by the policy: the
+        MPC's input on top of the law (with ``k_m = k_a`` the plant receives the law alone, whatever the MPC
+        plans, A8)."""
+        if self.k_m is not None:
+            return float(self.k_m), float(self.k_a)
+        if controller in ("p3", "p3_fixed_alpha"):
+            return 1.0, float(self.k_a)
+        return float(self.k_a) + 1.0, float(self.k_a)
+
+    def tracking_weight(self) -> float:
+        """The tube-MPC's tracking weight: ``tube_Q`` as given, else the feed-forward's trade-off ``R ff_Q / ff_R``
+        between the output error and the input [1/output^2 s]."""
+        if self.tube_Q is not None:
+            return float(self.tube_Q)
+        return float(self.R) * float(self.ff_Q) / float(self.ff_R) if self.ff_R > 0.0 else float(self.p2_Q)
+
     def with_(self, **changes: object) -> Scenario:
         """A modified copy (``dataclasses.replace``)."""
         return replace(self, **changes)  # type: ignore[arg-type]
@@ -336,8 +413,17 @@ _TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
 _TM_TUBE = dict(tube_plant_params=((("b", 7.0),), (("b", 11.0),)), tube_force=(0.0, 0.0),
                 tube_prediction=(0.0126, 0.0053, 0.1, 0.037))
 _TM = dict(x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
-           k_m=1.0, k_a=1.0, R=0.5, gamma_obj=0.7, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
+           k_a=1.0, R=0.5, gamma_obj=0.7, tube_Q=100.0, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
 _TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
+#: The two-mass example with the method at work (the README's first command): the paper's plant (b = 9 against
+#: the model's 7), reference and tolerance, and an output limit below the reference's plateau, x2 <= 1.45 m, that
+#: every controller must ride for 18 s. Inside the MPCs: |u| <= 15 N, the limits elastic with W = 1e4 1/m^2 s (an
+#: exact penalty for the tube-MPCs), a soft terminal, 4 integrator steps per period (the plan's one-step error then
+#: 0.16 mm instead of 3.5 mm, T1); k_m = 2: the MPC's input on top of the law (with the paper's k_m = k_a = 1 the
+#: plant receives the law alone, A8). The tube holds for the damper range b in [7, 11] and the integrator's error
+#: (derived from the scenario: 1.5x the largest one-step error along the feed-forward).
+_TM_LIMIT = dict(y_limits=(0.8, 1.45), limit_weight=1e4, u_max=15.0, terminal="soft", substeps=4, k_m=2.0,
+                 tube_prediction=())
 
 #: Inertia wheel, Sect. 5.2 as printed: q(0) = (0, 0.01) rad, q'(0) = (0.1874, 0.1074) rad/s.
 _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
@@ -349,7 +435,7 @@ _IWP_DELTA = tuple(float(v) for v in iwp.paper_disturbance(iwp.inertia_wheel_pen
 #: The printed numbers of Sect. 5.2.1; the observer gain is the printed gamma = 3.5 with the library's
 #: default form Gamma = gamma I (E8).
 _IWP = dict(tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7, observer_gamma=3.5,
-            reference=_IWP_REF, disturbance=_IWP_DELTA)
+            reference=_IWP_REF, disturbance=_IWP_DELTA, tube_force=tuple(abs(v) for v in _IWP_DELTA))
 #: The paper's IDA-PBC numbers (m1 = 0.4, m3 = 5, psi = 1, k_p = 2, k_v = 0.8) for the printed scenarios; the
 #: others use the library's default design, stable with the plant's friction (docs/decisions.md F1).
 _PAPER = (("tuning", "paper"),)
@@ -382,38 +468,20 @@ def _iw(**kw: Any) -> Scenario:
     return INERTIA_WHEEL.scenario(**{**_IWP, **kw})
 
 
-_add(_tm(name="two_mass", figure="Fig. 3, 4", description="two-mass-spring-damper, linear spring, smooth reference",
-         reference=_TM_SMOOTH))
-_add(_tm(name="two_mass_free_ic", figure="Fig. 3 (P1 free IC)",
-         description="as two_mass, but P1 chooses its own initial state (the paper's reading); the plant "
-                     "still starts at the printed x0",
-         reference=_TM_SMOOTH, ff_ic="free"))
-_add(_tm(name="two_mass_linear_interp", figure="Fig. 5",
-         description="two-mass-spring-damper, same passage points, linear interpolation",
+_add(_tm(**about("two_mass"), reference=_TM_SMOOTH, **_TM_LIMIT))
+_add(_tm(**about("two_mass_paper"), reference=_TM_SMOOTH))
+_add(_tm(**about("two_mass_free_ic"), reference=_TM_SMOOTH, ff_ic="free"))
+_add(_tm(**about("two_mass_linear_interp"),
          reference=ReferenceSpec(kind="linear", times=_TM_POINTS_T, values=_TM_POINTS_Y)))
-_add(_tm(name="two_mass_pulse", figure="Fig. 6", description="two-mass-spring-damper, pulse command",
-         reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5))))
-_add(_tm(name="two_mass_nonlinear", figure="Fig. 7",
-         description="two-mass-spring-damper, nonlinear spring k1 = k10 + k11 x1^2 (k10 = 5, k11 = 0.05)",
-         model_options=(("spring", "nonlinear"),), reference=_TM_SMOOTH))
-_add(_iw(name="inertia_wheel_printed", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, printed tuning (k_v = 0.8, k_m = 20, k_a = -4): falls (E14, E18)",
-         x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
-_add(_iw(name="inertia_wheel", figure="Fig. 9, 10",
-         description="inertia-wheel pendulum, working tuning: the law in the loop (k_m = 1.25, k_a = 0.25), receding 8-node P3",
-         x0=_IWP_X0, **_IWP_WORKING))
-_add(_iw(name="inertia_wheel_q1_02_printed", figure="Fig. 11",
-         description="inertia wheel, larger angles (q1 >= 0.2), printed k_m = 10, k_a = -5",
-         x0=_IWP_X0_FIG11, k_m=10.0, k_a=-5.0, design_options=_PAPER))
-_add(_iw(name="inertia_wheel_q1_02", figure="Fig. 11",
-         description="inertia wheel, larger angles (q1 >= 0.2), working tuning",
-         x0=_IWP_X0_FIG11, **_IWP_WORKING))
-_add(_iw(name="inertia_wheel_q1_1_printed", figure="Fig. 12",
-         description="inertia wheel, larger angles (q1 >= 1), printed k_m = 2, k_a = -1.2",
-         x0=_IWP_X0_FIG12, k_m=2.0, k_a=-1.2, design_options=_PAPER))
-_add(_iw(name="inertia_wheel_q1_1", figure="Fig. 12",
-         description="inertia wheel, larger angles (q1 >= 1), working tuning",
-         x0=_IWP_X0_FIG12, **_IWP_WORKING))
+_add(_tm(**about("two_mass_pulse"), reference=ReferenceSpec(kind="pulse", times=(6.0, 18.0), values=(1.0, 1.5))))
+_add(_tm(**about("two_mass_nonlinear"), model_options=(("spring", "nonlinear"),), reference=_TM_SMOOTH))
+# the printed tuning falls (docs/decisions.md E14, E18)
+_add(_iw(**about("inertia_wheel_printed"), x0=_IWP_X0, k_m=20.0, k_a=-4.0, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel"), x0=_IWP_X0, **_IWP_WORKING))
+_add(_iw(**about("inertia_wheel_q1_02_printed"), x0=_IWP_X0_FIG11, k_m=10.0, k_a=-5.0, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel_q1_02"), x0=_IWP_X0_FIG11, **_IWP_WORKING))
+_add(_iw(**about("inertia_wheel_q1_1_printed"), x0=_IWP_X0_FIG12, k_m=2.0, k_a=-1.2, design_options=_PAPER))
+_add(_iw(**about("inertia_wheel_q1_1"), x0=_IWP_X0_FIG12, **_IWP_WORKING))
 
 
 def get_scenario(name: str) -> Scenario:
@@ -435,15 +503,45 @@ def get_scenario(name: str) -> Scenario:
 
 @functools.lru_cache(maxsize=64)
 def _import_scenario(ref: str) -> Scenario:
-    obj = import_object(ref)
-    if callable(obj) and not isinstance(obj, (Scenario, System)):
-        obj = call_user(obj, ref)
+    obj, gave = _call_factory(import_object(ref), ref, (Scenario, System), "an rti_tube Scenario or System")
     if isinstance(obj, System):
         object.__setattr__(obj, "_ref", ref)
         obj = obj.scenario()
     if not isinstance(obj, Scenario):
-        raise SettingsError(f"{ref!r} is a {type(obj).__name__}, not an rti_tube Scenario or System.")
+        raise SettingsError(f"{ref!r} {gave} {_kind_of(obj)}, not an rti_tube Scenario or System (expected one, or "
+                            "a function without arguments that returns one).")
     return obj
+
+
+def field_help() -> dict[str, tuple[str, str]]:
+    """Every :class:`Scenario` field -> (its type, its one-line meaning with the unit), read from the
+    Attributes section of the class docstring (so the command's ``--set help`` cannot drift from it).
+
+    An entry naming several fields (``tf, n_intervals : float, int``) gives each its own type and
+    the shared meaning. The meaning is the entry's first sentence, with the reST markup removed.
+    """
+    doc = inspect.cleandoc(Scenario.__doc__ or "")
+    body = doc.split("Attributes\n----------\n", 1)[1]
+    entries: list[tuple[str, list[str]]] = []
+    for line in body.splitlines():
+        if line and not line[0].isspace() and " : " in line:
+            entries.append((line, []))
+        elif entries and line.strip():
+            entries[-1][1].append(line.strip())
+    out: dict[str, tuple[str, str]] = {}
+    for head, text in entries:
+        names, _, kinds = head.partition(" : ")
+        fields = [n.strip() for n in names.split(",")]
+        parts = [t.strip() for t in kinds.split(",")]
+        # "float, int" types two fields one each; "float, optional" or "tuple of (name, value)" types them all
+        types = parts if (len(parts) == len(fields) > 1 and "(" not in kinds and "optional" not in parts) \
+            else [kinds.strip()] * len(fields)
+        plain = re.sub(r":\w+:`~?(?:[\w.]+\.)?(\w+)`", r"\1", " ".join(text)).replace("``", "")
+        m = re.search(r"(?<!e\.g)(?<!i\.e)(?<!eq)(?<!Fig)\.(\s|$)", plain)
+        first = plain[: m.start() + 1] if m else plain
+        for f, t in zip(fields, types):
+            out[f] = (t, first)
+    return out
 
 
 def scenario_names() -> list[str]:

@@ -5,7 +5,7 @@
 * :class:`TubeMPCProblem` -- P3: dynamic tube-MPC (Sect. 4.4), literal by default, with a fixed
   ``alpha`` for the paper's "tube-MPC with fixed alpha" comparison.
 
-The horizon conventions follow seed-math A9/A10: ``N`` nodes ``t_k + i h``, ``i = 0..N-1``.
+The horizon conventions follow the checked mathematics (docs/paper-errata.md) A9/A10: ``N`` nodes ``t_k + i h``, ``i = 0..N-1``.
 The shrinking horizon of the paper ends at the last grid point of the reference; the
 receding horizon keeps ``N`` fixed and ends at ``t_k + (N-1) h``.
 """
@@ -22,6 +22,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, boolean, in_closed_interval, integer, one_of, real
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.dynamic_tube import TubeGain
 from ..ancillary.sampled_tube import TubeBounds
 from .kernels import window_rows_into
 from ..errors import SettingsError
@@ -145,7 +146,7 @@ class Reference:
 
 @dataclass(frozen=True, kw_only=True)
 class Scaling:
-    """Variable and row scaling of the QP (seed-math; docs/decisions.md T3).
+    """Variable and row scaling of the QP (the checked mathematics (docs/paper-errata.md); docs/decisions.md T3).
 
     The QP solves for ``x / s_kind``, with ``s_kind`` the typical magnitude of each variable kind
     (``q``, ``dq``, ``ddq``, ``a``, ``u``, ``c``, ``alpha``, ``dc``, ``dalpha``, ``u_aux``). Kinds not
@@ -257,7 +258,7 @@ def _check_reference(ref: object, model: MechanicalModel, h: float | None) -> No
 class FeedforwardProblem:
     """P1: offline feed-forward over the whole reference (eq. P1, Sect. 3.3).
 
-    ``min sum_i [e_i^T Q e_i + u_i^T R u_i] h`` over all nodes (seed-math A9: every input is in
+    ``min sum_i [e_i^T Q e_i + u_i^T R u_i] h`` over all nodes (the checked mathematics (docs/paper-errata.md) A9: every input is in
     the cost, so none is left free), ``e_i = y_d(t_i) - y(q_i)``, subject to the equation of
     motion at every node (with the input held over each interval by default, T1),
     generalized-alpha between nodes, ``a_0 = ddq_0`` (A2) and the terminal output
@@ -272,11 +273,11 @@ class FeedforwardProblem:
         ``y_d`` on the transcription grid; the problem has ``reference.K`` nodes (pre- and
         post-actuation are simply reference samples before/after the motion).
     Q : float or array
-        Tracking weight [1/m^2 s] (seed-math 6.1: ``Q/R >= 2e4`` to avoid the weak-form bias).
+        Tracking weight [1/m^2 s] (paper-errata 6.1: ``Q/R >= 2e4`` to avoid the weak-form bias).
     R : float or array
         Effort weight [1/N^2 s].
     ic : {"fixed", "free"}
-        Fix ``x(t_0) = x0`` (default, seed-math 6.1) or leave it to the optimizer (the paper).
+        Fix ``x(t_0) = x0`` (default, paper-errata 6.1) or leave it to the optimizer (the paper).
     x0 : array_like, shape (2n,), optional
         Initial state for ``ic="fixed"``.
     input_hold : {"zoh", "foh"}
@@ -340,7 +341,7 @@ class BaselineMPCProblem:
     measured ``q`` *and* ``dq`` at the first node (A1),
     ``a_0 = ddq_0`` (A2) and the terminal output. The terminal equality is replaced by a
     penalty ``terminal_weight |e_N|^2`` when the window has fewer than ``min_hard_nodes`` nodes
-    (seed-math 6.2; not in the paper).
+    (paper-errata 6.2; not in the paper).
 
     Attributes
     ----------
@@ -355,9 +356,9 @@ class BaselineMPCProblem:
     min_hard_nodes : int
     input_cost : {"rate", "level"}
         Penalise ``du`` (P2, default) or ``u`` itself (``Q = 0`` then gives the nominal block of
-        the literal P3: the "tube-free problem" of seed-math 6.4).
+        the literal P3: the "tube-free problem" of paper-errata 6.4).
     pseudo_acceleration : {"reset", "carry"}
-        ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, seed-math 1.4). ``"carry"``: from the
+        ``"reset"``: ``a_0 = ddq_0`` at every tick (A2, paper-errata 1.4). ``"carry"``: from the
         second RTI tick on, ``a_0 - ddq_0`` keeps the value of the shifted plan (the integrator's
         memory is carried over, so the shifted plan stays consistent and warm starts improve).
     u_max : float, optional
@@ -424,7 +425,7 @@ class TubeMPCProblem:
     form), the backward-Euler integration of ``c`` (A3), ``c_0 = c_ctrl`` (A5), ``c_aux``
     (``u_aux + u = u_ida(q, dq; alpha, c)``), ``c_alpha`` (forward difference, last node repeated),
     ``alpha >= alpha_min > 0``, ``c >= 0``, ``alpha c <= k_v - kv_margin`` (A4) and, optionally,
-    ``c <= c_max`` (seed-math 9.3).
+    ``c <= c_max`` (paper-errata 9.3).
 
     As printed, the problem decouples (A7): ``alpha* = alpha_min`` and ``u*`` does not depend on
     the tube. That is the paper's mode and the default here.
@@ -462,7 +463,7 @@ class TubeMPCProblem:
         Policy gains of eq. (52) used by ``prediction="policy"`` and by ``u_max`` (the supervisor
         must apply the same).
     tracking_Q : float
-        Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (seed-math 6.4 (a);
+        Weight of the P2 tracking term ``sum e^T Q e h`` added to the cost (paper-errata 6.4 (a);
         0: the paper's P3) [1/m^2 s or 1/rad^2 s].
     u_max : float, optional
         Limit ``|k_m u + k_a u_aux| <= u_max`` on the applied input at every node [N or N m].
@@ -479,6 +480,11 @@ class TubeMPCProblem:
         stays feasible when the tube at activation is wider than the distance to a limit; a
         quadratic penalty lets an active limit be exceeded by about ``multiplier / (2 W h)``, so
         choose ``W`` large against the other weights.
+    limit_l1 : float, optional
+        With elastic limits, also the linear cost ``limit_l1 sum_k s_k h`` of the slack: an exact
+        penalty, so that the slack stays zero wherever the (tightened) limits can be met at all, once
+        ``limit_l1`` exceeds the limit rows' multipliers (the quadratic penalty alone lets a limit be
+        exceeded by ``multiplier / (2 W h)``) [1/m s or 1/rad s]. ``None``: none.
     tightening_eta : float
         ``eta`` of the tightening margin (keeps ``m`` differentiable at ``c = 0``).
     tube : {"continuous", "sampled"}
@@ -497,6 +503,13 @@ class TubeMPCProblem:
     tube_plants : tuple of MechanicalModel
         ``tube="sampled"``: the true plants the tube must hold for (e.g. the ends of a damping
         range; the design's model is always included): ``beta`` is the worst over them.
+    tube_gain : TubeGain, optional
+        ``tube="sampled"``: the dynamic tube (docs/decisions.md D1-D4). Every node gets a gain
+        ``kappa_i`` in ``[0, kappa_max]`` (a decision, cost ``tube_gain.weight kappa_i^2 h``) of the
+        feedback the tube assumes on the error, ``K_0 + kappa_i K_1``, and the limits are tightened by
+        the exact worst case along the chosen gains, ``beta_i(kappa)``; with ``u_max`` the input keeps
+        the worst-case ancillary action in reserve. ``None``: the static sampled tube (``kappa = 0``,
+        the tightening is data).
     input_hold, substeps : as in :class:`FeedforwardProblem`.
     rho_inf : float
     scaling : Scaling
@@ -523,10 +536,12 @@ class TubeMPCProblem:
     u_max: float | None = None
     y_limits: tuple[float, float] | None = None
     limit_weight: float | None = None
+    limit_l1: float | None = None
     tightening_eta: float = 1e-6
     tube: Literal["continuous", "sampled"] = "continuous"
     tube_bounds: TubeBounds | None = None
     tube_plants: tuple[MechanicalModel, ...] = ()
+    tube_gain: TubeGain | None = None
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
     rho_inf: float = 0.9
@@ -543,6 +558,10 @@ class TubeMPCProblem:
         if self.u_max is not None:
             real(self.u_max, "u_max", lo=0.0, lo_open=True, hi=1e12)
         check_output_limits(self.y_limits, self.limit_weight)
+        if self.limit_l1 is not None:
+            if self.limit_weight is None:
+                raise SettingsError("`limit_l1` is a penalty of the elastic limits' slack: give `limit_weight` too.")
+            real(self.limit_l1, "limit_l1", lo=0.0, lo_open=True, hi=1e12)
         real(self.tightening_eta, "tightening_eta", lo=0.0, lo_open=True, hi=1e6)
         boolean(self.predict_disturbance, "predict_disturbance")
         _check_scaling(self.scaling)
@@ -572,10 +591,12 @@ class TubeMPCProblem:
         plants = tuple(self.tube_plants)
         object.__setattr__(self, "tube_plants", plants)
         if self.tube != "sampled":
-            if self.tube_bounds is not None or plants:
-                raise SettingsError("`tube_bounds` and `tube_plants` belong to tube='sampled'; the continuous "
-                                    "tube (eq. 25/36) takes its bound from the design.")
+            if self.tube_bounds is not None or plants or self.tube_gain is not None:
+                raise SettingsError("`tube_bounds`, `tube_plants` and `tube_gain` belong to tube='sampled'; the "
+                                    "continuous tube (eq. 25/36) takes its bound from the design.")
             return
+        if self.tube_gain is not None and not isinstance(self.tube_gain, TubeGain):
+            raise SettingsError(f"`tube_gain` must be a TubeGain, got {type(self.tube_gain).__name__}.")
         if self.prediction != "policy":
             raise SettingsError("tube='sampled' is the tube of the loop the plant receives: give prediction='policy' "
                                 f"(got prediction={self.prediction!r}).")

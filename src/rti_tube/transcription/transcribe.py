@@ -1,6 +1,6 @@
 """Direct transcription of P1, P2 and P3 into a :class:`SparseNLP` with per-tick data setters.
 
-What the paper leaves implicit is decided here (seed-math 6, ``docs/decisions.md``):
+What the paper leaves implicit is decided here (paper-errata 6, ``docs/decisions.md``):
 
 * A1: the first node's velocity is fixed with its position (``x_init``);
 * A2: ``a_0 = ddq_0`` (``a_init``);
@@ -29,6 +29,7 @@ import numpy as np
 from .._typing import ArrayLike, FloatArray, IntArray
 from .._validate import as_vector
 from ..ancillary.ida_pbc import IdaPbcDesign
+from ..ancillary.dynamic_tube import GainDirections, TubeWindow, gain_directions, mismatch_basis, tube_window
 from ..ancillary.sampled_tube import SampledTightening, TubeBounds, sampled_tightening
 from ..codegen import KernelSpec, compile_kernels
 from ..errors import SettingsError
@@ -37,10 +38,13 @@ from ..models.base import MechanicalModel
 from .layout import RowLayout, VariableLayout
 from .nlp import INF, KernelBlock, SparseNLP
 from .problems import BaselineMPCProblem, FeedforwardProblem, Reference, TubeMPCProblem
+from .tube_block import TighteningKernel
 
 __all__ = ["Transcription", "transcribe"]
 
 MECH_KINDS = ("q", "dq", "ddq", "a")
+#: Interior points per interval at which the dynamic tube bounds the plan's velocity through a damper mismatch.
+ZETA_INNER = 3
 #: Lags of the sampled tube's damper-mismatch term taken exactly; longer ones are bounded by a
 #: geometric envelope through an accumulator (F3.4), which keeps the KKT matrix banded.
 ZETA_LAGS = 8
@@ -124,8 +128,17 @@ class Transcription:
         #: P3's tube: "continuous" (eq. 25/36, the c/alpha variables) or "sampled" (F3); None for P1/P2
         self.tube_mode: str | None = str(problem.tube) if isinstance(problem, TubeMPCProblem) else None
         self.sampled: SampledTightening | None = None
+        #: the dynamic tube (P3 with tube="sampled" and a tube_gain, D1-D4): the gains' directions and the
+        #: tightening block; None otherwise
+        self.gains: GainDirections | None = None
+        self.tube_window: TubeWindow | None = None
+        self.tight_kernel: TighteningKernel | None = None
+        #: the dynamic tube: the nodes over which its narrowest tube fits inside the output limits (N: all)
+        self.tube_fits_nodes = int(N)
         self._n_zeta = 0
         self.N, self.h = int(N), float(h)
+        self.dynamic = False
+        self._dtil = np.zeros(model.n)   # the estimate of the last set_estimate (the dynamic tube's targets)
         if self.kind != "P1" and self.N > self.reference.K and problem.horizon.mode == "shrinking":  # type: ignore[union-attr]
             raise SettingsError(f"a shrinking horizon of N={self.N} nodes exceeds the reference ({self.reference.K}).")
         self.mode = "shrinking" if self.kind == "P1" else problem.horizon.mode  # type: ignore[union-attr]
@@ -147,15 +160,28 @@ class Transcription:
             prob3 = problem
             assert isinstance(prob3, TubeMPCProblem) and self.design is not None
             bounds = prob3.tube_bounds if prob3.tube_bounds is not None else TubeBounds(force=(0.0,) * n)
+            # the dynamic tube chooses its gain: its zero-gain end (the static tube) may not contract (D1)
             self.sampled = sampled_tightening(self.design, h, self.N, bounds, plants=prob3.tube_plants,
-                                              k_a=float(prob3.k_a), r=self.reference.values[0])
-            self._n_zeta = int(self.sampled.mismatch_cols.size) if prob3.y_limits is not None else 0
+                                              k_a=float(prob3.k_a), r=self.reference.values[0],
+                                              allow_unstable=prob3.tube_gain is not None)
+            self.dynamic = prob3.tube_gain is not None
+            tightened = prob3.y_limits is not None or (self.dynamic and prob3.u_max is not None)
+            if self.dynamic:
+                # the states through which the damping set acts (one column for a damper range, D2)
+                self._mis_basis = mismatch_basis(self.design, prob3.tube_plants, k_a=float(prob3.k_a),
+                                                 r=self.reference.values[0])
+                self._n_zeta = int(self._mis_basis.shape[1]) if tightened else 0
+            else:
+                self._n_zeta = int(self.sampled.mismatch_cols.size) if tightened else 0
+            if self.dynamic:
+                kinds += [("kappa", 1)]   # the gain of each interval (D1)
             if self._n_zeta:
                 # zeta_i >= |dq_k| of the plan over interval i, for the damping a plant changes (F3.4);
-                # lags below L exactly, the tail through a geometric accumulator sigma (banded)
+                # static tube: lags below L exactly, the tail through a geometric accumulator sigma (banded);
+                # dynamic tube: every lag exactly, through the tightening block (D2)
                 self._zeta_L = min(ZETA_LAGS, self.N - 1)
                 kinds += [("zeta", self._n_zeta)]
-                if self._zeta_L < self.N - 1:
+                if self._zeta_L < self.N - 1 and not self.dynamic:
                     kinds += [("sigma", self._n_zeta)]
         else:
             kinds += [("u", m)]
@@ -186,11 +212,22 @@ class Transcription:
         elif self.tube_mode == "sampled":
             row_kinds += [("c_aux", m, nodes)]
             if problem.u_max is not None:  # type: ignore[union-attr]
-                row_kinds += [("u_applied", m, nodes)]
+                # the dynamic tube tightens the two sides apart (upper rows, then lower rows; D2)
+                row_kinds += [("u_applied", 2 * m if self.dynamic else m, nodes)]
+            if self.dynamic:
+                row_kinds += [("kappa_bound", 1, nodes)]
+                res_kinds += [("kappa", 1, nodes)]
+                blk = problem.tube_gain.blocks(self.N)  # type: ignore[union-attr]
+                self._kappa_blocks = blk
+                tied = nodes[1:][blk[1:] == blk[:-1]]    # nodes that share the gain of the node before
+                if tied.size:
+                    row_kinds += [("kappa_tie", 1, tied)]
             if limits:
                 row_kinds += [("y_lim", 2 * ny, nodes)]   # plain output rows, bounds tightened by beta (F3)
             if self._n_zeta:
                 row_kinds += [("zeta_bound", 4 * self._n_zeta, intervals)]
+                if self.dynamic:   # and at interior points of each interval (D2)
+                    row_kinds += [("zeta_inner", 2 * ZETA_INNER * self._n_zeta, intervals)]
                 res_kinds += [("zeta", self._n_zeta, nodes)]
                 if "sigma" in var_kinds_of(kinds):
                     row_kinds += [("sigma_rec", self._n_zeta, intervals), ("sigma_init", self._n_zeta, [0])]
@@ -430,17 +467,161 @@ class Transcription:
             nlp.con_lin.add(raux[:, j], var.index("u")[:, j], -1.0)
         if prob.u_max is not None:
             rua = nlp.rows.index("u_applied")
-            for j in range(m):
-                nlp.con_lin.add(rua[:, j], var.index("u")[:, j], float(prob.k_m))
-                nlp.con_lin.add(rua[:, j], var.index("u_aux")[:, j], float(prob.k_a))
+            sides = 2 if self.dynamic else 1
+            for sd in range(sides):
+                for j in range(m):
+                    nlp.con_lin.add(rua[:, sd * m + j], var.index("u")[:, j], float(prob.k_m))
+                    nlp.con_lin.add(rua[:, sd * m + j], var.index("u_aux")[:, j], float(prob.k_a))
             nlp.lo[rua.ravel()], nlp.hi[rua.ravel()] = -prob.u_max, prob.u_max
+            if self.dynamic:   # pi + beta^u <= u_max (upper rows), pi - beta^u >= -u_max (lower rows)
+                nlp.lo[rua[:, :m].ravel()] = -INF
+                nlp.hi[rua[:, m:].ravel()] = INF
         assert self.sampled is not None
+        if self.dynamic:
+            self._build_gains()
         if prob.y_limits is not None:
             lo, hi = (float(v) for v in prob.y_limits)
             self._lim_hi = np.ascontiguousarray(hi - self.sampled.beta)
             self._lim_lo = np.ascontiguousarray(lo + self.sampled.beta)
 
-    def _build_zeta(self, rl: IntArray) -> None:
+    def _build_gains(self) -> None:
+        """The dynamic tube's gains (D1): directions, bounds ``0 <= kappa_i <= kappa_max`` and their cost."""
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.design is not None and prob.tube_gain is not None
+        nlp, var, N, h = self.nlp, self.var, self.N, self.h
+        bounds = prob.tube_bounds if prob.tube_bounds is not None else TubeBounds(force=(0.0,) * self.model.n)
+        sc = prob.scaling
+        u_ref = float(prob.u_max) if prob.u_max is not None else sc.of("u")
+        x_scale = np.concatenate([np.full(self.model.n, sc.of("q")), np.full(self.model.n, sc.of("dq"))])
+        r0 = self.reference.values[0]
+        self.gains = gain_directions(self.design, h, prob.tube_gain, k_a=float(prob.k_a), r=r0, bounds=bounds,
+                                     u_ref=u_ref, x_scale=x_scale, N=min(N, 40) if N >= 2 else 2)
+        self.tube_window = tube_window(self.design, h, N, bounds, K0=self.gains.K0, K1=self.gains.K1,
+                                       plants=prob.tube_plants, k_a=float(prob.k_a), r=r0,
+                                       kappa_max=self.gains.kappa_max)
+        self._check_tube_fits(prob)
+        kap = var.index("kappa")[:, 0]
+        rk = nlp.rows.index("kappa_bound")[:, 0]
+        nlp.con_lin.add(rk, kap, 1.0)
+        nlp.lo[rk], nlp.hi[rk] = 0.0, self.gains.kappa_max
+        nlp.row_step[rk] = float(prob.tube_gain.max_step)   # the gains' trust region per iteration
+        if "kappa_tie" in nlp.rows:   # kappa_i = kappa_{i-1} inside a gain block
+            rt_ = nlp.rows.index("kappa_tie")[:, 0]
+            blk = self._kappa_blocks
+            tied = np.flatnonzero(np.concatenate([[False], blk[1:] == blk[:-1]]))
+            nlp.con_lin.add(rt_, kap[tied], 1.0)
+            nlp.con_lin.add(rt_, kap[tied - 1], -1.0)
+            nlp.lo[rt_], nlp.hi[rt_] = 0.0, 0.0
+        rr = nlp.res_rows.index("kappa")[:, 0]
+        nlp.res_lin.add(rr, kap, 1.0)
+        nlp.res_weight[rr] = np.sqrt(h * float(prob.tube_gain.weight))
+        nlp.var_prox[kap] = float(prob.tube_gain.step_weight)
+
+    def _check_tube_fits(self, prob: TubeMPCProblem) -> None:
+        """Refuse bounds that no admissible input can meet (D2): with ``u_max``, when the ancillary action's reserve
+        exceeds the input range at some node for every constant gain; with ``y_limits``, when the one-step tube
+        alone is wider than the limits. Records :attr:`tube_fits_nodes`, the nodes over which the narrowest tube
+        (the best constant gain) fits inside the limits."""
+        from ..ancillary.dynamic_tube import evaluate_tightening
+
+        assert self.tube_window is not None and self.gains is not None
+        N = self.N
+        cands = [evaluate_tightening(self.tube_window, np.full(N, k * self.gains.kappa_max))[:2] for k in (0.0, 0.5, 1.0)]
+        if prob.u_max is not None:
+            need = [float(np.max(bu[1:])) for _, bu in cands]
+            if min(need) >= float(prob.u_max):
+                best = cands[int(np.argmin(need))][1]
+                i = int(np.argmax(np.max(best, axis=1) >= float(prob.u_max)))
+                raise SettingsError(
+                    f"the tube's declared bounds (forces {tuple(round(v, 6) for v in (prob.tube_bounds.force if prob.tube_bounds else ()))}, "
+                    "measurement and prediction errors, the plant set) need more than the whole input range for the "
+                    f"ancillary action alone: {min(need):.4g} at the best gain against u_max = {float(prob.u_max):g} "
+                    f"(from node {i} of {N}). No admissible input can keep this tube: declare smaller bounds, a larger "
+                    "u_max, or a shorter window.")
+        self.tube_fits_nodes = N
+        if prob.y_limits is not None:
+            half = 0.5 * (float(prob.y_limits[1]) - float(prob.y_limits[0]))
+            by = np.min(np.stack([c[0] for c in cands]), axis=0)     # (N, ny), the narrowest of the candidates
+            wide = np.flatnonzero(np.max(by, axis=1) >= half)
+            if wide.size and wide[0] <= 1:
+                raise SettingsError(
+                    f"the tube's one-step bound ({float(np.max(by[1])):.4g}) is wider than half the output limits' "
+                    f"span ({half:.4g}): no plan can keep the next sample inside them for every disturbance inside the "
+                    "declared bounds. Declare smaller bounds or wider limits.")
+            self.tube_fits_nodes = int(wide[0]) if wide.size else N
+
+    def _tube_loop_is_linear(self, prob: TubeMPCProblem) -> bool:
+        """Whether the loop the tube linearizes is the same at every state and target (a linear model and law)."""
+        from ..ancillary.conditions import linearize_closed_loop
+
+        assert self.design is not None
+        d, n = self.design, self.model.n
+        r0 = np.asarray(self.reference.values[0], dtype=np.float64)
+        base = linearize_closed_loop(d, None, r=r0, k_a=float(prob.k_a))
+        rng = np.random.default_rng(7)
+        sc = prob.scaling
+        xs = np.concatenate([d.q_star(r0), np.zeros(n)])
+        for _ in range(2):
+            dx = rng.uniform(-1, 1, 2 * n) * np.concatenate([np.full(n, sc.of("q")), np.full(n, sc.of("dq"))])
+            dt = rng.uniform(-1, 1, n) * 0.1
+            other = linearize_closed_loop(d, None, x=xs + dx, r=r0 + 0.1 * sc.of("q"), dtil=dt, k_a=float(prob.k_a))
+            for a, b in zip(base[1:], other[1:]):
+                if not np.allclose(a, b, rtol=1e-9, atol=1e-12):
+                    return False
+        return True
+
+    def _build_tightening(self) -> None:
+        """The tightening block (D2): ``+- beta_i(kappa, zeta)`` into the output and input limit rows."""
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.tube_window is not None
+        nlp, var, N, ny, m = self.nlp, self.var, self.N, self.model.ny, self.model.m
+        outputs, inputs = prob.y_limits is not None, prob.u_max is not None
+        if not (outputs or inputs):
+            return
+        if self._n_zeta != self.tube_window.nz:
+            raise SettingsError("internal: the tube's damper columns differ between the window and the layout.")
+        relin = None
+        if not self._tube_loop_is_linear(prob):
+            # a nonlinear model: the window follows the plan's own states (D2), not only the first target
+            from ..ancillary.dynamic_tube import WindowAlongPlan
+
+            assert self.gains is not None and self.design is not None and prob.tube_gain is not None
+            sc = prob.scaling
+            x_scale = np.concatenate([np.full(self.model.n, sc.of("q")), np.full(self.model.n, sc.of("dq"))])
+            bounds = prob.tube_bounds if prob.tube_bounds is not None else TubeBounds(force=(0.0,) * self.model.n)
+            relin = WindowAlongPlan(self.design, self.h, N, bounds, self.gains, plants=prob.tube_plants,
+                                    k_a=float(prob.k_a), data=lambda: (self._yref, self._dtil), x_scale=x_scale,
+                                    kind=prob.tube_gain.kind, window=self.tube_window)
+            self.window_along_plan = relin
+        kern = TighteningKernel(self.tube_window, outputs=outputs, inputs=inputs, blocks=self._kappa_blocks,
+                                relinearize=relin)
+        self.tight_kernel = kern
+        rows = np.full((1, kern.n_out), -1, dtype=np.int64)
+        rcoef = np.zeros((1, kern.n_out))
+        rl = nlp.rows.index("y_lim") if outputs else None
+        ru = nlp.rows.index("u_applied") if inputs else None
+        for i in range(1, N):
+            for sd, sign in ((0, 1.0), (1, -1.0)):
+                if rl is not None:
+                    for j in range(ny):
+                        o = kern.out_y[i, j, sd]
+                        rows[0, o], rcoef[0, o] = rl[i, sd * ny + j], sign
+                if ru is not None:
+                    for j in range(m):
+                        o = kern.out_u[i, j, sd]
+                        rows[0, o], rcoef[0, o] = ru[i, sd * m + j], sign
+        kstart = var.index("kappa")[:, 0][kern.block_starts]
+        src: dict[str, list[tuple[IntArray, float]]] = {"kappa": [(kstart.reshape(1, kern.nb), 1.0)]}
+        if self._n_zeta:
+            src["zeta"] = [(var.index("zeta")[:-1].reshape(1, -1), 1.0)]
+        if relin is not None:   # the plan's states: the linearization point of the window (data, no derivative)
+            src["x"] = [(np.hstack([var.index("q"), var.index("dq")]).reshape(1, -1), 1.0)]
+        blk = KernelBlock("dynamic_tightening", kern, np.zeros(0), kern.point, np.zeros(1, dtype=np.int64), src,  # type: ignore[arg-type]
+                          rows, rcoef)
+        nlp.con_blocks.append(blk)
+        self.tight_dynamic_block = blk
+
+    def _build_zeta(self, rl: IntArray | None) -> None:
         """The plan's own motion through a damping mismatch (F3.4): ``+- sum_{l<i} G[i-1-l] zeta_l`` in the limit rows.
 
         ``zeta_l >= |dq_k|`` at both ends of interval ``l`` (``zeta_bound``); a small cost keeps
@@ -454,6 +635,7 @@ class Transcription:
         z = var.index("zeta")
 
         def add(i: int, idx: IntArray, g: FloatArray) -> None:   # +g x in row i's upper, -g x in its lower rows
+            assert rl is not None
             for j in range(ny):
                 nz = np.flatnonzero(g[j] > 0.0)
                 if nz.size:
@@ -461,6 +643,8 @@ class Transcription:
                     nlp.con_lin.add(np.full(nz.size, rl[i, ny + j]), idx[nz], -g[j, nz])
 
         for i in range(1, N):
+            if self.dynamic:
+                break                                   # the tightening block carries every lag (D2)
             for l_ in range(max(0, i - L), i):         # lags d = i-1-l < L: exact
                 add(i, z[l_], G[i - 1 - l_])
         if "sigma" in self.var:
@@ -485,8 +669,22 @@ class Transcription:
             nlp.lo[rs.ravel()], nlp.hi[rs.ravel()] = 0.0, 0.0
             nlp.lo[r0], nlp.hi[r0] = 0.0, 0.0
         rz = nlp.rows.index("zeta_bound")            # (N-1, 4 nc)
-        nc = cols.size
+        nc = self._n_zeta
         dq = var.index("dq")
+        if self.dynamic:
+            # zeta_l >= |V^T x| at both ends of interval l, V the mismatch basis (D2)
+            xi = np.hstack([var.index("q"), dq])    # (N, 2n)
+            V = self._mis_basis
+            for c in range(nc):
+                nzr = np.flatnonzero(np.abs(V[:, c]) > 0.0)
+                for blk, (node_off, sign) in enumerate(((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))):
+                    r_ = rz[:, blk * nc + c]
+                    nlp.con_lin.add(r_, z[:-1, c], 1.0)
+                    for a in nzr:
+                        nlp.con_lin.add(r_, xi[node_off:N - 1 + node_off, a], sign * float(V[a, c]))
+                    nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+            self._build_zeta_inner()
+            cols = np.zeros(0, dtype=np.int64)
         for c, k in enumerate(cols):
             kq = int(k) - n
             for blk, (node_off, sign) in enumerate(((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))):
@@ -497,6 +695,69 @@ class Transcription:
         rr = nlp.res_rows.index("zeta")
         nlp.res_lin.add(rr.ravel(), z.ravel(), 1.0)
         nlp.res_weight[rr.ravel()] = np.sqrt(self.h) * 1e-3   # a regularization, not a design weight
+
+    def _build_zeta_inner(self) -> None:
+        """``zeta_l >= |V^T x(t)|`` at interior points ``t`` of interval ``l`` too (D2): the velocity between two nodes
+        can exceed both ends' (a plan that swings within a period), and the damper's force acts all along.
+
+        ``x(t) - x*_l = Phi(t) (x_l - x*_l) + Gamma(t) (pi_l - u*_l)`` for the model linearized at the target
+        (the input ``pi = k_m u + k_a u_aux`` held), ``x*_l`` the law's target at node ``l`` and ``u*_l`` its
+        holding input; the rows' bounds carry ``V^T (Phi(t) x*_l + Gamma(t) u*_l)``, zero for a linear model
+        without constant forces (:meth:`set_window` rewrites them otherwise).
+        """
+        from ..ancillary.conditions import linearize_closed_loop
+        from ..ancillary.sampled_tube import _zoh
+
+        prob = self.problem
+        assert isinstance(prob, TubeMPCProblem) and self.design is not None
+        nlp, var, N, n, m = self.nlp, self.var, self.N, self.model.n, self.model.m
+        r0 = self.reference.values[0]
+        _, A, B, _ = linearize_closed_loop(self.design, None, r=r0, k_a=float(prob.k_a))
+        V = self._mis_basis
+        nc = self._n_zeta
+        ts = self.h * np.arange(1, ZETA_INNER + 1) / (ZETA_INNER + 1)
+        self._zeta_maps = [(V.T @ Ph, V.T @ Ga) for Ph, Ga in (_zoh(A, B, float(t)) for t in ts)]   # (nc, 2n), (nc, m)
+        xi = np.hstack([var.index("q"), var.index("dq")])[:-1]       # (N-1, 2n): the interval's first node
+        rows = nlp.rows.index("zeta_inner")                          # (N-1, 2 P nc)
+        z = var.index("zeta")[:-1]
+        for p, (VP, VG) in enumerate(self._zeta_maps):
+            for sd, sign in enumerate((1.0, -1.0)):
+                for c in range(nc):
+                    r_ = rows[:, (2 * p + sd) * nc + c]
+                    nlp.con_lin.add(r_, z[:, c], 1.0)
+                    for a in np.flatnonzero(VP[c] != 0.0):
+                        nlp.con_lin.add(r_, xi[:, a], -sign * float(VP[c, a]))
+                    for j in np.flatnonzero(VG[c] != 0.0):
+                        nlp.con_lin.add(r_, var.index("u")[:-1, j], -sign * float(prob.k_m) * float(VG[c, j]))
+                        nlp.con_lin.add(r_, var.index("u_aux")[:-1, j], -sign * float(prob.k_a) * float(VG[c, j]))
+                    nlp.lo[r_], nlp.hi[r_] = 0.0, INF
+        # the constant part V^T (Phi x* + Gamma u*): zero for a linear model without constant forces
+        self._zeta_affine = not self._zeta_offsets_vanish()
+
+    def _zeta_offsets_vanish(self) -> bool:
+        assert self.design is not None
+        d = self.design
+        for r in (self.reference.values[0], self.reference.values[-1]):
+            xs = np.concatenate([d.q_star(r), np.zeros(self.model.n)])
+            us = d.u_ida(xs, r=r)
+            for VP, VG in self._zeta_maps:
+                if np.max(np.abs(VP @ xs + VG @ us)) > 1e-12 * (1.0 + np.max(np.abs(xs)) + np.max(np.abs(us))):
+                    return False
+        return True
+
+    def _set_zeta_offsets(self) -> None:
+        """The bounds of the interior rows for this window's targets (a model with constant forces, D2)."""
+        assert self.design is not None
+        d, nlp, nc = self.design, self.nlp, self._n_zeta
+        rows = nlp.rows.index("zeta_inner")
+        for l in range(self.N - 1):
+            r = self._yref[l]
+            xs = np.concatenate([d.q_star(r, self._dtil), np.zeros(self.model.n)])
+            us = d.u_ida(xs, r=r, dtil=self._dtil)
+            for p, (VP, VG) in enumerate(self._zeta_maps):
+                g = VP @ xs + VG @ us
+                for sd, sign in enumerate((1.0, -1.0)):
+                    nlp.lo[rows[l, (2 * p + sd) * nc:(2 * p + sd + 1) * nc]] = -sign * g
 
     def _build_limits(self) -> None:
         """Output limits (C1, C2, C5): tightened by the tube in P3, plain in P2; hard or elastic.
@@ -513,6 +774,10 @@ class Transcription:
                 nlp.con_lin.add(ru[:, j], var.index("u")[:, j], 1.0)
             nlp.lo[ru.ravel()], nlp.hi[ru.ravel()] = -prob.u_max, prob.u_max  # type: ignore[union-attr]
         if prob.y_limits is None:  # type: ignore[union-attr]
+            if self.dynamic:   # input rows alone (u_max): the damper columns and the tightening block
+                if self._n_zeta:
+                    self._build_zeta(None)
+                self._build_tightening()
             return
         if self.tube_mode == "continuous":
             assert self.design is not None
@@ -527,6 +792,8 @@ class Transcription:
             self._block("y_lim_lo", model.kernels.output, model.theta, {"q": [("q", 1.0)]}, rl[:, ny:], 1.0, "con")
             if self.tube_mode == "sampled" and self._n_zeta:
                 self._build_zeta(rl)
+            if self.dynamic:
+                self._build_tightening()
         # the rows' bounds depend on the window (node 0 measured, a free tail): set_window writes them
         if prob.limit_weight is not None:  # type: ignore[union-attr]
             s = var.index("s_y")
@@ -538,6 +805,9 @@ class Transcription:
             rr = nlp.res_rows.index("limit_slack")
             nlp.res_lin.add(rr.ravel(), s.ravel(), 1.0)
             nlp.res_weight[rr.ravel()] = np.sqrt(self.h * float(prob.limit_weight))  # type: ignore[union-attr]
+            l1 = getattr(prob, "limit_l1", None)
+            if l1 is not None:   # the exact penalty c^T s (C2)
+                nlp.lin_cost[s.ravel()] = self.h * float(l1)
 
     def _build_cost(self) -> None:
         nlp, var, model, h = self.nlp, self.var, self.model, self.h
@@ -613,6 +883,8 @@ class Transcription:
         rt = nlp.rows.index("terminal")
         yT = self._yref[iT]
         rr = nlp.res_rows
+        if getattr(self, "_zeta_affine", False):   # the dynamic tube's interior velocity rows follow the targets
+            self._set_zeta_offsets()
         if self._window_pattern == (iT, soft):
             # the same terminal node and kind as the last window (every tick of a receding horizon): the
             # bound and weight patterns below are unchanged; only the values that follow y_d are rewritten
@@ -624,6 +896,8 @@ class Transcription:
                 nlp.res_offset[rr.index("track")] = -self._yref
             return
         self._window_pattern = (iT, bool(soft))
+        if self.tight_kernel is not None:
+            self.tight_kernel.i_last = iT      # rows after the terminal node are free: not evaluated
         nlp.lo[rt.ravel()], nlp.hi[rt.ravel()] = -INF, INF
         if not soft:
             nlp.lo[rt[iT]], nlp.hi[rt[iT]] = yT, yT
@@ -642,8 +916,9 @@ class Transcription:
             lo, hi = prob.y_limits  # type: ignore[union-attr, misc]
             nlp.lo[rl[:, :ny].ravel()], nlp.hi[rl[:, :ny].ravel()] = -INF, hi
             nlp.lo[rl[:, ny:].ravel()], nlp.hi[rl[:, ny:].ravel()] = lo, INF
-            if self.tube_mode == "sampled":
-                # the plan's output within the limits less the tube's worst case beta_i (F3)
+            if self.tube_mode == "sampled" and not self.dynamic:
+                # the plan's output within the limits less the tube's worst case beta_i (F3); the dynamic
+                # tube's beta(kappa) is in the rows themselves (the tightening block, D2)
                 nlp.hi[rl[:, :ny]] = self._lim_hi
                 nlp.lo[rl[:, ny:]] = self._lim_lo
             nlp.lo[rl[0]], nlp.hi[rl[0]] = -INF, INF
@@ -671,6 +946,7 @@ class Transcription:
     def set_estimate(self, dtil: ArrayLike) -> None:
         """Disturbance estimate used by the ancillary law (and by the prediction if enabled)."""
         d = np.asarray(dtil, dtype=np.float64)
+        self._dtil[:] = d
         lay = self.model.layout
         if self.kind == "P3":
             self.aux_block.zdata[:, lay.dtil] = d
@@ -757,6 +1033,18 @@ class Transcription:
                 u_mpc = (Uv[i] - ka * ui) / (km - ka) if km != ka else Uv[i]
                 x[var.at("u", i)] = u_mpc
                 x[var.at("u_aux", i)] = ui - u_mpc
+            if self.dynamic and self.gains is not None:
+                # the gains start mid-range: the tightening is convex in each gain and steepest at zero, where
+                # its linearization would promise more than a gain buys (D2)
+                assert isinstance(prob, TubeMPCProblem) and prob.tube_gain is not None
+                x[var.index("kappa")[:, 0]] = prob.tube_gain.initial * self.gains.kappa_max
+            if "zeta" in var and self.sampled is not None:
+                if self.dynamic:
+                    v = np.abs(np.hstack([Q, DQ]) @ self._mis_basis)
+                else:
+                    v = np.abs(DQ[:, self.sampled.mismatch_cols - n])
+                x[var.index("zeta")[:-1]] = np.maximum(v[:-1], v[1:])
+                x[var.index("zeta")[-1]] = v[-1]
         elif self.kind == "P3":
             assert self.design is not None
             prob = self.problem
@@ -801,7 +1089,7 @@ class Transcription:
         ``c`` is re-integrated from ``c_0`` by backward Euler along ``(q, dq, alpha)`` (``c_int`` and
         ``c_tube`` exactly), ``dc`` follows, ``u_aux = u_ida - u`` (``c_aux``) and ``dalpha`` by
         forward differences (``c_alpha``). The tube block never feeds back on the nominal block
-        of the literal P3 (seed-math A7), so this is an exact feasibility restoration used by the
+        of the literal P3 (the checked mathematics (docs/paper-errata.md) A7), so this is an exact feasibility restoration used by the
         SQP line search (a second-order correction). Allocates; offline use.
         """
         if self.kind != "P3":
@@ -874,6 +1162,27 @@ class Transcription:
         if self.sampled is None:
             raise SettingsError("tube_promise needs P3 with tube='sampled'.")
         return self.sampled.promise(self.node_values(x, "dq"))
+
+    def promise_at(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The tightening that the plan ``x`` promises, ``(beta_y (N, ny), beta_u (N, m))`` (P3, sampled tube).
+
+        ``|y(x_true(t_i)) - y(q_i)| <= beta_y[i]`` for every disturbance inside the declared bounds
+        (exact for the linearized loop): the dynamic tube's at the plan's gains and damper bounds (D2),
+        the static tube's with the plan's motion through a damper mismatch (F3.4). ``beta_u``: the input
+        the ancillary action may need at node ``i`` (zero for the static tube, which keeps no reserve).
+        Allocates.
+        """
+        if self.sampled is None:
+            raise SettingsError("promise_at needs P3 with tube='sampled'.")
+        if self.dynamic and self.tube_window is not None:
+            from ..ancillary.dynamic_tube import evaluate_tightening
+
+            kap = np.asarray(x)[self.var.index("kappa")[:, 0]]
+            zet = np.asarray(x)[self.var.index("zeta")[:-1]] if self._n_zeta else None
+            by, bu = evaluate_tightening(self.tube_window, kap, zet, i_last=self.terminal_node)[:2]
+            return by, bu
+        beta, _ = self.sampled.promise(self.node_values(x, "dq"))
+        return beta, np.zeros((self.N, self.model.m))
 
     # ============================================================ reading
     def node_values(self, x: FloatArray, kind: str) -> FloatArray:
