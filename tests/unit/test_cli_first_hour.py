@@ -327,7 +327,7 @@ def test_a_sampled_tube_without_declared_bounds_holds_for_the_derived_integrator
     from rti_tube.integrators.generalized_alpha import GeneralizedAlphaStepper
     ff, k = st.feedforward, 7
     g = GeneralizedAlphaStepper(st.model, 0.9).march_grid(ff.x[k], np.stack([ff.u[k], ff.u[k]]), flex.h,
-                                                           float(ff.t[k]), hold="zoh", substeps=flex.substeps)
+                                                           float(ff.t[k]), hold="zoh", substeps=st.substeps)
     pl = rt.Plant(st.model, integrator="DOP853")
     pl.reset(ff.x[k], float(ff.t[k]))
     err = np.abs(np.concatenate([g.q[1], g.dq[1]]) - pl.step(ff.u[k], flex.h))
@@ -400,7 +400,7 @@ def test_campaign_limit_reaches_every_controller_of_the_spec(tmp_path: Path, mon
     monkeypatch.setattr(cp, "run_case", fake)
     spec = cp.load_spec(ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml")
     nc = len(spec.controllers)
-    assert nc >= 6 and "p3_dynamic" in spec.controllers
+    assert nc >= 4 and "p3_dynamic" in spec.controllers
     rep = cp.run_campaign(spec, tmp_path / "t.csv", workers=0, limit=4)
     assert rep.n_computed == 4 and len({c.controller for c in ran}) == 4 and "p3_dynamic" in {c.controller for c in ran}
     assert {c.sample for c in ran} == {0}                            # the controllers compared on the same sample
@@ -417,9 +417,10 @@ def test_campaign_limit_below_the_number_of_controllers_says_so(tmp_path: Path, 
                                                                  capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setattr(cp, "run_case", lambda c: {"case_id": c.id, "scenario": c.scenario, "controller": c.controller})
     spec = ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml"
+    nc = len(cp.load_spec(spec).controllers)
     assert main(["campaign", str(spec), "--workers", "0", "--limit", "2", "--out", str(tmp_path / "t.csv")]) == 0
     err = " ".join(capsys.readouterr().err.split())
-    assert "--limit 2 is fewer cases than the spec's 7 controllers" in err and "--limit 7 covers every one" in err
+    assert f"--limit 2 is fewer cases than the spec's {nc} controllers" in err and f"--limit {nc} covers every one" in err
 
 
 @pytest.mark.parametrize("package", ["rti_tube", "rti_tube.studies"])

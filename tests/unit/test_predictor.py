@@ -10,6 +10,7 @@ import osqp
 import pytest
 import scipy.sparse as sps
 
+from rti_tube.control.rti import RTIStatus
 from rti_tube.control.rti_settings import PresolveSettings, RTISettings
 from rti_tube.errors import SettingsError
 from rti_tube.qp.predictor import TangentialPredictor, _active_rows_into
@@ -173,7 +174,9 @@ def _accurate(presolve: PresolveSettings) -> RTISettings:
     from rti_tube.qp.settings import OSQPSettings
 
     base = RTISettings()
-    osq = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, adaptive_rho=True)
+    # polished: ADMM alone at 1e-10 ran into max_iter on one of these QPs (numpy 2.4, scipy 1.17) and returned
+    # an input 0.08 away from the converged one; the reference must be a solved QP (checked in the test)
+    osq = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, adaptive_rho=True, polishing=True)
     return dataclasses.replace(base, solver=dataclasses.replace(base.solver, osqp=osq), presolve=presolve)
 
 
@@ -198,6 +201,7 @@ def test_predictor_feedback_equals_an_accurate_feedback_solve(printed_setup) -> 
             dx = scale * (np.abs(xp) + 1e-2) * np.random.default_rng(7).standard_normal(xp.shape)
             c.prepare(sc.h, x_pred=xp)
             us[fb] = np.array(c.feedback(xp + dx, sc.h))
+            assert c.log.status[-1] == RTIStatus.OK, (fb, scale, RTIStatus(int(c.log.status[-1])))
         cp = ctrls["predictor"]
         assert cp.log.qp_iter[-1] == 0 and cp.predictor_ticks >= 1       # no feedback solve
         assert cp.predictor is not None and int(cp.predictor.active.sum()) > cp.tr.nlp.n_con // 2

@@ -36,6 +36,7 @@ from .._typing import FloatArray
 from .._validate import integer, one_of
 from ..ancillary.conditions import linearize_closed_loop
 from ..ancillary.sampled_tube import _zoh
+from ..control.rti import RTIStatus
 from ..errors import SettingsError
 from ..sim.plant import Plant
 from .experiment import Setup, build, diverged, wire
@@ -114,6 +115,12 @@ class AttackResult:
         At each MPC tick ``k`` with a tube, ``max_j |y_j(t_{k+1}) - y_plan,1,j| / beta_1,j``; NaN elsewhere.
     finished : bool
         The run reached the end of the grid (not diverged).
+    x : ndarray, shape (K + 1, 2 n)
+        The true plant's state (NaN after a divergence).
+    y_ref : ndarray, shape (K + 1, ny)
+        The reference ``y_d`` at the sample times.
+    extra : dict
+        ``qp_failures``: ticks whose QP failed.
     """
 
     attack: Attack
@@ -125,6 +132,8 @@ class AttackResult:
     limit_excess: FloatArray
     promise: FloatArray
     finished: bool
+    x: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    y_ref: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -273,6 +282,8 @@ def run_attack(sc: Scenario, controller: str, attack: Attack, *, setup: Setup | 
     ny = st.model.ny
     ys = np.full((K + 1, ny), np.nan)
     ys[0] = st.model.output(x[:n])
+    xs = np.full((K + 1, 2 * n), np.nan)
+    xs[0] = x
     us = np.full((K, st.model.m), np.nan)
     used = np.zeros(K, dtype=bool)
     promise = np.full(K, np.nan)
@@ -298,6 +309,7 @@ def run_attack(sc: Scenario, controller: str, attack: Attack, *, setup: Setup | 
             obs.applied = np.asarray(u, dtype=np.float64).copy()
         sup.input_applied(u)
         ys[k + 1] = st.model.output(x[:n])
+        xs[k + 1] = x
         if pending is not None:
             kk, y1, b1 = pending
             promise[kk] = float(np.max(np.abs(ys[k + 1] - y1) / np.maximum(b1, 1e-300)))
@@ -309,5 +321,8 @@ def run_attack(sc: Scenario, controller: str, attack: Attack, *, setup: Setup | 
         lo, hi = sc.y_limits
         fin = np.all(np.isfinite(ys), axis=1)
         excess[fin] = np.max(np.maximum(np.maximum(ys[fin] - hi, lo - ys[fin]), 0.0), axis=1)
+    status = sup.log.view()["status"]
+    y_ref = np.asarray(st.feedforward.y_ref[: K + 1], dtype=np.float64)
     return AttackResult(attack=attack, controller=controller, t=h * np.arange(K + 1), y=ys, u=us, used_mpc=used,
-                        limit_excess=excess, promise=promise, finished=finished)
+                        limit_excess=excess, promise=promise, finished=finished, x=xs, y_ref=y_ref,
+                        extra={"qp_failures": int(np.sum(status == int(RTIStatus.FAILED)))})

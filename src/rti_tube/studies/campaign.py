@@ -277,6 +277,12 @@ class CampaignSpec:
     max_cases : int, optional
         Refuse a spec with more cases than this (``None``: any size; the cases are generated one
         at a time, so ``limit`` applies before anything is listed).
+    adversary : bool
+        Every sample also runs under an attack of :func:`rti_tube.studies.adversary.attacks_for`
+        (sample ``i`` the attack ``i`` modulo their number: each scenario's attacks in turn),
+        under Algorithm 1 (the scenario's switch and tolerance). The attack's force replaces the
+        scenario's disturbance and brings its own measurement error (no ``noise_std``); an attack
+        on an end of the plant set replaces the sampled plant.
     """
 
     name: str
@@ -290,6 +296,7 @@ class CampaignSpec:
     limits: Limits = field(default_factory=Limits)
     overrides: tuple[tuple[str, Any], ...] = ()
     max_cases: int | None = None
+    adversary: bool = False
     #: length of the state (q, dq) of the scenarios, for the state-vector dimensions (derived)
     _nx: int = field(default=0, init=False, repr=False, compare=False)
 
@@ -357,6 +364,16 @@ class CampaignSpec:
                 if len(set(axis)) != len(axis):
                     raise SettingsError(f"the spec gives the same case twice: uncertainty `{d.name}` repeats a grid "
                                         f"value ({list(d.values or ())}).")
+        if not isinstance(self.adversary, bool):
+            raise SettingsError(f"`adversary` must be true or false, got {self.adversary!r}.")
+        if self.adversary and any(d.name == "noise_std" for d in self.uncertainty):
+            raise SettingsError("`adversary` brings its own measurement error (the declared bound): drop `noise_std`.")
+        if self.adversary:
+            for s in self.scenarios:
+                sc = self.nominal(s)
+                if sc.inner_substeps > 1 or sc.input_hold != "zoh":
+                    raise SettingsError(f"`adversary` runs loops whose input is held over the period; scenario {s!r} "
+                                        "has inner_substeps > 1 or input_hold != 'zoh'.")
         if self.max_cases is not None:
             integer(self.max_cases, "max_cases", lo=1)
             if self.n_cases > self.max_cases:
@@ -454,10 +471,23 @@ class CampaignSpec:
         return tuple((k, getattr(self.limits, k)) for k in (*LIMIT_NAMES, "rtol")
                      if k not in ("y_max", "y_min") or getattr(self.limits, k) is not None)
 
+    def attacks_of(self, scenario: str) -> tuple[str, ...]:
+        """The names of the attacks the scenario's samples run under (``adversary``; empty without)."""
+        if not self.adversary:
+            return ()
+        cache = self.__dict__.setdefault("_attack_names", {})
+        if scenario not in cache:
+            from .adversary import attacks_for
+
+            cache[scenario] = tuple(a.name for a in attacks_for(self.nominal(scenario)))
+        return cache[scenario]  # type: ignore[no-any-return]
+
     def _case(self, index: int, i: int, s: Mapping[str, Any], sc: str, c: str,
               lim: tuple[tuple[str, Any], ...]) -> Case:
         plant = tuple((k, float(v)) for k, v in s.items() if k not in GENERIC_DIMENSIONS and k != "noise_seed")
+        names = self.attacks_of(sc)
         return Case(index=index, sample=i, scenario=sc, controller=c, plant=plant,
+                    attack=names[i % len(names)] if names else None,
                     disturbance_scale=s.get("disturbance_scale"),
                     x0_offset=tuple(s.get("x0_offset", (0.0,) * self._nx)),
                     noise_std=tuple(s.get("noise_std", (0.0,) * self._nx)),

@@ -63,11 +63,17 @@ class Case:
     noise_seed: int
     overrides: tuple[tuple[str, Any], ...]
     limits: tuple[tuple[str, Any], ...]
+    #: the name of an attack of :func:`rti_tube.studies.adversary.attacks_for` (``None``: no adversary)
+    attack: str | None = None
 
     @functools.cached_property
     def id(self) -> str:
-        """16 hex digits of the SHA-256 of the canonical JSON of every field but ``index`` and ``sample``."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("index", "sample")}
+        """16 hex digits of the SHA-256 of the canonical JSON of every field but ``index`` and ``sample``.
+
+        ``attack`` enters only when set, so the ids of tables written before it existed stay valid.
+        """
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("index", "sample")
+             and (f.name != "attack" or self.attack is not None)}
         blob = json.dumps(d, sort_keys=True, separators=(",", ":"), default=repr)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -161,7 +167,7 @@ def run_case(case: Case) -> dict[str, Any]:
 
 def _run_case(case: Case) -> dict[str, Any]:
     t0 = time.perf_counter()
-    row: dict[str, Any] = {"case_id": case.id, "case_index": case.index, "sample": case.sample,
+    row: dict[str, Any] = {"case_id": case.id, "case_index": case.index, "sample": case.sample, "attack": case.attack,
                            "scenario": case.scenario, "controller": case.controller,
                            "plant": json.dumps(dict(case.plant), sort_keys=True),
                            "disturbance_scale": case.disturbance_scale,
@@ -178,14 +184,68 @@ def _run_case(case: Case) -> dict[str, Any]:
         t1 = time.perf_counter()
         std = np.asarray(case.noise_std, dtype=np.float64)
         sensor = _noisy_sensor(std, case.noise_seed) if np.any(std > 0.0) else None
-        res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)
-        row["wall_s"] = time.perf_counter() - t1
-        row.update(_row_metrics(res, dict(case.limits)))
+        if case.attack is not None:
+            if sensor is not None:
+                raise SettingsError("an attack brings its own measurement error: use no `noise_std` with `adversary`.")
+            ares = _run_attacked(sc, case, cst)
+            row["wall_s"] = time.perf_counter() - t1
+            row.update(_attack_metrics(ares, dict(case.limits)))
+        else:
+            res = experiment.run_scenario(sc, case.controller, setup=cst, measure=sensor)
+            row["wall_s"] = time.perf_counter() - t1
+            row.update(_row_metrics(res, dict(case.limits)))
     except Exception as exc:  # noqa: BLE001 - recorded in the table: one bad case does not stop a campaign
         row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:500]
         row["finished"] = False
         row.setdefault("wall_s", time.perf_counter() - t0)
     return row
+
+
+def _run_attacked(sc: Scenario, case: Case, st: experiment.Setup) -> Any:
+    """The case's loop under its attack (:func:`rti_tube.studies.adversary.run_attack`), under Algorithm 1
+    (the scenario's switch and tolerance), on the case's plant unless the attack names one of the plant set."""
+    from . import adversary
+
+    byname = {a.name: a for a in adversary.attacks_for(sc)}
+    if case.attack not in byname:
+        raise SettingsError(f"attack {case.attack!r} is not among the scenario's: {', '.join(byname)}.")
+    return adversary.run_attack(sc, case.controller, byname[case.attack], setup=st, mpc_always=False)
+
+
+def _attack_metrics(res: Any, lim: dict[str, Any]) -> dict[str, Any]:
+    """The row of an attacked run (the columns :func:`_row_metrics` fills that an attack's result has)."""
+    fin = np.all(np.isfinite(res.y), axis=1)
+    e = (res.y_ref[:, 0] - res.y[:, 0])[fin]
+    u = np.abs(res.u[np.all(np.isfinite(res.u), axis=1)])
+    h = float(res.t[1] - res.t[0]) if res.t.size > 1 else 0.0
+    rtol = float(lim["rtol"])
+    out: dict[str, Any] = {
+        "finished": bool(res.finished), "diverged_at_s": None if res.finished else float(res.t[int(fin.sum()) - 1]),
+        "max_abs_error": float(np.max(np.abs(e))) if e.size else None,
+        "rms_error": float(np.sqrt(np.mean(e ** 2))) if e.size else None,
+        "final_abs_error": float(abs(e[-1])) if e.size else None,
+        "mpc_ticks": int(np.sum(res.used_mpc)),
+        "input_effort": float(np.sum(u ** 2) * h), "max_abs_input": float(u.max()) if u.size else None,
+        "qp_failures": int(res.extra.get("qp_failures", 0)),
+        "tube_promise_max": res.worst_promise if np.isfinite(res.worst_promise) else None,
+        "tube_promise_broken": res.broken_promises}
+    if e.size and np.any(res.used_mpc):
+        first = int(np.argmax(res.used_mpc))
+        out["max_abs_error_after_mpc"] = float(np.max(np.abs(e[first:]))) if first < e.size else None
+    total = 0
+    y = res.y[:, 0]
+    checks = [("tracking_error", _violations(e, lim["tracking_error"], rtol)),
+              ("input", _violations(res.u[:, 0], lim["input"], rtol)),
+              ("q1", _violations(res.x[:, 0], lim["q1"], rtol)),
+              ("y_max", _one_sided(y, lim.get("y_max"), rtol, True)),
+              ("y_min", _one_sided(y, lim.get("y_min"), rtol, False))]
+    for name, (n, worst) in checks:
+        out[f"viol_{name}_count"], out[f"viol_{name}_worst"] = n, worst
+        total += n or 0
+    out["violations"] = total if any(lim.get(k) is not None for k in LIMIT_NAMES) else None
+    if lim["input"] is not None:
+        out["saturation_count"] = int(np.sum(u[:, 0] >= lim["input"] * (1.0 - rtol))) if u.size else 0
+    return out
 
 
 def _row_metrics(res: experiment.RunResult, lim: dict[str, Any]) -> dict[str, Any]:

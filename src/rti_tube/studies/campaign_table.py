@@ -27,15 +27,25 @@ _S, _I, _F, _B = "str", "int", "float", "bool"
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("case_id", _S), ("case_index", _I), ("sample", _I), ("scenario", _S), ("controller", _S),
     ("plant", _S), ("disturbance_scale", _F), ("x0_offset", _S), ("noise_std", _S), ("noise_seed", _I),
-    ("finished", _B), ("diverged_at_s", _F), ("error", _S),
+    ("attack", _S), ("finished", _B), ("diverged_at_s", _F), ("error", _S),
     ("max_abs_error", _F), ("rms_error", _F), ("final_abs_error", _F), ("max_abs_error_after_mpc", _F),
     ("mpc_ticks", _I), ("input_effort", _F), ("max_abs_input", _F), ("saturation_count", _I),
     *((f"viol_{k}_{w}", t) for k in LIMIT_NAMES for w, t in (("count", _I), ("worst", _F))), ("violations", _I),
     ("tube_c_min", _F), ("tube_c_max", _F), ("alpha_min", _F), ("alpha_max", _F),
+    ("tube_promise_max", _F), ("tube_promise_broken", _I),
     ("tick_median_ms", _F), ("tick_p99_ms", _F), ("feedback_max_ms", _F), ("qp_iter_max", _I), ("qp_failures", _I),
     ("wall_s", _F), ("setup_cached", _B), ("worker", _S), ("pid", _I),
 )
 COLUMN_NAMES = tuple(c for c, _ in COLUMNS)
+#: Columns added after the first tables were written: a table without them is read (the values
+#: empty) and appended to in its own layout.
+LATER_COLUMNS = frozenset({"attack", "tube_promise_max", "tube_promise_broken"})
+
+
+def _known_layout(header: Sequence[str]) -> bool:
+    """``header`` is this version's columns, or an earlier version's (the same without some later columns)."""
+    return tuple(header) == tuple(c for c in COLUMN_NAMES if c in set(header)) and \
+        set(COLUMN_NAMES) - set(header) <= LATER_COLUMNS and set(header) <= set(COLUMN_NAMES)
 
 
 def _to_text(v: Any) -> str:
@@ -82,8 +92,12 @@ class CampaignTable:
         else:
             self.rows = self._read_csv_repair()
             self._f = open(path, "a", newline="", encoding="utf-8")  # noqa: SIM115
-            if not self.rows and path.stat().st_size == 0:
+            self.columns: tuple[str, ...] = COLUMN_NAMES
+            if path.stat().st_size == 0:
                 self._write_line(COLUMN_NAMES)
+            else:
+                with open(path, newline="", encoding="utf-8") as f:
+                    self.columns = tuple(next(csv.reader(f)))
 
     def _read_csv_repair(self) -> list[dict[str, Any]]:
         data = self.path.read_bytes()
@@ -112,7 +126,7 @@ class CampaignTable:
             if time.monotonic() - self._last >= self.flush_s:
                 self._write_parquet()
         else:
-            self._write_line([_to_text(full[k]) for k in COLUMN_NAMES])
+            self._write_line([_to_text(full[k]) for k in self.columns])
 
     def _write_parquet(self) -> None:
         import pyarrow as pa
@@ -144,23 +158,27 @@ def read_table(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
         except ImportError:
             raise SettingsError("Parquet tables need pyarrow (pip install pyarrow); use a .csv table.") from None
         rows = pq.read_table(p).to_pylist()
-        if rows and set(rows[0]) != set(COLUMN_NAMES):
+        if rows and (set(rows[0]) - set(COLUMN_NAMES) or set(COLUMN_NAMES) - set(rows[0]) - LATER_COLUMNS):
             raise SettingsError(f"table {str(p)!r} has other columns than this version writes; use another --out.")
-        return rows
+        return [{k: r.get(k) for k in COLUMN_NAMES} for r in rows]
     text = p.read_text(encoding="utf-8")
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
     lines = list(csv.reader(io.StringIO(text)))
     if not lines:
         return []
-    if tuple(lines[0]) != COLUMN_NAMES:
+    header = tuple(lines[0])
+    if not _known_layout(header):
         raise SettingsError(f"table {str(p)!r} has other columns than this version writes; use another --out.")
-    kinds = [t for _, t in COLUMNS]
+    kind = dict(COLUMNS)
+    kinds = [kind[c] for c in header]
     out = []
     for n, line in enumerate(lines[1:], start=2):
-        if len(line) != len(COLUMN_NAMES):
-            raise SettingsError(f"table {str(p)!r} line {n} has {len(line)} fields, expected {len(COLUMN_NAMES)}.")
-        out.append({k: _from_text(s, t) for k, s, t in zip(COLUMN_NAMES, line, kinds)})
+        if len(line) != len(header):
+            raise SettingsError(f"table {str(p)!r} line {n} has {len(line)} fields, expected {len(header)}.")
+        row = dict.fromkeys(COLUMN_NAMES)
+        row.update({k: _from_text(s, t) for k, s, t in zip(header, line, kinds)})
+        out.append(row)
     return out
 
 
@@ -199,8 +217,9 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
         lines += [run_note, ""]
     names = " / ".join(_SHORT[k] for k in LIMIT_NAMES)
     lines += [f"| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate ({names}) | worst viol. "
-              f"({names}) | saturated runs / ticks max | effort p50 | c range | tick ms p50 | diverged | QP fail | errors |",
-              "|" + "---|" * 14]
+              f"({names}) | saturated runs / ticks max | effort p50 | c range | promise max / broken | tick ms p50 | diverged | "
+              "QP fail | errors |",
+              "|" + "---|" * 15]
     for key in order:
         g = groups.get(key, [])
         if not g:
@@ -222,15 +241,19 @@ def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = 
         cmin = [r["tube_c_min"] for r in ok if r.get("tube_c_min") is not None]
         cmax = [r["tube_c_max"] for r in ok if r.get("tube_c_max") is not None]
         crange = f"{min(cmin):.3g} .. {max(cmax):.3g}" if cmin else "-"
+        prom = [r["tube_promise_max"] for r in ok if r.get("tube_promise_max") is not None]
+        broken = sum(r.get("tube_promise_broken") or 0 for r in ok)
+        ptext = f"{max(prom):.3g} / {broken}" if prom else "-"
         tick = [r["tick_median_ms"] for r in ok if r.get("tick_median_ms") is not None]
         div = sum(1 for r in ok if not r.get("finished"))
         qpf = sum(r.get("qp_failures") or 0 for r in ok)
         lines.append(f"| {key[0]} | {key[1]} | {len(g)} | {_q(e, .5)} / {_q(e, .9)} / {_q(e, 1)} | {_q(rms, .5)} | "
-                     f"{rate} | {worst} | {f'{sum(1 for x in sat if x > 0) / len(sat):.0%} / {max(sat)}' if sat else '-'} | {_q(eff, .5)} | {crange} | {_q(tick, .5)} | {div} | {qpf} | "
+                     f"{rate} | {worst} | {f'{sum(1 for x in sat if x > 0) / len(sat):.0%} / {max(sat)}' if sat else '-'} | {_q(eff, .5)} | {crange} | {ptext} | {_q(tick, .5)} | {div} | {qpf} | "
                      f"{len(g) - len(ok)} |")
     lines += ["", "e = y_d - y at the grid times (true plant states); viol. rate: share of runs with at least one sample "
               "beyond a limit (any, then per limit); worst viol.: largest excess over the limit; saturated: runs with a tick at |u| >= the input "
-              "limit (1 - rtol), and the most such ticks in one run; effort: sum u^2 h; QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`); "
+              "limit (1 - rtol), and the most such ticks in one run; effort: sum u^2 h; promise: under an attack, the largest "
+              "|y(t_k+1) - y_plan,1| / beta_1 over the MPC ticks and the ticks above 1 (summed); QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`); "
               "diverged: runs that did not finish (non-finite, blow-up or a fallen pendulum). Quantiles are over the "
               "runs that did not raise."]
     return "\n".join(lines) + "\n"

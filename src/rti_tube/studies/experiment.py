@@ -93,6 +93,8 @@ class Setup:
     reference: Reference
     scaling: Scaling
     feedforward: Feedforward
+    #: integrator steps per period of every transcription (``Scenario.substeps``, else :func:`integration_steps`)
+    substeps: int = 1
 
 
 def build(sc: Scenario, *, phase: Phase | None = None) -> Setup:
@@ -131,6 +133,8 @@ def build(sc: Scenario, *, phase: Phase | None = None) -> Setup:
     if ref.ny != model.ny:
         raise SettingsError(f"scenario {sc.name!r}: the reference has {ref.ny} outputs, the model {model.ny}.")
     x0 = np.asarray(sc.x0, dtype=np.float64)
+    substeps = int(sc.substeps) if sc.substeps is not None else integration_steps(design, x0, ref.values[0], sc.h,
+                                                                                  k_a=sc.k_a)
     scale = dict(system.scale or {})
     if any(k not in scale for k in SCALE_KINDS):
         _tell(phase, "typical magnitudes of the QP variables (derived from the ancillary closed loop)")
@@ -138,10 +142,32 @@ def build(sc: Scenario, *, phase: Phase | None = None) -> Setup:
     scaling = Scaling(variables=scale)
     p1 = FeedforwardProblem(model=model, reference=ref, Q=sc.ff_Q, R=sc.ff_R, ic=sc.ff_ic,
                             x0=x0 if sc.ff_ic == "fixed" else None, scaling=scaling, input_hold=sc.input_hold,
-                            substeps=sc.substeps)
+                            substeps=substeps)
     _tell(phase, "feed-forward P1 (the offline optimal control problem on the nominal model)")
     ff = solve_feedforward(p1)
-    return Setup(sc, system, model, design, plant_model, delta, ref, scaling, ff)
+    return Setup(sc, system, model, design, plant_model, delta, ref, scaling, ff, substeps)
+
+
+#: The largest angle [rad] the fastest mode may turn over one integrator step of a transcription.
+STEP_ANGLE = 0.7
+#: The most integrator steps per period :func:`integration_steps` derives.
+MAX_DERIVED_STEPS = 16
+
+
+def integration_steps(design: IdaPbcDesign, x0: FloatArray, r0: FloatArray, h: float, *, k_a: float = 1.0) -> int:
+    """Integrator steps per period for the transcriptions: ``ceil(h rho / STEP_ANGLE)`` (1 to ``MAX_DERIVED_STEPS``),
+    ``rho`` the largest modulus of the eigenvalues of the model linearized at the law's target for ``r0``, open
+    loop or under the ancillary law at gain ``k_a`` (docs/decisions.md D5). 1 where the linearization fails."""
+    from ..ancillary.conditions import linearize_closed_loop
+
+    try:
+        Acl, A, _, _ = linearize_closed_loop(design, None, r=np.asarray(r0, dtype=np.float64), k_a=float(k_a))
+        rho = max(float(np.max(np.abs(np.linalg.eigvals(Acl)))), float(np.max(np.abs(np.linalg.eigvals(A)))))
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError, SettingsError):
+        return 1
+    if not np.isfinite(rho):
+        return 1
+    return int(min(max(int(np.ceil(h * rho / STEP_ANGLE - 1e-9)), 1), MAX_DERIVED_STEPS))
 
 
 @dataclass
@@ -206,7 +232,7 @@ def derived_prediction_bound(setup: Setup) -> tuple[float, ...]:
     worst = np.zeros(2 * n)
     for k in range(ff.x.shape[0] - 1):
         u = ff.u[min(k, ff.u.shape[0] - 1)]
-        g = stepper.march_grid(ff.x[k], np.stack([u, u]), sc.h, float(ff.t[k]), hold="zoh", substeps=sc.substeps)
+        g = stepper.march_grid(ff.x[k], np.stack([u, u]), sc.h, float(ff.t[k]), hold="zoh", substeps=setup.substeps)
         xg = np.concatenate([g.q[1], g.dq[1]])
         exact.reset(ff.x[k], float(ff.t[k]))
         xe = exact.step(u, sc.h)
@@ -265,7 +291,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         return None
     limits: dict[str, Any] = dict(u_max=sc.u_max, y_limits=sc.y_limits,
                                   limit_weight=sc.limit_weight if sc.y_limits is not None else None,
-                                  input_hold=sc.input_hold, substeps=sc.substeps)
+                                  input_hold=sc.input_hold, substeps=setup.substeps)
     k_m0, k_a0 = sc.policy_gains(kind)
     k_m, k_a = (k_m0 if km is None else km), (k_a0 if ka is None else ka)
     prob: BaselineMPCProblem | TubeMPCProblem

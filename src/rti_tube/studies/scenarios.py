@@ -181,8 +181,14 @@ class Scenario:
     input_hold : {"zoh", "foh"}
         How P1-P3 model the input between nodes [-]: held (``"zoh"``, the default, what
         ``step()`` returns) or ramped to the next node's (``"foh"``; the plant then ramps it too; T1).
-    substeps : int
-        Integrator steps of the transcription per sampling period [-] (T1).
+    substeps : int, optional
+        Integrator steps of the transcription per sampling period [-] (T1). ``None`` (the
+        default): derived when the problem is built, the fewest steps over which the fastest mode
+        of the model, open loop or under the ancillary law (linearized at the reference's start),
+        turns by at most 0.7 rad per step (:func:`rti_tube.studies.experiment.integration_steps`):
+        one generalized-alpha step over a mode that turns by 1.3 rad per period mispredicts the
+        policy the tube-MPC plans with, and its closed loop oscillates (docs/decisions.md D5).
+        The paper's own scenarios set 1.
     tube_force : tuple of float
         Bounds on the unknown generalized forces on the true plant, one per coordinate [input];
         ``()``: none. What the sampled tube of ``"p3_tube"`` must hold for
@@ -255,7 +261,7 @@ class Scenario:
     limit_weight: float | None = None
     terminal: Literal["hard", "soft"] = "hard"
     input_hold: Literal["zoh", "foh"] = "zoh"
-    substeps: int = 1
+    substeps: int | None = None
     tube_force: tuple[float, ...] = ()
     tube_measurement: tuple[float, ...] = ()
     tube_prediction: tuple[float, ...] = ()
@@ -319,8 +325,9 @@ class Scenario:
         one_of(self.horizon, "horizon", ("shrinking", "receding"))
         one_of(self.ff_ic, "ff_ic", ("fixed", "free"))
         one_of(self.input_hold, "input_hold", ("zoh", "foh"))
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
-            raise SettingsError(f"`substeps` must be an integer >= 1, got {self.substeps!r}.")
+        if self.substeps is not None and (isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer))
+                                          or self.substeps < 1):
+            raise SettingsError(f"`substeps` must be None (derived) or an integer >= 1, got {self.substeps!r}.")
         if self.y_limits is not None:
             check_output_limits(self.y_limits, None)
             object.__setattr__(self, "y_limits", tuple(float(v) for v in self.y_limits))  # type: ignore[union-attr]
@@ -413,7 +420,8 @@ _TM_POINTS_Y = (1.0, 1.1, 1.4, 1.5, 1.5, 1.4, 1.1, 1.0)
 _TM_TUBE = dict(tube_plant_params=((("b", 7.0),), (("b", 11.0),)), tube_force=(0.0, 0.0),
                 tube_prediction=(0.0126, 0.0053, 0.1, 0.037))
 _TM = dict(x0=(0.5, 1.0, 0.8294, -0.0027), tf=30.0, n_intervals=120, tolerance=0.12,
-           k_a=1.0, R=0.5, gamma_obj=0.7, tube_Q=100.0, plant_params=(("b", 9.0),), plant_integrator="DOP853", **_TM_TUBE)
+           k_a=1.0, R=0.5, gamma_obj=0.7, tube_Q=100.0, plant_params=(("b", 9.0),), plant_integrator="DOP853", substeps=1,
+           **_TM_TUBE)
 _TM_SMOOTH = ReferenceSpec(kind="pchip", times=_TM_POINTS_T, values=_TM_POINTS_Y)
 #: The two-mass example with the method at work (the README's first command): the paper's plant (b = 9 against
 #: the model's 7), reference and tolerance, and an output limit below the reference's plateau, x2 <= 1.45 m, that
@@ -432,9 +440,9 @@ _IWP_X0 = (0.0, 0.01, 0.1874, 0.1074)
 _IWP_REF = ReferenceSpec(kind="smoothstep", times=(0.0, 0.15), values=(0.01, 0.1))
 #: The printed disturbance read at acceleration level (E14): the force M (18, 0) [N m].
 _IWP_DELTA = tuple(float(v) for v in iwp.paper_disturbance(iwp.inertia_wheel_pendulum()))
-#: The printed numbers of Sect. 5.2.1; the observer gain is the printed gamma = 3.5 with the library's
+#: The printed numbers of Sect. 5.2.1 (one integrator step per period, as the paper); the observer gain is the printed gamma = 3.5 with the library's
 #: default form Gamma = gamma I (E8).
-_IWP = dict(tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7, observer_gamma=3.5,
+_IWP = dict(tf=0.15, n_intervals=120, tolerance=0.0015, R=5.0, gamma_obj=0.7, observer_gamma=3.5, substeps=1,
             reference=_IWP_REF, disturbance=_IWP_DELTA, tube_force=tuple(abs(v) for v in _IWP_DELTA))
 #: The paper's IDA-PBC numbers (m1 = 0.4, m3 = 5, psi = 1, k_p = 2, k_v = 0.8) for the printed scenarios; the
 #: others use the library's default design, stable with the plant's friction (docs/decisions.md F1).
