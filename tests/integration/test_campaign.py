@@ -27,7 +27,7 @@ HANG_GUARD = 900.0
 #: A small spec run by the local-cluster and the external-scheduler tests alike (the same text).
 SMALL_TOML = """
 name = "small"
-scenarios = ["two_mass"]
+scenarios = ["two_mass_paper"]   # the paper's setting: no limits, one integrator step (cheap runs)
 controllers = ["ff", "p2", "p3"]
 mode = "sample"
 n_samples = {n}

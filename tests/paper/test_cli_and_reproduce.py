@@ -101,13 +101,13 @@ def test_markdown_blocks_are_rewritten_between_their_markers(tmp_path: Path) -> 
 def test_run_says_when_algorithm_1_never_switched_the_mpc_on(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The paper's two-mass example: the feed-forward stays within the tolerance (T1), no MPC tick, and
     the command says so instead of leaving empty MPC panels unexplained; with a small tolerance it does not."""
-    assert main(["run", "two_mass", "--controller", "p3", "--out", str(tmp_path), "--set", "tf=8.0"]) == 0
+    assert main(["run", "two_mass_paper", "--controller", "p3", "--out", str(tmp_path), "--set", "tf=8.0"]) == 0
     cap = capsys.readouterr()
-    metrics = json.loads((tmp_path / "two_mass_p3.json").read_text())
+    metrics = json.loads((tmp_path / "two_mass_paper_p3.json").read_text())
     assert metrics["mpc_ticks"] == 0
     assert "never switched the MPC on" in cap.err
-    assert main(["run", "two_mass", "--controller", "p3", "--out", str(tmp_path), "--set", "tf=8.0",
+    assert main(["run", "two_mass_paper", "--controller", "p3", "--out", str(tmp_path), "--set", "tf=8.0",
                  "--tolerance", "0.01"]) == 0
     cap = capsys.readouterr()
-    assert json.loads((tmp_path / "two_mass_p3.json").read_text())["mpc_ticks"] > 0
+    assert json.loads((tmp_path / "two_mass_paper_p3.json").read_text())["mpc_ticks"] > 0
     assert "never switched" not in cap.err

@@ -149,7 +149,7 @@ def build(sc: Scenario, *, phase: Phase | None = None) -> Setup:
 
 
 #: The largest angle [rad] the fastest mode may turn over one integrator step of a transcription.
-STEP_ANGLE = 0.7
+STEP_ANGLE = 1.0
 #: The most integrator steps per period :func:`integration_steps` derives.
 MAX_DERIVED_STEPS = 16
 

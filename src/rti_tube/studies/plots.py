@@ -268,11 +268,15 @@ def _tube_plan_panels(res: RunResult, ax_of: dict[str, Axes], tags: Any, lims: S
     fig.colorbar(sm, ax=ax, label="MPC tick time [s]", pad=0.01)
     ax.set(xlabel="t [s]", ylabel=f"output [{pu}]",
            title=f"({next(tags)}) plans with their tube y_plan +- beta (every {step} MPC ticks)")
-    # (2) the dynamic tube's gains along the plan where the tube is narrowest against the limit
+    # (2) the dynamic tube's gains along a plan: the plan whose gains vary most (the trade at work), else the
+    # plan whose tube comes closest to a limit
     if "gains" in ax_of:
         ax = ax_of["gains"]
         i_best = 0
-        if lims is not None:
+        spread = [float(np.ptp(k)) if np.size(k) else 0.0 for _, _, _, k in plans]
+        if max(spread) > 0.02:
+            i_best = int(np.argmax(spread))
+        elif lims is not None:
             margin = [min(float(np.min(lims[1] - (yp[1:, 0] + b[1:, 0]))), float(np.min((yp[1:, 0] - b[1:, 0]) - lims[0])))
                       if yp.shape[0] > 1 else np.inf for _, yp, b, _ in plans]
             i_best = int(np.argmin(margin))
@@ -288,6 +292,9 @@ def _tube_plan_panels(res: RunResult, ax_of: dict[str, Axes], tags: Any, lims: S
         if lims is not None:
             dist = np.minimum(lims[1] - yp[:, 0], yp[:, 0] - lims[0])
             ax.plot(tt, 1e3 * dist, color="C3", ls="--", lw=1.0, label="plan's distance to the nearest limit")
+            top = 4.0 * float(np.max(beta[:, 0])) if np.all(np.isfinite(beta[:, 0])) else np.nan
+            if np.isfinite(top) and top > 0.0:
+                ax.set_ylim(0.0, 1e3 * top)     # the tube's scale: where the distance leaves it, there is room
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = a2.get_legend_handles_labels()
         ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="best")

@@ -185,7 +185,7 @@ class Scenario:
         Integrator steps of the transcription per sampling period [-] (T1). ``None`` (the
         default): derived when the problem is built, the fewest steps over which the fastest mode
         of the model, open loop or under the ancillary law (linearized at the reference's start),
-        turns by at most 0.7 rad per step (:func:`rti_tube.studies.experiment.integration_steps`):
+        turns by at most 1 rad per step (:func:`rti_tube.studies.experiment.integration_steps`):
         one generalized-alpha step over a mode that turns by 1.3 rad per period mispredicts the
         policy the tube-MPC plans with, and its closed loop oscillates (docs/decisions.md D5).
         The paper's own scenarios set 1.
