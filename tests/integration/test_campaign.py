@@ -206,7 +206,7 @@ def test_spec_files_toml_and_json_agree(tmp_path: Path) -> None:
     t = _spec_file(tmp_path)
     d = cp.load_spec(t)
     j = tmp_path / "small.json"
-    j.write_text(json.dumps({"name": "small", "scenarios": ["two_mass"], "controllers": ["ff", "p2", "p3"],
+    j.write_text(json.dumps({"name": "small", "scenarios": ["two_mass_paper"], "controllers": ["ff", "p2", "p3"],
                              "mode": "sample", "n_samples": 4, "seed": 7, "overrides": {"tf": 3.0, "n_intervals": 12},
                              "uncertainty": {"delta_b": {"uniform": [0.0, 4.0]}, "k11": {"uniform": [0.0, 0.2]},
                                              "x0_offset": {"normal": [0.0, [0.05] * 4]},
