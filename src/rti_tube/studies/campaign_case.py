@@ -232,19 +232,27 @@ def _attack_metrics(res: Any, lim: dict[str, Any]) -> dict[str, Any]:
     if e.size and np.any(res.used_mpc):
         first = int(np.argmax(res.used_mpc))
         out["max_abs_error_after_mpc"] = float(np.max(np.abs(e[first:]))) if first < e.size else None
-    total = 0
-    y = res.y[:, 0]
+    out.update(_limit_checks(e, res.u[:, 0], res.x[:, 0], res.y[:, 0], lim))
+    if lim["input"] is not None:
+        out["saturation_count"] = int(np.sum(u[:, 0] >= lim["input"] * (1.0 - rtol))) if u.size else 0
+    return out
+
+
+def _limit_checks(e: np.ndarray, u: np.ndarray, q1: np.ndarray, y: np.ndarray, lim: dict[str, Any]) -> dict[str, Any]:
+    """``viol_*_count`` / ``viol_*_worst`` per limit of :data:`LIMIT_NAMES` and their total ``violations``
+    (``None`` where no limit is set), from the tracking error, the input, ``q1`` and the tracked output."""
+    rtol = float(lim["rtol"])
     checks = [("tracking_error", _violations(e, lim["tracking_error"], rtol)),
-              ("input", _violations(res.u[:, 0], lim["input"], rtol)),
-              ("q1", _violations(res.x[:, 0], lim["q1"], rtol)),
+              ("input", _violations(u, lim["input"], rtol)),
+              ("q1", _violations(q1, lim["q1"], rtol)),
               ("y_max", _one_sided(y, lim.get("y_max"), rtol, True)),
               ("y_min", _one_sided(y, lim.get("y_min"), rtol, False))]
+    out: dict[str, Any] = {}
+    total = 0
     for name, (n, worst) in checks:
         out[f"viol_{name}_count"], out[f"viol_{name}_worst"] = n, worst
         total += n or 0
     out["violations"] = total if any(lim.get(k) is not None for k in LIMIT_NAMES) else None
-    if lim["input"] is not None:
-        out["saturation_count"] = int(np.sum(u[:, 0] >= lim["input"] * (1.0 - rtol))) if u.size else 0
     return out
 
 
@@ -256,16 +264,7 @@ def _row_metrics(res: experiment.RunResult, lim: dict[str, Any]) -> dict[str, An
     out: dict[str, Any] = {k: m.get(k) for k in ("finished", "diverged_at_s", "max_abs_error", "rms_error",
                                                   "final_abs_error", "max_abs_error_after_mpc", "mpc_ticks",
                                                   "input_effort", "max_abs_input", "qp_failures")}
-    total = 0
-    checks = [(name, _violations(sig, lim[name], rtol)) for name, sig in
-              (("tracking_error", e), ("input", u), ("q1", res.x[:, 0]))]
-    y = res.y[:, 0]   # the tracked output (the true plant's, not the plan's)
-    checks += [("y_max", _one_sided(y, lim.get("y_max"), rtol, True)),
-               ("y_min", _one_sided(y, lim.get("y_min"), rtol, False))]
-    for name, (n, worst) in checks:
-        out[f"viol_{name}_count"], out[f"viol_{name}_worst"] = n, worst
-        total += n or 0
-    out["violations"] = total if any(lim.get(k) is not None for k in LIMIT_NAMES) else None
+    out.update(_limit_checks(e, u, res.x[:, 0], res.y[:, 0], lim))   # y: the true plant's output, not the plan's
     if lim["input"] is not None:
         uf = np.abs(u[np.isfinite(u)])
         out["saturation_count"] = int(np.sum(uf >= lim["input"] * (1.0 - rtol)))
