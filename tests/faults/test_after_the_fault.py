@@ -20,9 +20,10 @@ The last test shows that the new checks are what does it: with the history test 
 stale-sample check, the inertia wheel's friction case is rejected for 18 ticks in a row (input 7.9x
 the fault-free peak) and the flexible-joint arm under the literal P3 falls while its sensor is stuck.
 
-The default controller is the dynamic tube-MPC; on four cases of the flexible-joint arm and the shaft it
-breaks the bounds (:data:`TUBE_MPC_OPEN`, strict expected failures: they report when fixed), and the
-literal P3 keeps them on the same runs.
+The default controller is the dynamic tube-MPC. Its QP knows the recovery window: the applied input of
+every node of the plan is bounded by the recovery bound while the window is open (``u_window`` rows,
+``Transcription.set_input_window``); before that, a clip after the solve alone let the real-time iteration
+wind up on inputs that were never applied (up to 1522x the fault-free peak on the shaft).
 """
 
 from __future__ import annotations
@@ -116,35 +117,11 @@ def test_the_declared_system_is_a_valid_ida_pbc_design() -> None:
     assert rep["matching"].holds and rep["strict_minimizer"].holds and rep["M_d_pd"].holds
 
 
-#: Where the bounds do not hold for the dynamic tube-MPC, the default controller (measured, seeds 0 and 1;
-#: docs/robustness.md "After the fault, with the tube-MPC"): the recovery bound clips its policy for 20
-#: ticks after a re-acquisition and the real-time iteration, planning an input the plant does not receive,
-#: winds up. The literal P3 (the controller these bounds were built with) keeps them on the same runs.
-TUBE_MPC_OPEN = {
-    ("flexible_joint", "bias"): "23.9x and 89.5x the fault-free peak at the end of the recovery window",
-    ("shaft", "stuck"): "4 samples rejected after the fault",
-    ("shaft", "bias"): "23 and 34 samples rejected, 606x the fault-free peak",
-    ("shaft", "mismatch"): "35 and 26 samples rejected, 1522x the fault-free peak",
-}
-
-
-def _params() -> list[object]:
-    out: list[object] = []
-    for system in SYSTEMS:
-        for case in F.AFTER_CASES:
-            why = TUBE_MPC_OPEN.get((system, case))
-            marks = [pytest.mark.xfail(strict=True, reason=f"the tube-MPC after the fault: {why}")] if why else []
-            out.append(pytest.param(system, case, None, marks=marks, id=f"{system}-{case}"))
-            if why:   # the same runs with the literal P3 keep the bounds
-                out.append(pytest.param(system, case, "p3", id=f"{system}-{case}-p3"))
-    return out
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(("system", "case", "kind"), _params())
-def test_the_sensor_is_reacquired_and_no_input_leaves_its_bound(system: str, case: str, kind: str | None) -> None:
+@pytest.mark.parametrize("case", F.AFTER_CASES)
+@pytest.mark.parametrize("system", SYSTEMS)
+def test_the_sensor_is_reacquired_and_no_input_leaves_its_bound(system: str, case: str) -> None:
     setup, controller = _setup(system)
-    controller = kind or controller
     for seed in SEEDS:
         r = F.after_fault(setup, case, seed, controller=controller, stuck_ticks=50)
         what = (system, controller, case, seed, r.kind)

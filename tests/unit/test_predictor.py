@@ -174,9 +174,12 @@ def _accurate(presolve: PresolveSettings) -> RTISettings:
     from rti_tube.qp.settings import OSQPSettings
 
     base = RTISettings()
-    # polished: ADMM alone at 1e-10 ran into max_iter on one of these QPs (numpy 2.4, scipy 1.17) and returned
-    # an input 0.08 away from the converged one; the reference must be a solved QP (checked in the test)
-    osq = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, adaptive_rho=True, polishing=True)
+    # polished, at 1e-9: ADMM alone at 1e-10 ran into max_iter on one of these QPs (numpy 2.4, scipy 1.17) and
+    # returned an input 0.08 away from the converged one, and polished at 1e-10 it ran into max_iter again once
+    # the QP gained the recovery window's rows (switched off: zeros in the pattern, a change of rounding only);
+    # at 1e-9 both solves converge in under 4000 iterations and the two inputs agree to 2e-8. The reference
+    # must be a solved QP (checked in the test)
+    osq = OSQPSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=200000, adaptive_rho=True, polishing=True)
     return dataclasses.replace(base, solver=dataclasses.replace(base.solver, osqp=osq), presolve=presolve)
 
 

@@ -38,6 +38,9 @@ class QPIteration:
         self.tr = transcription
         self.equilibrate = int(equilibrate)
         self.asm = QPAssembler(transcription.nlp, reg=reg)
+        # the recovery window's input rows are off until a window opens (Transcription.set_input_window)
+        self._window_rows = transcription.input_window_rows()
+        self.asm.set_rows_on(self._window_rows, False)
         self.backend: QPBackend = backend if backend is not None else default_backend(osqp)
         nv, nc = transcription.nlp.n_var, transcription.nlp.n_con
         self.dx = np.zeros(nv)
@@ -103,6 +106,16 @@ class QPIteration:
             np.copyto(self.P_held, a.P_data)
         self.refreshes += 1
         return True
+
+    def set_input_window(self, on: bool) -> None:
+        """Switch the recovery window's input rows on or off (the matrix values; their bounds are the
+        transcription's). A change is pushed to the backend with the matrix it holds: one refactorization."""
+        if not self.asm.set_rows_on(self._window_rows, on) or not self.ready:
+            return
+        # the matrix the backend holds with only the switched entries changed (asm.A_ref): the gradient
+        # correction of an inexact Jacobian pushed with this tick's vectors stays valid
+        self.backend.update(Ax=self.asm.A_ref)
+        self.refreshes += 1
 
     def refresh_bounds(self) -> None:
         """Push bounds after a change of data (measured state, tube width) only."""

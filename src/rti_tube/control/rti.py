@@ -749,6 +749,19 @@ class RTIController:
             self._prepared_k = -1   # the next tick prepares (and linearizes) afresh
             return self._keep_shifted_plan(k, tf, t_start, RTIStatus.FAILED)
 
+    def set_input_window(self, bound: ArrayLike | None) -> None:
+        """Bound the plan's applied input by ``bound`` per input from the next feedback on (``None``: free).
+
+        The supervisor's recovery window (docs/robustness.md R4) calls this so that the QP plans the
+        input the plant will receive (:meth:`Transcription.set_input_window`). The tangential predictor
+        is not used while a bound is set: its feedback projects single-variable rows only.
+        """
+        changed = self.tr.set_input_window(bound)
+        if changed:
+            self.engine.set_input_window(bound is not None)
+        if changed or bound is not None:
+            self._pred_ready = False
+
     def _check_x(self, x: ArrayLike) -> FloatArray:
         """``x`` as a float vector of length 2n (a wrong length or type is a :class:`UsageError`)."""
         try:

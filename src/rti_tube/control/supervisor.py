@@ -925,6 +925,10 @@ class Supervisor:
             assert self.switch is not None
             ev |= int(TickEvent.LIMITS_AT_RISK if self.switch.reason == 1 else TickEvent.DRIFT_PREDICTED)
         use_mpc = (ctrl is not None and (s.mpc_always or e > s.tolerance or at_risk) and ctrl.can_run(t))
+        if ctrl is not None:
+            # the recovery window (R4) is an input bound of the QP too: the plan is the input the plant
+            # receives, and the real-time iteration does not wind up on inputs the clip takes away
+            ctrl.set_input_window(self.recovery.bound if (self.recovery.active or ev & _REACQUIRED) else None)
         i = self.log.next_row()
         lg = self.log
         lg.clear_row(i)

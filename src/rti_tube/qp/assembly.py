@@ -107,6 +107,9 @@ class QPAssembler:
         self.A_pattern: CSCPattern = pat
         self._lin_rows, self._lin_cols, self._lin_vals = lin
         self._lin_pos = pos_all[: lin[0].shape[0]]
+        #: per linear entry: 1, or 0 for the entries of rows switched off (set_rows_on): the entry stays in
+        #: the pattern with the value 0, so the QP is the one without the row (the Ruiz passes see nothing)
+        self._lin_gain = np.ones(lin[0].shape[0])
         _assign_positions(per_block, pos_all, lin[0].shape[0])
         self._con_blocks: list[tuple[KernelBlock, FloatArray]] = [(b, coef) for b, _, coef in per_block]
         self._con_block_list: list[KernelBlock] = [b for b, _, _ in per_block]
@@ -182,7 +185,8 @@ class QPAssembler:
         """Fold ``E`` and ``D`` into the constant data and the block multipliers."""
         pat = self.A_pattern
         self._A_const[:] = 0.0
-        np.add.at(self._A_const, self._lin_pos, self._lin_vals * self.E[self._lin_rows] * self.D[self._lin_cols])
+        np.add.at(self._A_const, self._lin_pos,
+                  self._lin_vals * self._lin_gain * self.E[self._lin_rows] * self.D[self._lin_cols])
         for b, coef in self._con_blocks:
             br = np.where(b.pos >= 0, pat.rows[np.maximum(b.pos, 0)], 0)
             bc = np.where(b.pos >= 0, pat.cols[np.maximum(b.pos, 0)], 0)
@@ -260,6 +264,9 @@ class QPAssembler:
         absA = np.abs(self.A_data)
         rowmax = np.zeros(self.nlp.n_con)
         np.maximum.at(rowmax, self.A_pattern.rows, absA)
+        off = self._lin_gain == 0.0    # rows switched off: scaled as if on, so switching is a value change
+        if off.any():
+            np.maximum.at(rowmax, self._lin_rows[off], np.abs(self._lin_vals[off] * self.D[self._lin_cols[off]]))
         rows_layout = self.nlp.rows
         for kind, fixed in self.nlp.row_kind_scale.items():
             idx = rows_layout.index(kind).ravel()
@@ -356,6 +363,26 @@ class QPAssembler:
         return self.entry_drift
 
     # ------------------------------------------------------------- helpers
+    def set_rows_on(self, rows: IntArray, on: bool) -> bool:
+        """Switch the linear rows ``rows`` on (their coefficients) or off (zeros), in place; whether any changed.
+
+        For rows of constant linear entries only (no kernel block writes into them). The pattern is
+        unchanged; the entries change in ``A_data``, the constant part and ``A_ref``, and a backend
+        holding the old matrix must be given ``A_ref`` again (a refactorization).
+        """
+        ent = np.flatnonzero(np.isin(self._lin_rows, rows))
+        g = 1.0 if on else 0.0
+        if ent.size == 0 or np.all(self._lin_gain[ent] == g):
+            return False
+        self._lin_gain[ent] = g
+        pos = self._lin_pos[ent]
+        val = g * self._lin_vals[ent] * self.E[self._lin_rows[ent]] * self.D[self._lin_cols[ent]]
+        self._A_const[pos] = val
+        self.A_data[pos] = val
+        self.A_ref[pos] = val     # what the backend will hold once given A_ref (QPIteration.set_input_window)
+        self._A_ref_max = float(np.max(np.abs(self.A_ref))) if self.A_ref.size else 0.0
+        return True
+
     def update_bounds(self) -> None:
         """Rewrite ``l, u`` from the NLP bounds and the stored ``g`` (after a change of data only)."""
         K.bounds_delta(self.nlp.lo, self.nlp.hi, self.g, self.E, INF, self.l, self.u)

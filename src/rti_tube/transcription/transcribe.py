@@ -245,6 +245,9 @@ class Transcription:
             res_kinds += [("alpha", 1, nodes), ("effort", m, nodes), ("terminal_soft", ny, nodes)]
             if problem.tracking_Q > 0.0:  # type: ignore[union-attr]
                 res_kinds += [("track", ny, nodes)]
+        if self.kind != "P1":
+            # the input the plant receives, free unless a recovery window bounds it (R4, set_input_window)
+            row_kinds += [("u_window", m, nodes)]
         if elastic:
             row_kinds += [("s_bound", ny, nodes)]
             res_kinds += [("limit_slack", ny, nodes)]
@@ -773,6 +776,17 @@ class Transcription:
             for j in range(model.m):
                 nlp.con_lin.add(ru[:, j], var.index("u")[:, j], 1.0)
             nlp.lo[ru.ravel()], nlp.hi[ru.ravel()] = -prob.u_max, prob.u_max  # type: ignore[union-attr]
+        # the applied input pi (the MPC's u in P2, k_m u + k_a u_aux in P3), free unless a recovery window
+        # bounds it (set_input_window)
+        rw = rows.index("u_window")
+        for j in range(model.m):
+            if self.kind == "P2":
+                nlp.con_lin.add(rw[:, j], var.index("u")[:, j], 1.0)
+            else:
+                nlp.con_lin.add(rw[:, j], var.index("u")[:, j], float(prob.k_m))  # type: ignore[union-attr]
+                nlp.con_lin.add(rw[:, j], var.index("u_aux")[:, j], float(prob.k_a))  # type: ignore[union-attr]
+        nlp.lo[rw.ravel()], nlp.hi[rw.ravel()] = -INF, INF
+        self._input_window: tuple[float, ...] | None = None
         if prob.y_limits is None:  # type: ignore[union-attr]
             if self.dynamic:   # input rows alone (u_max): the damper columns and the tightening block
                 if self._n_zeta:
@@ -929,6 +943,44 @@ class Transcription:
             nlp.res_weight[rtr] = self._track_w[None, :]
             if iT < self.N - 1:
                 nlp.res_weight[rtr[iT + 1:]] = 0.0  # cost-free tail after the terminal node
+
+    def input_window_rows(self) -> IntArray:
+        """The rows of the recovery window's input bound (``u_window``; empty for P1): constant linear rows,
+        switched off in the QP while free (:class:`~rti_tube.control.qp_iteration.QPIteration`)."""
+        if "u_window" not in self.nlp.rows:
+            return np.zeros(0, dtype=np.int64)
+        return np.ascontiguousarray(self.nlp.rows.index("u_window").ravel(), dtype=np.int64)
+
+    def set_input_window(self, bound: ArrayLike | None) -> bool:
+        """Bound the applied input of every node of the plan, ``|pi_j| <= bound_j`` (``None``: free again).
+
+        The recovery window after a re-acquisition of the sensor (docs/robustness.md R4) holds the
+        input the plant receives within the recovery bound. With the bound in the QP the plan is the
+        input the plant gets; a clip after the solve alone leaves the real-time iteration planning
+        inputs that are never applied, and it winds up (docs/robustness.md, "After the fault, with
+        the tube-MPC"). Returns whether the bounds changed.
+        """
+        if self.kind == "P1":
+            raise SettingsError("P1 has no applied-input rows (it is solved offline).")
+        m = self.model.m
+        if bound is None:
+            key = None
+        else:
+            b = np.broadcast_to(np.asarray(bound, dtype=np.float64), (m,))
+            if np.any(np.isnan(b)) or np.any(b <= 0.0):
+                raise SettingsError(f"the input window's bound must be > 0 per input, got {b}.")
+            key = tuple(float(min(v, INF)) for v in b)
+        if key == self._input_window:
+            return False
+        self._input_window = key
+        rw = self.nlp.rows.index("u_window")
+        if key is None:
+            self.nlp.lo[rw.ravel()], self.nlp.hi[rw.ravel()] = -INF, INF
+        else:
+            kb = np.asarray(key)
+            self.nlp.lo[rw] = -kb[None, :]
+            self.nlp.hi[rw] = kb[None, :]
+        return True
 
     def set_state(self, x: ArrayLike) -> None:
         """Measured state ``x = (q, dq)`` at node 0 (bounds of ``x_init``)."""
