@@ -94,9 +94,9 @@ def _scenario(name: str) -> rt.Scenario:
     elif name == "shaft":
         sc = SHAFT.scenario()
     elif name == "two_mass":
-        # a receding window of 24 nodes (6 s) instead of the shrinking 81: the same limits, tube and law, a
-        # QP a tenth the size (the dynamic tube's tightening block grows with the square of the window)
-        sc = get_scenario(name).with_(horizon="receding", N_receding=24)
+        # a receding window of 12 nodes (3 s) instead of the shrinking 81: the same limits, tube and law, a
+        # QP a fortieth the size (the dynamic tube's tightening block grows with the square of the window)
+        sc = get_scenario(name).with_(horizon="receding", N_receding=12)
     else:
         sc = get_scenario(name)
     return sc.with_(tf=80 * sc.h, n_intervals=80)

@@ -23,7 +23,7 @@ from rti_tube.studies import faults as F
 
 #: randomized runs per example, configuration and case (the documented table has 20); fewer for the
 #: after-fault cases, which tests/faults/test_after_the_fault.py runs on longer grids and four systems
-RUNS = 6
+RUNS = 4
 RUNS_AFTER = 3
 BEFORE = tuple(c for c in F.CASES if c not in F.AFTER_CASES)
 

@@ -123,6 +123,22 @@ def test_the_same_attacks_break_p2_and_the_bang_bang_attains_the_one_step_bound(
     assert 0.95 < r.worst_promise <= 1.0                                 # the one-step bound is exact and attained
 
 
+def test_at_the_inertia_wheels_binding_limit_p2_crosses_and_the_tube_does_not() -> None:
+    """The upper limit 0.098 rad below the reference's end point 0.1 rad, the MPC on at every tick, the bang-bang
+    torque towards the limit (docs/campaign.md "At a binding limit"; D6: some of these QPs stop at their iteration
+    limit, and their iterate, not the shifted plan, is applied)."""
+    rt.limit_blas_threads(1)
+    sc = rt.studies.get_scenario("inertia_wheel").with_(u_max=0.2, y_limits=(0.0, 0.098), limit_weight=2e6,
+                                                       terminal="soft")
+    st = rt.studies.build(sc)
+    up = [a for a in AD.attacks_for(sc) if a.name.startswith("bang-bang") and a.direction > 0][0]
+    r2 = AD.run_attack(sc, "p2", up, setup=st)
+    assert r2.violations > 0                                             # P2 crosses the limit
+    r = AD.run_attack(sc, "p3_dynamic", up, setup=st)
+    assert r.finished and r.violations == 0, float(r.limit_excess.max())
+    assert r.extra["qp_failures"] == 0
+
+
 def test_algorithm_1_at_the_papers_tolerance_keeps_the_limits(setups) -> None:  # type: ignore[no-untyped-def]
     """With the tube in the switch (D3): the error inside the tolerance no longer turns the MPC off near a limit."""
     sc, st = setups["two_mass"]

@@ -29,7 +29,8 @@ TICKS = 40             # of 120 (10 s of 30 s: activation, the rise and the star
 @pytest.mark.parametrize("kind", ["p3_coupled", "p3"])
 def test_plant_violations_only_where_the_plan_was_elastic_or_the_state_left_the_tube(kind):
     sc = get_scenario("two_mass").with_(k_m=2.0, y_limits=LIMITS, limit_weight=1e4, terminal="soft",
-                                        plant_params=(("b", 9.0),))   # b = 7 + 2: the paper's uncertain damper
+                                        plant_params=(("b", 9.0),),   # b = 7 + 2: the paper's uncertain damper
+                                        horizon="receding", N_receding=24)  # 6 s ahead: the implication per tick
     st = build(sc)
     ctrl = make_controller(st, kind, sc.k_m, sc.k_a)
     tr = ctrl.tr

@@ -11,6 +11,7 @@ import dataclasses
 import inspect
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -388,7 +389,7 @@ def test_spread_covers_every_controller_then_every_scenario(n_s: int, n_c: int) 
 
 
 def test_campaign_limit_reaches_every_controller_of_the_spec(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """`campaign --limit 4` on the inertia-wheel tube spec (6 controllers) ran its first four cases, which never
+    """`campaign --limit 4` on the inertia-wheel tube spec (then 6 controllers) ran its first four cases, which never
     reached p3_tube, the scenario's own controller; `--limit` now spreads over the controllers and scenarios."""
     ran: list[Case] = []
 
@@ -398,7 +399,11 @@ def test_campaign_limit_reaches_every_controller_of_the_spec(tmp_path: Path, mon
                 "controller": case.controller, "finished": True}
 
     monkeypatch.setattr(cp, "run_case", fake)
-    spec = cp.load_spec(ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml")
+    # the shipped spec with the static tube's and the literal P3's columns back (it runs ff, p2 and p3_dynamic)
+    text = (ROOT / "examples" / "campaigns" / "inertia_wheel_tube.toml").read_text()
+    text = re.sub(r"(?m)^controllers = .*$", 'controllers = ["ff", "p2", "p3", "p3_tube", "p3_dynamic"]', text)
+    (tmp_path / "spec.toml").write_text(text)
+    spec = cp.load_spec(tmp_path / "spec.toml")
     nc = len(spec.controllers)
     assert nc >= 4 and "p3_dynamic" in spec.controllers
     rep = cp.run_campaign(spec, tmp_path / "t.csv", workers=0, limit=4)

@@ -592,8 +592,11 @@ class RTIController:
             self._rho_updates += res.rho_updates
             solve_t += res.solve_time
             upd_t += res.update_time
+            # an iterate stopped by the controller's own cap, or by the configured limit after all of its
+            # iterations, is applied like an inaccurate solution (SolverSettings.accept_inaccurate, D6)
             good = res.status is QPStatus.SOLVED or (sv.accept_inaccurate and (
-                res.status is QPStatus.SOLVED_INACCURATE or (capped and res.status is QPStatus.MAX_ITER)))
+                res.status is QPStatus.SOLVED_INACCURATE or (res.status is QPStatus.MAX_ITER and (
+                    capped or res.iterations >= sv.osqp.max_iter))))
             if good:
                 # a "solution" that is not finite, or a step of more than `max_step` typical magnitudes
                 # of the scaled variables, is a failure, whatever the backend says (R3). Every iterate

@@ -52,7 +52,15 @@ class SolverSettings:
         step is kept. The refinement factorizes a sparse KKT matrix per solve (temporaries, freed
         at once) and is not counted in a time budget; :meth:`RTISettings.realtime` turns it off.
     accept_inaccurate : bool
-        Apply the step of a QP solved to reduced accuracy (else fall back as for a failure).
+        Apply the step of a QP solved to reduced accuracy, or stopped by its iteration limit (after
+        all ``osqp.max_iter`` iterations, or at the controller's own cap: ``feedback_max_iter``, a time
+        budget), once it passes the step checks (``max_step``, finiteness, the projection onto the
+        simple bounds); else fall back as for a failure (a solve stopped early by anything else, e.g.
+        an injected fault). The iterate of a QP
+        stopped by its limit is what a capped RTI solve applies anyway, and it is nearer the QP's
+        solution than the shifted plan: on the inertia wheel at a binding output limit, under the
+        adversary, the shifted plan of a tick whose QP stopped at 4000 iterations applied +0.2 N m
+        where the iterate had -0.12 N m, and the pendulum crossed its limit (docs/decisions.md D6).
     max_step : float
         Largest scaled QP step accepted (the QP solves for variables scaled to their typical
         magnitudes, :class:`~rti_tube.transcription.problems.Scaling`); a larger one, like a
