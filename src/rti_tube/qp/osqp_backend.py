@@ -1,4 +1,4 @@
-"""OSQP behind the QPBackend protocol (the only module that imports osqp)."""
+"""OSQP behind the QPBackend protocol (with :mod:`.osqp_capi`, its C API, the only modules that import osqp)."""
 
 from __future__ import annotations
 
