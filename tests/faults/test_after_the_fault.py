@@ -125,6 +125,9 @@ def test_the_sensor_is_reacquired_and_no_input_leaves_its_bound(system: str, cas
     for seed in SEEDS:
         r = F.after_fault(setup, case, seed, controller=controller, stuck_ticks=50)
         what = (system, controller, case, seed, r.kind)
+        # the numbers of docs/robustness.md's table ("After the fault, with the tube-MPC"; shown with -s)
+        print(f"\n{system} {case} seed {seed} {controller}: {r.reacquire_ticks} rejected after the fault, "
+              f"largest input {r.peak_ratio:.3f}x the fault-free peak")
         assert r.escaped is None and r.survived and r.finite, what
         assert r.reacquire_ticks <= REACQUIRE_BOUND, (what, r.reacquire_ticks)
         assert r.peak_ratio <= PEAK_BOUND, (what, r.peak_ratio)

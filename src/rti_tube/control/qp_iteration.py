@@ -38,8 +38,10 @@ class QPIteration:
         self.tr = transcription
         self.equilibrate = int(equilibrate)
         self.asm = QPAssembler(transcription.nlp, reg=reg)
-        # the recovery window's input rows are off until a window opens (Transcription.set_input_window)
+        # the recovery window's input rows follow the transcription's window (Transcription.set_input_window):
+        # off (zero entries) while it is free, on while it bounds the input; synced before each QP is written
         self._window_rows = transcription.input_window_rows()
+        self._window_on = False
         self.asm.set_rows_on(self._window_rows, False)
         self.backend: QPBackend = backend if backend is not None else default_backend(osqp)
         nv, nc = transcription.nlp.n_var, transcription.nlp.n_con
@@ -61,6 +63,7 @@ class QPIteration:
         if self.ready:
             self.linearize(xbar)
             return
+        self._sync_window()
         self.asm.calibrate(xbar, equilibrate=self.equilibrate)
         a = self.asm
         self.backend.setup(a.P, a.q, a.A, a.l, a.u)
@@ -85,6 +88,7 @@ class QPIteration:
         Otherwise the exact matrices are pushed (the backend refactorizes). Returns whether the
         matrices were pushed.
         """
+        self._sync_window()
         a = self.asm
         a.linearize(xbar)
         if y_bar is not None:
@@ -107,18 +111,23 @@ class QPIteration:
         self.refreshes += 1
         return True
 
-    def set_input_window(self, on: bool) -> None:
-        """Switch the recovery window's input rows on or off (the matrix values; their bounds are the
-        transcription's). A change is pushed to the backend with the matrix it holds: one refactorization."""
-        if not self.asm.set_rows_on(self._window_rows, on) or not self.ready:
+    def _sync_window(self) -> None:
+        """Switch the recovery window's input rows on or off as the transcription's window says (the matrix
+        values; the bounds are the transcription's). A change is pushed to the backend with the matrix it
+        holds: one refactorization, at a window's start and end only."""
+        on = self.tr.input_window is not None
+        if on == self._window_on:
             return
-        # the matrix the backend holds with only the switched entries changed (asm.A_ref): the gradient
-        # correction of an inexact Jacobian pushed with this tick's vectors stays valid
-        self.backend.update(Ax=self.asm.A_ref)
-        self.refreshes += 1
+        self._window_on = on
+        if self.asm.set_rows_on(self._window_rows, on) and self.ready:
+            # the matrix the backend holds with only the switched entries changed (asm.A_ref): the gradient
+            # correction of an inexact Jacobian pushed with this tick's vectors stays valid
+            self.backend.update(Ax=self.asm.A_ref)
+            self.refreshes += 1
 
     def refresh_bounds(self) -> None:
         """Push bounds after a change of data (measured state, tube width) only."""
+        self._sync_window()
         a = self.asm
         a.update_bounds()
         self._push_vectors(None, a.l, a.u)

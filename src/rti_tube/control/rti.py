@@ -759,10 +759,7 @@ class RTIController:
         input the plant will receive (:meth:`Transcription.set_input_window`). The tangential predictor
         is not used while a bound is set: its feedback projects single-variable rows only.
         """
-        changed = self.tr.set_input_window(bound)
-        if changed:
-            self.engine.set_input_window(bound is not None)
-        if changed or bound is not None:
+        if self.tr.set_input_window(bound) or bound is not None:
             self._pred_ready = False
 
     def _check_x(self, x: ArrayLike) -> FloatArray:

@@ -951,6 +951,11 @@ class Transcription:
             return np.zeros(0, dtype=np.int64)
         return np.ascontiguousarray(self.nlp.rows.index("u_window").ravel(), dtype=np.int64)
 
+    @property
+    def input_window(self) -> tuple[float, ...] | None:
+        """The recovery window's bound per input (:meth:`set_input_window`), ``None`` while free."""
+        return getattr(self, "_input_window", None)
+
     def set_input_window(self, bound: ArrayLike | None) -> bool:
         """Bound the applied input of every node of the plan, ``|pi_j| <= bound_j`` (``None``: free again).
 
@@ -958,7 +963,8 @@ class Transcription:
         input the plant receives within the recovery bound. With the bound in the QP the plan is the
         input the plant gets; a clip after the solve alone leaves the real-time iteration planning
         inputs that are never applied, and it winds up (docs/robustness.md, "After the fault, with
-        the tube-MPC"). Returns whether the bounds changed.
+        the tube-MPC"). The QP that holds the rows switches them on or off to match before it is next
+        written (:class:`~rti_tube.control.qp_iteration.QPIteration`). Returns whether the bounds changed.
         """
         if self.kind == "P1":
             raise SettingsError("P1 has no applied-input rows (it is solved offline).")
