@@ -107,8 +107,11 @@ def _pairs(lines: list[str], blocks: list[Block]) -> list[tuple[Block, Block | N
     return pairs
 
 
-def run_page(page: str, *, timeout: float = 900.0) -> str:
-    """Run the page's Python blocks in a fresh interpreter; return the page with its output blocks rewritten."""
+def run_page(page: str, *, timeout: float = 900.0, written: dict[str, int] | None = None) -> str:
+    """Run the page's Python blocks in a fresh interpreter; return the page with its output blocks rewritten.
+
+    ``written``, if given, receives the files the blocks wrote in their working directory (name -> bytes).
+    """
     path = ROOT / page
     text = path.read_text()
     lines = text.split("\n")
@@ -128,6 +131,9 @@ def run_page(page: str, *, timeout: float = 900.0) -> str:
         if p.returncode != 0:
             raise PageError(f"{page}: a code block failed (exit code {p.returncode}):\n{p.stdout}\n{p.stderr}")
         outputs: list[str] = json.loads(res.read_text())
+        if written is not None:
+            written.update({f.name: f.stat().st_size for f in Path(tmp).iterdir()
+                            if f.is_file() and f not in (src, res)})
     new = list(lines)
     # replace from the bottom up, so that earlier line numbers stay valid
     for (b, shown), printed in reversed(list(zip(pairs, outputs))):
@@ -143,10 +149,13 @@ def run_page(page: str, *, timeout: float = 900.0) -> str:
     return "\n".join(new)
 
 
-def check(page: str) -> str | None:
-    """``None`` if the page is what its code prints, else a unified diff (page -> regenerated)."""
+def check(page: str, *, written: dict[str, int] | None = None) -> str | None:
+    """``None`` if the page is what its code prints, else a unified diff (page -> regenerated).
+
+    ``written`` as for :func:`run_page`.
+    """
     old = (ROOT / page).read_text()
-    new = run_page(page)
+    new = run_page(page, written=written)
     if new == old:
         return None
     return "".join(difflib.unified_diff(old.splitlines(keepends=True), new.splitlines(keepends=True),

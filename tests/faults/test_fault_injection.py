@@ -21,9 +21,10 @@ import pytest
 import rti_tube as rt
 from rti_tube.studies import faults as F
 
-#: randomized runs per example, configuration and case (the documented table has 20); fewer for the
-#: after-fault cases, which tests/faults/test_after_the_fault.py runs on longer grids and four systems
-RUNS = 4
+#: randomized runs per example, configuration and case (the documented table has 20): three, the fewest at
+#: which the randomization check below saw distinct fault ticks in every case (at two, the after-fault cases'
+#: ticks coincided); tests/faults/test_after_the_fault.py runs the after-fault cases on longer grids and four systems
+RUNS = 3
 RUNS_AFTER = 3
 BEFORE = tuple(c for c in F.CASES if c not in F.AFTER_CASES)
 

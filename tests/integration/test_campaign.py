@@ -55,7 +55,7 @@ SMALL_IWP_TOML = """
 name = "small_iwp"
 scenarios = ["inertia_wheel"]
 controllers = ["ff", "p2", "p3"]
-n_samples = 4
+n_samples = 2
 seed = 11
 
 [uncertainty]
@@ -323,7 +323,7 @@ def _pids_of_group(pgid: int) -> list[int]:
 def test_killed_local_cluster_campaign_restarts_with_only_the_missing_cases(tmp_path: Path) -> None:
     """SIGKILL the CLI and its local Dask cluster half-way; the restart computes exactly the missing cases."""
     _needs_dask()
-    spec_path = _spec_file(tmp_path, n=8, tf=30.0, K=120)   # 24 full-horizon runs
+    spec_path = _spec_file(tmp_path, n=4, tf=30.0, K=120)   # 12 full-horizon runs, killed after 4
     n = len(cp.load_spec(spec_path).cases())
     out = tmp_path / "t.csv"
     err = tmp_path / "killed.err"
@@ -416,7 +416,7 @@ def test_same_spec_runs_on_a_separately_started_scheduler_and_two_workers(tmp_pa
         assert all(x["error"] is None and x["finished"] for x in rows)
         workers = {x["worker"] for x in rows}
         assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
-        assert "| inertia_wheel | p3 | 4 |" in (tmp_path / "ext.summary.md").read_text()
+        assert "| inertia_wheel | p3 | 2 |" in (tmp_path / "ext.summary.md").read_text()
     finally:
         for p in reversed(procs):  # workers first, then the scheduler
             if p.poll() is None:

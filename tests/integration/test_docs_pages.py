@@ -22,9 +22,16 @@ sys.modules["docs_execute"] = execute      # dataclasses look their module up th
 _spec.loader.exec_module(execute)
 
 
+#: the figures each page's code writes (checked written and non-empty)
+FIGURES = {"README.md": ("my_loop.png",)}
+
+
 @pytest.mark.parametrize("page", execute.PAGES)
 def test_page_is_what_its_code_prints(page: str) -> None:
-    diff = execute.check(page)
+    written: dict[str, int] = {}
+    diff = execute.check(page, written=written)
+    for fig in FIGURES.get(page, ()):
+        assert written.get(fig, 0) > 0, (page, fig, written)
     assert diff is None, (f"{page} differs from what its code prints at HEAD. Regenerate it with "
                           f"`{execute.COMMAND}` (from the repository root) and commit the page.\n{diff}")
 

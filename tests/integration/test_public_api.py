@@ -1,4 +1,4 @@
-"""The public front door: the README example runs with `import rti_tube as rt` alone; examples and bench
+"""The public front door: the README example needs `import rti_tube as rt` alone; examples and bench
 import no private names; the layering holds (no import cycles, control/ never imports osqp)."""
 
 from __future__ import annotations
@@ -22,19 +22,14 @@ def _readme_python() -> str:
     return blocks[0]
 
 
-def test_readme_example_uses_only_the_root_namespace_and_runs(capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+def test_readme_example_uses_only_the_root_namespace() -> None:
+    """The README's example imports ``rti_tube`` and numpy alone (``tests/integration/test_docs_pages.py`` runs it,
+    in a fresh interpreter, and checks that it prints what the README shows and writes its figure)."""
     code = _readme_python()
     imports = [n for n in ast.walk(ast.parse(code)) if isinstance(n, (ast.Import, ast.ImportFrom))]
     names = sorted({a.name for n in imports for a in n.names} | {n.module for n in imports
                                                                    if isinstance(n, ast.ImportFrom) and n.module})
     assert names == ["numpy", "rti_tube"] and all(isinstance(n, ast.Import) for n in imports)
-    monkeypatch.chdir(tmp_path)    # the example writes its figure (my_loop.png) here
-    exec(compile(code, "README.md", "exec"), {})
-    out = capsys.readouterr().out
-    ticks = int(re.search(r"MPC ticks\s+(\d+) of 120", out).group(1))            # type: ignore[union-attr]
-    err = float(re.search(r"max \|y_d - y\|\s+([0-9.eE+-]+)", out).group(1))   # type: ignore[union-attr]
-    assert 0 <= ticks <= 120 and 0.0 < err < 0.5 and (tmp_path / "my_loop.png").stat().st_size > 0
 
 
 def test_every_public_name_resolves() -> None:
