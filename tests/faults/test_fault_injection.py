@@ -3,7 +3,8 @@
 Each case of :mod:`rti_tube.studies.faults` (an outlier sample, NaN, a burst of 5 bad samples,
 solver failures, a negative-alpha "OK" solution, time jumps, a deadline overrun) runs ``RUNS`` times
 with random fault ticks, sizes and kinds, on both examples, in the three configurations
-(Algorithm 1, the MPC always on, Algorithm 1 with ``u_max``), each with a fresh loop. The table of
+(Algorithm 1, the MPC always on, Algorithm 1 with ``u_max``; the after-fault cases under Algorithm 1),
+each with a fresh loop. The table of
 ``docs/robustness.md`` is the same code with 20 runs per case (``rti-tube faults --runs 20``); the
 suite runs fewer (the first seeds of the same sequence) to stay fast.
 
@@ -27,12 +28,15 @@ from rti_tube.studies import faults as F
 RUNS = 3
 RUNS_AFTER = 3
 BEFORE = tuple(c for c in F.CASES if c not in F.AFTER_CASES)
+#: the after-fault cases here under Algorithm 1 only: tests/faults/test_after_the_fault.py runs them with the MPC
+#: on at every tick, with the default controller, on four systems (the documented table has every configuration)
+AFTER_MODES = ("alg1",)
 
 
 @pytest.fixture(scope="module", params=F.EXAMPLES)
 def table(request: pytest.FixtureRequest) -> tuple[str, list[F.FaultRun], list[F.CaseSummary]]:
     runs, _ = F.fault_table(RUNS, examples=(request.param,), cases=BEFORE)
-    after, _ = F.fault_table(RUNS_AFTER, examples=(request.param,), cases=F.AFTER_CASES)
+    after, _ = F.fault_table(RUNS_AFTER, examples=(request.param,), modes=AFTER_MODES, cases=F.AFTER_CASES)
     runs = runs + after
     return request.param, runs, F.summarize_runs(runs)
 
@@ -40,7 +44,8 @@ def table(request: pytest.FixtureRequest) -> tuple[str, list[F.FaultRun], list[F
 @pytest.mark.slow
 def test_every_case_ran_the_randomized_runs_per_configuration(table) -> None:  # type: ignore[no-untyped-def]
     example, runs, rows = table
-    assert {(r.mode, r.case) for r in rows} == {(m, c) for m in F.MODES for c in F.CASES}
+    assert {(r.mode, r.case) for r in rows} == ({(m, c) for m in F.MODES for c in BEFORE}
+                                                | {(m, c) for m in AFTER_MODES for c in F.AFTER_CASES})
     for row in rows:
         assert row.runs == (RUNS_AFTER if row.case in F.AFTER_CASES else RUNS)
         mine = [r for r in runs if (r.mode, r.case) == (row.mode, row.case)]

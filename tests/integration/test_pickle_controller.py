@@ -48,8 +48,9 @@ exec(LOOP)
 
 CHILD = LOOP + '''
 import pickle, sys
-loop = pickle.load(open(sys.argv[1], "rb"))
-np.savez(sys.argv[2], **run_loop(loop, int(sys.argv[3])))
+for blob, out, ticks in zip(sys.argv[1::3], sys.argv[2::3], sys.argv[3::3]):   # one interpreter for every case
+    loop = pickle.load(open(blob, "rb"))
+    np.savez(out, **run_loop(loop, int(ticks)))
 '''
 
 
@@ -87,25 +88,39 @@ def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> list[str]:
     return [k for k in a if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=True)]
 
 
+@pytest.fixture(scope="module")
+def loops_here_and_there(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[dict[str, np.ndarray], ...]]:
+    """Per case: the original's records, the records of its pickle run in one new interpreter (every case's pickle
+    in the same child: one start-up), and those of its ``copy.deepcopy``."""
+    tmp = tmp_path_factory.mktemp("pickles")
+    here, twins, args = {}, {}, []
+    for name in CASES:
+        ticks = CASES[name][2]
+        loop = _primed(name)
+        blob = tmp / f"{name}.pkl"
+        blob.write_bytes(pickle.dumps(loop))
+        twin = copy.deepcopy(loop)
+        here[name] = run_loop(loop, ticks)  # noqa: F821 - defined by exec(LOOP)
+        twins[name] = run_loop(twin, ticks)  # noqa: F821
+        args += [str(blob), str(tmp / f"{name}.npz"), str(ticks)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    p = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True, env=env, timeout=900)
+    assert p.returncode == 0, p.stderr
+    out = {}
+    for name in CASES:
+        with np.load(tmp / f"{name}.npz") as z:
+            out[name] = (here[name], {k: z[k] for k in z.files}, twins[name])
+    return out
+
+
 @pytest.mark.parametrize("name", list(CASES))
-def test_pickled_primed_supervisor_runs_the_same_loop_in_a_new_process(name: str, tmp_path: Path) -> None:
+def test_pickled_primed_supervisor_runs_the_same_loop_in_a_new_process(name: str, loops_here_and_there) -> None:  # type: ignore[no-untyped-def]
     ticks = CASES[name][2]
-    loop = _primed(name)
-    blob = tmp_path / "loop.pkl"
-    blob.write_bytes(pickle.dumps(loop))
-    twin = copy.deepcopy(loop)
-    here = run_loop(loop, ticks)  # noqa: F821 - defined by exec(LOOP)
+    here, there, twin = loops_here_and_there[name]
     assert here["used_mpc"].all() and (here["status"] == int(rt.RTIStatus.OK)).sum() >= ticks // 2, \
         "the loop must exercise the MPC for the comparison to mean something"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    out = tmp_path / "child.npz"
-    p = subprocess.run([sys.executable, "-c", CHILD, str(blob), str(out), str(ticks)], capture_output=True, text=True,
-                       env=env, timeout=900)
-    assert p.returncode == 0, p.stderr
-    with np.load(out) as z:
-        there = {k: z[k] for k in z.files}
     assert _same(here, there) == [], "records that differ after loading in a new process"
-    assert _same(here, run_loop(twin, ticks)) == [], "records that differ after copy.deepcopy"  # noqa: F821
+    assert _same(here, twin) == [], "records that differ after copy.deepcopy"
 
 
 def test_unpickled_controller_shares_its_buffers_as_the_original_does() -> None:
