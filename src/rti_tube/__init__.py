@@ -73,11 +73,11 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.supervisor import TickEvent as TickEvent
     from .control.switching import TubeSwitch as TubeSwitch
     from .control.supervisor import tube_width_step as tube_width_step
-    from .control.gate import GateSettings as GateSettings
-    from .control.gate import GateStatus as GateStatus
+    from .control.gate_settings import GateSettings as GateSettings
+    from .control.gate_settings import GateStatus as GateStatus
     from .control.gate import MeasurementGate as MeasurementGate
-    from .control.gate import DeclaredBounds as DeclaredBounds
-    from .control.gate import declared_bounds as declared_bounds
+    from .control.gate_bounds import DeclaredBounds as DeclaredBounds
+    from .control.gate_bounds import declared_bounds as declared_bounds
     from .control.recovery import RecoveryLimiter as RecoveryLimiter
     from .control.recovery import RecoverySettings as RecoverySettings
     from ._threads import limit_blas_threads as limit_blas_threads
@@ -168,11 +168,11 @@ _EXPORTS: dict[str, str] = {
     "TickEvent": "control.supervisor",
     "TubeSwitch": "control.switching",
     "tube_width_step": "control.supervisor",
-    "GateSettings": "control.gate",
-    "GateStatus": "control.gate",
+    "GateSettings": "control.gate_settings",
+    "GateStatus": "control.gate_settings",
     "MeasurementGate": "control.gate",
-    "DeclaredBounds": "control.gate",
-    "declared_bounds": "control.gate",
+    "DeclaredBounds": "control.gate_bounds",
+    "declared_bounds": "control.gate_bounds",
     "RecoveryLimiter": "control.recovery",
     "RecoverySettings": "control.recovery",
     "limit_blas_threads": "_threads",

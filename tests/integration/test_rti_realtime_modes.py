@@ -541,7 +541,7 @@ def test_fused_acceptance_equals_the_separate_steps(rng, case):
 
 def test_the_fused_prediction_equals_the_numpy_runge_kutta(inertia_wheel):
     """The gate's RK4 prediction (fused packing and stages) equals classical RK4 written with numpy, bit for bit."""
-    from rti_tube.control.gate import _solve_into
+    from rti_tube.control.gate_kernels import _solve_into
 
     model = inertia_wheel.model
     n, lay = model.n, model.layout
