@@ -51,7 +51,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.feedforward import Feedforward as Feedforward
     from .control.feedforward import solve_feedforward as solve_feedforward
     from .control.rti import RTIController as RTIController
-    from .control.rti import RTILog as RTILog
+    from .control.rti_log import RTILog as RTILog
     from .control.rti import RTISettings as RTISettings
     from .qp.ldl import QuasiDefiniteLDL as QuasiDefiniteLDL
     from .qp.predictor import TangentialPredictor as TangentialPredictor
@@ -62,7 +62,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.rti_settings import RowSettings as RowSettings
     from .control.rti_settings import SolverSettings as SolverSettings
     from .control.rti_settings import StableRows as StableRows
-    from .control.rti import RTIStatus as RTIStatus
+    from .control.rti_log import RTIStatus as RTIStatus
     from .control.sqp import SQPResult as SQPResult
     from .control.sqp import SQPSettings as SQPSettings
     from .control.sqp import SQPStatus as SQPStatus
@@ -146,9 +146,9 @@ _EXPORTS: dict[str, str] = {
     "Feedforward": "control.feedforward",
     "solve_feedforward": "control.feedforward",
     "RTIController": "control.rti",
-    "RTILog": "control.rti",
+    "RTILog": "control.rti_log",
     "RTISettings": "control.rti",
-    "RTIStatus": "control.rti",
+    "RTIStatus": "control.rti_log",
     "QuasiDefiniteLDL": "qp.ldl",
     "TangentialPredictor": "qp.predictor",
     "BudgetSettings": "control.rti_settings",

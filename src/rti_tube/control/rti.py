@@ -13,11 +13,17 @@ raises: the controller keeps the shifted previous plan (a safe, dynamically cons
 sets :attr:`status` and counts the failure. ``sqp_iterations > 1`` re-linearizes and solves
 again within the feedback phase (converging towards the SQP solution; the lag of one
 iteration per tick is measured by the tests).
+
+The tick reads top to bottom here (:meth:`RTIController.reset`, :meth:`~RTIController.prepare`,
+:meth:`~RTIController.feedback`, :meth:`~RTIController.step`); the rest of the controller is in
+modules of its own: its construction and buffers (:mod:`rti_tube.control.rti_state`), the
+tangential predictor's preparation (T8, :mod:`rti_tube.control.rti_predictor`), the time budget
+and the backend's work (:mod:`rti_tube.control.rti_budget`), the status and the log
+(:mod:`rti_tube.control.rti_log`) and the settings (:mod:`rti_tube.control.rti_settings`).
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import time
 
@@ -25,102 +31,22 @@ import numpy as np
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_vector, is_real
+from .._vector import all_finite
 from ..errors import SettingsError, UsageError
-from ..qp.backend import QPBackend, QPResult, QPStatus
+from ..qp.backend import QPStatus
 from ..qp import kernels as K
-from ..qp.predictor import TangentialPredictor
-from ..transcription.nlp import INF_THRESHOLD
-from ..transcription.problems import BaselineMPCProblem, FeedforwardProblem, TubeMPCProblem
-from ..transcription.transcribe import Transcription, transcribe
-from .gate import all_finite
-from .qp_iteration import QPIteration
+from .rti_budget import IterationBudget
+from .rti_log import RTILog, RTIStatus
+from .rti_predictor import PredictorPreparation
 from .rti_settings import (BudgetSettings, FrozenJacobian, IterationSettings, PresolveSettings, RowSettings,
                            RTISettings, SolverSettings, StableRows)
 
+# the status and the log (rti_log) and the settings (rti_settings) are importable from here as before
 __all__ = ["RTISettings", "RTIStatus", "RTILog", "RTIController", "SolverSettings", "IterationSettings",
            "FrozenJacobian", "PresolveSettings", "BudgetSettings", "RowSettings", "StableRows"]
 
 
-class RTIStatus(enum.IntEnum):
-    """Status of a tick; the integer value is what every log stores (``RTIStatus(code)`` decodes it)."""
-
-    NO_QP = -1
-    OK = 0
-    INACCURATE = 1
-    FAILED = 2
-    NOT_STARTED = 3
-    BAD_STATE = 4
-    BAD_TIME = 5
-
-    @property
-    def message(self) -> str:
-        return _STATUS_MESSAGES[self]
-
-    @property
-    def ok(self) -> bool:
-        return self is RTIStatus.OK
-
-
-_STATUS_MESSAGES = {
-    RTIStatus.NO_QP: "no QP ran at this tick (the MPC was off)",
-    RTIStatus.OK: "QP solved",
-    RTIStatus.INACCURATE: "QP solved to reduced accuracy; its step was applied",
-    RTIStatus.FAILED: "QP failed; the shifted previous plan is applied",
-    RTIStatus.NOT_STARTED: "reset() has not been called",
-    RTIStatus.BAD_STATE: "the measured state was not finite: nothing was solved; the shifted previous plan is applied",
-    RTIStatus.BAD_TIME: "the time was behind the plan, not finite or past a shrinking horizon: the current plan's "
-                        "first input is applied",
-}
-
-
-class RTILog:
-    """Per-tick records in preallocated arrays (``n`` valid entries)."""
-
-    FIELDS = ("t", "t_prepare", "t_feedback", "qp_iter", "status", "osqp_solve", "osqp_update", "cost", "refreshed",
-              "presolve_iter", "rho_updates", "factorizations", "t_factor", "t_solve")
-    _INT = ("qp_iter", "status", "refreshed", "presolve_iter", "rho_updates", "factorizations")
-
-    def __init__(self, capacity: int) -> None:
-        self.n = 0
-        self._alloc(capacity)
-
-    def _alloc(self, cap: int) -> None:
-        old = {f: getattr(self, "_" + f, None) for f in self.FIELDS}
-        for f in self.FIELDS:
-            dtype = np.int64 if f in RTILog._INT else np.float64
-            arr = np.zeros(cap, dtype=dtype)
-            prev = old[f]
-            if prev is not None:
-                arr[: self.n] = prev[: self.n]
-            setattr(self, "_" + f, arr)
-
-    def record(self, t: float, t_prepare: float, t_feedback: float, qp_iter: int, status: int, osqp_solve: float,
-               osqp_update: float, cost: float, refreshed: int, presolve_iter: int, rho_updates: int = 0,
-               factorizations: int = 0, t_factor: float = 0.0, t_solve: float = 0.0) -> None:
-        """Append one tick. ``factorizations``: KKT factorizations of the tick (matrix pushes, rho updates,
-        constraint-class changes; :attr:`OSQPBackend.factorizations`); ``t_factor`` / ``t_solve`` [s]: wall
-        time of the backend's matrix updates and solve calls in the tick (``prepare`` and ``feedback``)."""
-        if self.n == self._t.shape[0]:
-            self._alloc(2 * self.n)
-        i = self.n
-        self._factorizations[i], self._t_factor[i], self._t_solve[i] = factorizations, t_factor, t_solve
-        self._t[i], self._t_prepare[i], self._t_feedback[i] = t, t_prepare, t_feedback
-        self._qp_iter[i], self._status[i] = qp_iter, status
-        self._osqp_solve[i], self._osqp_update[i], self._cost[i] = osqp_solve, osqp_update, cost
-        self._refreshed[i], self._presolve_iter[i] = refreshed, presolve_iter
-        self._rho_updates[i] = rho_updates
-        self.n += 1
-
-    def clear(self) -> None:
-        self.n = 0
-
-    def __getattr__(self, name: str) -> FloatArray:
-        if name in RTILog.FIELDS:
-            return getattr(self, "_" + name)[: self.n]
-        raise AttributeError(name)
-
-
-class RTIController:
+class RTIController(PredictorPreparation, IterationBudget):
     """Real-time iteration for P2 or P3 (or any transcription with a measured first node).
 
     Parameters
@@ -130,121 +56,6 @@ class RTIController:
     backend : QPBackend, optional
         Default OSQP with ``settings.solver.osqp``.
     """
-
-    def __init__(self, problem: BaselineMPCProblem | TubeMPCProblem | Transcription,
-                 settings: RTISettings | None = None, *, backend: QPBackend | None = None) -> None:
-        if settings is not None and not isinstance(settings, RTISettings):
-            raise SettingsError(f"`settings` must be an RTISettings, got {type(settings).__name__}.")
-        if not isinstance(problem, (FeedforwardProblem, BaselineMPCProblem, TubeMPCProblem, Transcription)):
-            raise SettingsError(f"`problem` must be a BaselineMPCProblem, a TubeMPCProblem or a Transcription, "
-                                f"got {type(problem).__name__}.")
-        self.settings = settings or RTISettings()
-        tr = problem if isinstance(problem, Transcription) else transcribe(problem)
-        if tr.kind == "P1":
-            raise SettingsError("the RTI controller runs P2 or P3; P1 is solved offline (solve_feedforward).")
-        self.tr = tr
-        st = self.settings
-        self.engine = QPIteration(tr, backend=backend, osqp=st.solver.osqp, reg=st.solver.reg,
-                                  equilibrate=st.rows.equilibrate)
-        terminal = st.rows.terminal_rows(tr.mode)
-        if terminal == "merged" and tr.N > 1:
-            self.engine.backend.set_exclusive_rows(tr.nlp.rows.index("terminal").ravel())
-        elif terminal == "stable":
-            assert st.rows.stable_types is not None
-            self.engine.backend.set_stable_rows(tr.nlp.rows.index("terminal").ravel(), st.rows.stable_types.eq_band)
-        nv, nc = tr.nlp.n_var, tr.nlp.n_con
-        self._x = np.zeros(nv)        # current plan (solution)
-        self._xbar = np.zeros(nv)     # linearization point (shifted plan)
-        self._y = np.zeros(nc)        # scaled dual of the current plan
-        self._ybar = np.zeros(nc)
-        self._x_tmp = np.zeros(nv)
-        self._y_tmp = np.zeros(nc)
-        self._shift_x = tr.var.shift_map()
-        self._step_s = np.zeros(nv)   # the last step, shifted and scaled (FrozenJacobian measure "step")
-        self._step_valid = False      # engine.dx is the step of the plan's last accepted QP
-        self._shift_y = tr.nlp.rows.shift_map()
-        if tr.mode == "receding":
-            # the active terminal row stays at the last node: keep its multiplier there
-            rt = tr.nlp.rows.index("terminal")
-            self._shift_y[rt.ravel()] = rt.ravel()
-        self._u_idx = tr.var.at("u", 0)
-        self._x0_idx = np.concatenate([tr.var.at("q", 0), tr.var.at("dq", 0)])
-        self._x_pred = np.zeros(self._x0_idx.shape[0])
-        self._pred_err = np.zeros(self._x0_idx.shape[0])  # last measured - predicted state (presolve_correction)
-        self._pred_valid = False
-        self._c0_idx = int(tr.var.at("c", 0)[0]) if tr.has_tube_state else -1
-        self._refreshed = 0
-        self._presolved = False
-        self._iterate_ready = False   # prepare() left OSQP's iterate set for the feedback (presolve or warm start)
-        self._presolve_iter = 0
-        self._rho_updates = 0
-        self._since_refresh = 0
-        self._init_bound_rows()
-        self._t_iter = 1e-4  # running wall time per QP iteration [s] (time_budget); first guess
-        self._t_fact = 0.0   # running wall time of a matrix update [s] (iterations_per_factorization)
-        self._carry = getattr(tr.problem, "pseudo_acceleration", "reset") == "carry"
-        self._u = np.zeros(tr.model.m)
-        self._u_view = self._u.view()
-        self._u_view.setflags(write=False)
-        self.log = RTILog(self.settings.capacity)
-        self.status = RTIStatus.NOT_STARTED
-        self.failures = 0
-        self._k = -1          # window of the current plan
-        self._prepared_k = -1  # window the QP is prepared for
-        self._t_prepare = 0.0
-        self._c0 = 0.0
-        self._mark = (0, 0.0, 0.0)
-        self._lin_cost = math.nan
-        #: the ADMM step size in use (``osqp.rho``, or OSQP's estimate with ``rho_from_estimate``)
-        self.rho = float(self.settings.solver.osqp.rho)
-        self._ahead = False   # prepare() ran for the tick after the last feedback (prepared ahead)
-        # the tangential predictor (PresolveSettings(feedback="predictor"), T8): built at the first reset
-        self.predictor: TangentialPredictor | None = None
-        self._pred_ready = False      # prepare() accepted a presolve and the gain is valid for its QP
-        self._pred_c = 0.0            # the tube width the presolve used (P3 with the continuous tube)
-        self._pred_d = np.zeros(self._x0_idx.shape[0] + (1 if tr.has_tube_state else 0))
-        self._pred_du = np.zeros(tr.model.m)
-        self._pred_corr = np.zeros(tr.model.m)
-        self._pred_status = RTIStatus.OK
-        #: ticks whose input came from the tangential predictor / whose gain was stale (a feedback solve)
-        self.predictor_ticks = 0
-        self.predictor_stale = 0
-        self._gain_pending = False    # the gain of the active set of the first solve after reset is due
-        self._x_pre = np.zeros(nv)    # the presolve's accepted solution (the plan once the feedback uses it)
-        self._y_pre = np.zeros(nc)
-        self._zero_y = np.zeros(nc)
-
-    def __setstate__(self, state: dict[str, object]) -> None:
-        """Unpickling (and ``copy.deepcopy``): the read-only view of the returned input is a view again.
-
-        Pickling a controller is supported (the README's "Save and load"): its QP backend carries the
-        data and the iterate it holds and sets its solver up again from them (in the pickled
-        controller too, :meth:`OSQPBackend.__getstate__`), so the copy runs the same closed loop, bit
-        for bit, in this or another process.
-        """
-        self.__dict__.update(state)
-        self._u_view = self._u.view()
-        self._u_view.setflags(write=False)
-
-    def _init_bound_rows(self) -> None:
-        """Rows that bound one variable (a single linear entry ``a x_j``, no kernel): the projection of
-        :func:`~rti_tube.qp.kernels.accept_step`."""
-        nlp = self.tr.nlp
-        r, c, v = nlp.con_lin.arrays()
-        in_block = np.zeros(nlp.n_con, dtype=bool)
-        for b in nlp.con_blocks:
-            in_block[b.rows[b.rows >= 0]] = True
-        cnt = np.bincount(r, minlength=nlp.n_con)
-        ok = (cnt[r] == 1) & ~in_block[r] & (v != 0.0)
-        self._bnd_rows = np.ascontiguousarray(r[ok], dtype=np.int64)
-        self._bnd_cols = np.ascontiguousarray(c[ok], dtype=np.int64)
-        self._bnd_coef = np.ascontiguousarray(v[ok], dtype=np.float64)
-        nb = self._bnd_rows.shape[0]
-        self._bnd_lo, self._bnd_hi, self._bnd_a, self._bnd_b, self._bnd_x = (np.zeros(nb) for _ in range(5))
-        # the bound rows of the first input: all the tangential predictor's feedback may leave violated
-        u0 = np.isin(self._bnd_cols, self.tr.var.at("u", 0))
-        self._bnd_u_rows, self._bnd_u_cols, self._bnd_u_coef = (np.ascontiguousarray(a[u0]) for a in (
-            self._bnd_rows, self._bnd_cols, self._bnd_coef))
 
     # ------------------------------------------------------------- start
     @property
@@ -318,22 +129,6 @@ class RTIController:
         self._prepared_k = k
         self._ahead = False
         self.status = RTIStatus.OK
-
-    def _compute_gain(self, y: FloatArray | None, *, lu_fallback: bool = True) -> bool:
-        """The tangential predictor's gain for the held matrices and the active set of the dual ``y``
-        (``None``: the equality rows alone), T8. ``lu_fallback=False`` inside a tick's budget
-        (:meth:`TangentialPredictor.compute`)."""
-        eng, tr = self.engine, self.tr
-        asm = eng.asm
-        if self.predictor is None:
-            rows = tr.nlp.rows.index("x_init")[0]
-            if tr.has_tube_state:
-                rows = np.r_[rows, tr.nlp.rows.index("c_init")[0, 0]]
-            rows = np.asarray(rows, dtype=np.int64)
-            self.predictor = TangentialPredictor(asm.P, asm.A, self._u_idx, rows, asm.D[self._u_idx], asm.E[rows])
-        pred = self.predictor
-        pred.observe(asm.l, asm.u, self._zero_y if y is None else y, INF_THRESHOLD, eng.refreshes)
-        return pred.compute(eng.P_held, asm.A_ref, pred.observed, eng.refreshes, lu_fallback=lu_fallback)
 
     # ------------------------------------------------------------- phases
     def prepare(self, t: float, *, dtil: ArrayLike | None = None, x_pred: FloatArray | None = None) -> None:
@@ -450,45 +245,6 @@ class RTIController:
         self._prepared_k = k
         self._ahead = k != self._k
         self._t_prepare = time.perf_counter() - t_start
-
-    def _prepare_predictor(self, res: QPResult, t_start: float) -> None:
-        """Accept the presolve's solution (into buffers of its own: the predictor's feedback makes it the plan)
-        and make sure the gain fits its QP (T8)."""
-        eng, tr = self.engine, self.tr
-        nlp = tr.nlp
-        sv = self.settings.solver
-        solved = res.status is QPStatus.SOLVED
-        xs, ys = res.x, res.y
-        # into buffers of its own: the plan stays the last feedback's until the feedback of this tick (a
-        # tick that is skipped leaves it as it was, for the next preparation to shift)
-        good = xs.shape == self._x.shape and ys.shape == self._y.shape and bool(K.accept_step(
-            self._xbar, eng.dx, xs, ys, sv.max_step, self._x_pre, self._y_pre, nlp.lo, nlp.hi, self._bnd_rows,
-            self._bnd_cols, self._bnd_coef, eng.asm.D, 1e-3 if solved else -1.0))
-        if not good:
-            return   # the feedback solves (and decides on the step itself)
-        pred = self.predictor
-        asm = eng.asm
-        if pred is None or not pred.observe(asm.l, asm.u, self._y_pre, INF_THRESHOLD, eng.refreshes):
-            bud = self.settings.budget
-            fits = bud is None or (pred is not None and
-                                   time.perf_counter() - t_start + pred.t_expected <= bud.tick)
-            if not (fits and self._compute_gain(self._y_pre, lu_fallback=bud is None)):
-                # a gain of other matrices or another active set: held (the presolve solved the QP at
-                # the prediction; only the response to the prediction error is approximate), or no
-                # predictor at this tick
-                self.predictor_stale += 1
-                assert self.settings.presolve is not None
-                if self.settings.presolve.stale_gain != "hold":
-                    return
-        pred = self.predictor
-        if pred is None or pred.active is None:
-            return
-        K.take_into(self._x_pre, self._u_idx, self._pred_du)   # the presolve's first input
-        # the tick's status is the presolve's: a capped solve is inexact, as a capped feedback solve
-        self._pred_status = RTIStatus.OK if solved else RTIStatus.INACCURATE
-        if tr.has_tube_state:   # the width the presolve used (the bound of its c_init row)
-            self._pred_c = float(nlp.lo[pred.rows[-1]])
-        self._pred_ready = True
 
     def _predictor_feedback(self, k: int, t: float, xv: FloatArray, t_start: float) -> FloatArray:
         """The feedback of the tangential predictor: ``u = u_pred + G (x - x_pred)``, no QP solve (T8)."""
@@ -629,68 +385,6 @@ class RTIController:
             self._gain_pending = False
             self._compute_gain(self._y)
         return self._close_feedback(t, t_start, qp_iter, status, solve_t, upd_t)
-
-    def _iteration_cap(self, bud: BudgetSettings, left: float) -> int:
-        """The iterations of a budgeted solve with ``left`` seconds: those that fit, at least ``min_iter``, at
-        most ``iterations_per_factorization`` refactorizations' worth."""
-        cap = max(bud.min_iter, int(left / self._t_iter)) if left > 0.0 else bud.min_iter
-        if bud.iterations_per_factorization is not None and self._t_fact > 0.0:
-            cap = min(cap, max(bud.min_iter, int(bud.iterations_per_factorization * self._t_fact / self._t_iter)))
-        return cap
-
-    def _calibrate_rho(self) -> None:
-        """Fix the ADMM step size at OSQP's own estimate for this QP (``rho_from_estimate``; setup only).
-
-        Solves the first QP (at the guess) up to ``osqp.max_iter`` iterations and replaces ``rho`` by
-        the estimate OSQP computes from the ratio of its primal and dual residuals (the value its
-        adaptive rule would move to), until the estimate agrees with ``rho`` within a factor 2
-        (at most 6 rounds; each is one refactorization). ``osqp.rho`` is an upper bound: the
-        estimate only lowers it (a QP that the guess already solves has vanishing residuals and
-        an estimate without meaning, typically huge). The result of these solves is discarded.
-        """
-        b = self.engine.backend
-        set_rho = getattr(b, "set_rho", None)
-        if set_rho is None:
-            return
-        rho = top = float(self.settings.solver.osqp.rho)
-        b.set_max_iter(self.settings.solver.osqp.max_iter)
-        for _ in range(6):
-            self.engine.solve(self._ybar)
-            est = float(getattr(getattr(b, "last_info", None), "rho_estimate", math.nan))
-            if not (math.isfinite(est) and est > 0.0):
-                break
-            est = min(max(est, 1e-6), top)
-            if 0.5 <= est / rho <= 2.0:
-                break
-            rho = est
-            set_rho(rho)
-        self.rho = rho
-
-    def work_counters(self) -> tuple[int, float, float]:
-        """The backend's cumulative work: KKT factorizations, wall time [s] in matrix updates, in solves.
-
-        Differences of two readings attribute that work to a window of the caller's (the fixed-rate
-        runner's tick: a feedback and the preparation after it), whatever records the phases wrote.
-        """
-        b = self.engine.backend
-        return int(getattr(b, "factorizations", 0)), float(getattr(b, "t_factor", 0.0)), float(getattr(b, "t_solve", 0.0))
-
-    def _since_mark(self) -> tuple[int, float, float]:
-        """Backend factorizations and wall times [s] (matrix updates, solves) since the last record; moves the mark."""
-        now = self.work_counters()
-        m = self._mark
-        self._mark = now
-        return now[0] - m[0], now[1] - m[1], now[2] - m[2]
-
-    def _learn_iter_time(self, wall: float, iterations: int) -> None:
-        """Running average of the wall time per QP iteration (the ``time_budget`` cap)."""
-        if iterations > 0 and math.isfinite(wall) and wall > 0.0:
-            self._t_iter += 0.3 * (wall / iterations - self._t_iter)
-
-    @property
-    def iteration_time(self) -> float:
-        """The running estimate of the wall time of one QP iteration [s] used by ``time_budget``."""
-        return self._t_iter
 
     def _reinitialize(self, x: FloatArray) -> None:
         """Replace the plan by the model marched from ``x`` with the plan's inputs (after a failure)."""
