@@ -68,9 +68,9 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.sqp import SQPStatus as SQPStatus
     from .control.sqp import solve_sqp as solve_sqp
     from .control.supervisor import Supervisor as Supervisor
-    from .control.supervisor import SupervisorLog as SupervisorLog
-    from .control.supervisor import SupervisorSettings as SupervisorSettings
-    from .control.supervisor import TickEvent as TickEvent
+    from .control.tick_log import SupervisorLog as SupervisorLog
+    from .control.supervisor_settings import SupervisorSettings as SupervisorSettings
+    from .control.tick_log import TickEvent as TickEvent
     from .control.switching import TubeSwitch as TubeSwitch
     from .control.supervisor import tube_width_step as tube_width_step
     from .control.gate_settings import GateSettings as GateSettings
@@ -163,9 +163,9 @@ _EXPORTS: dict[str, str] = {
     "SQPStatus": "control.sqp",
     "solve_sqp": "control.sqp",
     "Supervisor": "control.supervisor",
-    "SupervisorLog": "control.supervisor",
-    "SupervisorSettings": "control.supervisor",
-    "TickEvent": "control.supervisor",
+    "SupervisorLog": "control.tick_log",
+    "SupervisorSettings": "control.supervisor_settings",
+    "TickEvent": "control.tick_log",
     "TubeSwitch": "control.switching",
     "tube_width_step": "control.supervisor",
     "GateSettings": "control.gate_settings",
