@@ -8,7 +8,8 @@ import numpy as np
 
 from .._typing import FloatArray
 from ..qp.assembly import QPAssembler
-from ..qp.backend import QPBackend, QPResult, QPStatus, default_backend
+from ..qp.backend import QPBackend, QPResult, QPStatus
+from ..qp.default_backend import default_backend
 from ..qp.refine import ActiveSetRefinement
 from ..qp.settings import OSQPSettings
 from ..qp import kernels as K
@@ -25,7 +26,7 @@ class QPIteration:
     ----------
     transcription : Transcription
     backend : QPBackend, optional
-        Default: :func:`~rti_tube.qp.backend.default_backend` (OSQP) with ``osqp`` settings.
+        Default: :func:`~rti_tube.qp.default_backend.default_backend` (OSQP) with ``osqp`` settings.
     osqp : OSQPSettings, optional
     reg : float
         Proximal regularization of the scaled Hessian (see :class:`QPAssembler`; default 0, T5).

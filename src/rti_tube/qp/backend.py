@@ -1,4 +1,7 @@
-"""The sparse-QP backend interface: a small protocol any solver can implement, and its status."""
+"""The sparse-QP backend interface: a small protocol any solver can implement, and its status.
+
+The library's own backend (OSQP) is :func:`~rti_tube.qp.default_backend.default_backend`.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +12,8 @@ from typing import Protocol
 import scipy.sparse as sps
 
 from .._typing import FloatArray, IntArray
-from .settings import OSQPSettings
 
-__all__ = ["QPStatus", "QPResult", "QPBackend", "default_backend"]
+__all__ = ["QPStatus", "QPResult", "QPBackend"]
 
 
 class QPStatus(enum.Enum):
@@ -84,10 +86,3 @@ class QPBackend(Protocol):
     def set_stable_rows(self, rows: IntArray, band: float) -> None:
         """Keep the constraint class (free / inequality / equality) of ``rows`` fixed; equalities hold to ``band``."""
         ...
-
-
-def default_backend(settings: OSQPSettings | None = None) -> QPBackend:
-    """The library's QP backend: OSQP with ``settings`` (imported here, so that the control layer never imports it)."""
-    from .osqp_backend import OSQPBackend
-
-    return OSQPBackend(settings or OSQPSettings())
