@@ -92,7 +92,7 @@ import numpy as np
 from .._validate import integer
 from . import experiment
 from .campaign_case import LIMIT_NAMES, Case, apply_overrides, run_case
-from .campaign_table import COLUMN_NAMES, COLUMNS, CampaignTable, read_table, summarize
+from .campaign_table import COLUMN_NAMES, COLUMNS, CampaignTable, read_table
 from ..errors import SettingsError
 from .scenarios import Scenario, get_scenario
 
@@ -826,3 +826,80 @@ def spec_rows(spec: CampaignSpec, rows: Sequence[Mapping[str, Any]]) -> tuple[li
         seen.add(cid)
         out.append(r)
     return out, dup
+
+
+# ---------------------------------------------------------------------------- the summary
+def _q(v: list[float], q: float) -> str:
+    return f"{np.quantile(v, q):.4g}" if v else "-"
+
+
+_SHORT = {"tracking_error": "e", "input": "u", "q1": "q1", "y_max": "y+", "y_min": "y-"}
+
+
+def _limit_text(k: str, v: float) -> str:
+    if k == "y_max":
+        return f"y <= {v:g}"
+    if k == "y_min":
+        return f"y >= {v:g}"
+    return f"|{'y_d - y' if k == 'tracking_error' else 'u' if k == 'input' else k}| <= {v:g}"
+
+
+def summarize(rows: Sequence[Mapping[str, Any]], *, spec: CampaignSpec | None = None, n_cases: int | None = None,
+              run_note: str = "") -> str:
+    """Markdown: per scenario x controller, quantiles of the tracking error, violation rate, failures."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["controller"]), []).append(r)
+    order = [(s, c) for s in spec.scenarios for c in spec.controllers_of(s)] if spec else sorted(groups)
+    lines = [f"# Campaign {spec.name if spec else ''}".rstrip(), ""]
+    if spec is not None:
+        lim = ", ".join(_limit_text(k, getattr(spec.limits, k))
+                        for k in LIMIT_NAMES if getattr(spec.limits, k) is not None) or "none"
+        dims = ", ".join(d.name for d in spec.uncertainty) or "none"
+        lines += [f"{len(rows)} of {n_cases} cases in the table; {spec.mode} "
+                  f"({spec.n_samples if spec.mode == 'sample' else 'grid'} samples, seed {spec.seed}) over {dims}; "
+                  f"limits {lim}.", ""]
+    if run_note:
+        lines += [run_note, ""]
+    names = " / ".join(_SHORT[k] for k in LIMIT_NAMES)
+    lines += [f"| scenario | controller | runs | max abs(e) p50 / p90 / max | rms(e) p50 | viol. rate ({names}) | worst viol. "
+              f"({names}) | saturated runs / ticks max | effort p50 | c range | promise max / broken | tick ms p50 | diverged | "
+              "QP fail | errors |",
+              "|" + "---|" * 15]
+    for key in order:
+        g = groups.get(key, [])
+        if not g:
+            continue
+        ok = [r for r in g if not r.get("error")]
+        e = [r["max_abs_error"] for r in ok if r["max_abs_error"] is not None]
+        rms = [r["rms_error"] for r in ok if r["rms_error"] is not None]
+        viol = [r for r in ok if r.get("violations") is not None]
+        rate = "-"
+        if viol:
+            per = " / ".join(f"{sum(1 for r in viol if (r.get(f'viol_{k}_count') or 0) > 0) / len(viol):.0%}"
+                             if viol[0].get(f"viol_{k}_count") is not None else "-" for k in LIMIT_NAMES)
+            rate = f"{sum(1 for r in viol if r['violations'] > 0) / len(viol):.1%} ({per})"
+        worst = " / ".join(
+            (f"{max(ws):.3g}" if ws else "-") for ws in
+            ([r[f"viol_{k}_worst"] for r in ok if r.get(f"viol_{k}_worst") is not None] for k in LIMIT_NAMES))
+        sat = [r["saturation_count"] for r in ok if r.get("saturation_count") is not None]
+        eff = [r["input_effort"] for r in ok if r.get("input_effort") is not None]
+        cmin = [r["tube_c_min"] for r in ok if r.get("tube_c_min") is not None]
+        cmax = [r["tube_c_max"] for r in ok if r.get("tube_c_max") is not None]
+        crange = f"{min(cmin):.3g} .. {max(cmax):.3g}" if cmin else "-"
+        prom = [r["tube_promise_max"] for r in ok if r.get("tube_promise_max") is not None]
+        broken = sum(r.get("tube_promise_broken") or 0 for r in ok)
+        ptext = f"{max(prom):.3g} / {broken}" if prom else "-"
+        tick = [r["tick_median_ms"] for r in ok if r.get("tick_median_ms") is not None]
+        div = sum(1 for r in ok if not r.get("finished"))
+        qpf = sum(r.get("qp_failures") or 0 for r in ok)
+        lines.append(f"| {key[0]} | {key[1]} | {len(g)} | {_q(e, .5)} / {_q(e, .9)} / {_q(e, 1)} | {_q(rms, .5)} | "
+                     f"{rate} | {worst} | {f'{sum(1 for x in sat if x > 0) / len(sat):.0%} / {max(sat)}' if sat else '-'} | {_q(eff, .5)} | {crange} | {ptext} | {_q(tick, .5)} | {div} | {qpf} | "
+                     f"{len(g) - len(ok)} |")
+    lines += ["", "e = y_d - y at the grid times (true plant states); viol. rate: share of runs with at least one sample "
+              "beyond a limit (any, then per limit); worst viol.: largest excess over the limit; saturated: runs with a tick at |u| >= the input "
+              "limit (1 - rtol), and the most such ticks in one run; effort: sum u^2 h; promise: under an attack, the largest "
+              "|y(t_k+1) - y_plan,1| / beta_1 over the MPC ticks and the ticks above 1 (summed); QP fail: ticks whose QP failed (summed); errors: runs that raised (see the table's `error`); "
+              "diverged: runs that did not finish (non-finite, blow-up or a fallen pendulum). Quantiles are over the "
+              "runs that did not raise."]
+    return "\n".join(lines) + "\n"
