@@ -111,9 +111,9 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .transcription.problems import TubeMPCProblem as TubeMPCProblem
     from . import studies as studies
     from .studies.experiment import run_scenario as run_scenario
-    from .studies.scenarios import ReferenceSpec as ReferenceSpec
-    from .studies.scenarios import Scenario as Scenario
     from .studies.system import Envelope as Envelope
+    from .studies.system import ReferenceSpec as ReferenceSpec
+    from .studies.system import Scenario as Scenario
     from .studies.system import System as System
     from .studies.system import Units as Units
 
@@ -205,8 +205,8 @@ _EXPORTS: dict[str, str] = {
     "Scaling": "transcription.problems",
     "TubeMPCProblem": "transcription.problems",
     "run_scenario": "studies.experiment",
-    "ReferenceSpec": "studies.scenarios",
-    "Scenario": "studies.scenarios",
+    "ReferenceSpec": "studies.system",
+    "Scenario": "studies.system",
     "Envelope": "studies.system",
     "System": "studies.system",
     "Units": "studies.system",

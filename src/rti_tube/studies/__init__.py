@@ -43,14 +43,14 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .plots import plot_tick_histogram as plot_tick_histogram
     from .realtime import run_realtime as run_realtime
     from .scenarios import SCENARIOS as SCENARIOS
-    from .scenarios import ReferenceSpec as ReferenceSpec
-    from .scenarios import Scenario as Scenario
     from .scenarios import get_scenario as get_scenario
     from .scenarios import scenario_names as scenario_names
     from .system import INERTIA_WHEEL as INERTIA_WHEEL
     from .system import SYSTEMS as SYSTEMS
     from .system import TWO_MASS as TWO_MASS
     from .system import Envelope as Envelope
+    from .system import ReferenceSpec as ReferenceSpec
+    from .system import Scenario as Scenario
     from .system import System as System
     from .system import Units as Units
     from .system import derive_scale as derive_scale
@@ -70,9 +70,9 @@ _EXPORTS: dict[str, str] = {
     "run_realtime": "realtime",
     **dict.fromkeys(("LoopSummary", "summarize_loop", "loop_records", "plot_loop"), "loop"),
     **dict.fromkeys(("Attack", "AttackResult", "attacks_for", "run_attack"), "adversary"),
-    **dict.fromkeys(("SCENARIOS", "ReferenceSpec", "Scenario", "get_scenario", "scenario_names"), "scenarios"),
+    **dict.fromkeys(("SCENARIOS", "get_scenario", "scenario_names"), "scenarios"),
     **dict.fromkeys(("INERTIA_WHEEL", "SYSTEMS", "TWO_MASS", "Envelope", "System", "Units", "derive_scale",
-                     "resolve_system"), "system"),
+                     "resolve_system", "ReferenceSpec", "Scenario"), "system"),
     **dict.fromkeys(("plot_run", "plot_method", "plot_comparison", "plot_tick_histogram"), "plots"),
     **dict.fromkeys(("load_spec", "run_campaign", "read_table", "CampaignSpec"), "campaign"),
 }
