@@ -24,6 +24,7 @@ eigenvalues and the sampled-data (zero-order hold) spectral radius (the checked 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.linalg
@@ -31,11 +32,58 @@ import sympy as sp
 
 from .._typing import ArrayLike, FloatArray
 from .._validate import as_matrix, as_vector, nonnegative, positive
+from ..codegen import Kernel
 from ..models.base import MechanicalModel
-from .ida_pbc import IdaPbcDesign
+from ..models.symbolic import SymbolicModel
+from ..point import PointSymbols
+from .tube import TubeSettings
 
-__all__ = ["Condition", "ConditionsReport", "check_conditions", "linearize_closed_loop", "zoh_spectral_radius",
+__all__ = ["Condition", "ConditionsReport", "IdaPbcInterface", "check_conditions", "linearize_closed_loop", "zoh_spectral_radius",
            "closed_loop_damping"]
+
+
+class _LawKernels(Protocol):
+    @property
+    def u_ida(self) -> Kernel: ...
+
+
+class IdaPbcInterface(Protocol):
+    """An IDA-PBC design as the checks read it: what :class:`~rti_tube.ancillary.ida_pbc.IdaPbcDesign` provides.
+
+    The checks take the design class's interface, not the class: the design validates itself with
+    :func:`check_conditions` when it is built (``validate=True``), so :mod:`~rti_tube.ancillary.ida_pbc`
+    imports this module, and this module does not import it. The symbolic members are SymPy matrices
+    and expressions.
+    """
+
+    @property
+    def model(self) -> SymbolicModel: ...
+    @property
+    def symbols(self) -> PointSymbols: ...
+    @property
+    def tube(self) -> TubeSettings: ...
+    @property
+    def theta(self) -> FloatArray: ...
+    @property
+    def kernels(self) -> _LawKernels: ...
+    @property
+    def M_d_sym(self) -> Any: ...
+    @property
+    def V_d_prime_sym(self) -> Any: ...
+    @property
+    def G_sym(self) -> Any: ...
+    @property
+    def u_es_sym(self) -> Any: ...
+    @property
+    def grad_V_sym(self) -> Any: ...
+    @property
+    def grad_V_d_sym(self) -> Any: ...
+
+    def numeric(self, expr: sp.Expr | sp.Matrix, theta: FloatArray | None = None) -> sp.Expr | sp.Matrix: ...
+    def M_d_matrix(self, q: ArrayLike | None = None) -> FloatArray: ...
+    def k_v_matrix(self) -> FloatArray: ...
+    def q_star(self, r: ArrayLike | None = None, dtil: ArrayLike | None = None) -> FloatArray: ...
+    def point(self, x: ArrayLike, *, r: ArrayLike | None = None, dtil: ArrayLike | None = None) -> FloatArray: ...
 
 
 @dataclass(frozen=True)
@@ -86,7 +134,7 @@ def _sym(X: FloatArray) -> FloatArray:
     return 0.5 * (X + X.T)
 
 
-def closed_loop_damping(design: IdaPbcDesign, plant: MechanicalModel | None = None,
+def closed_loop_damping(design: IdaPbcInterface, plant: MechanicalModel | None = None,
                         q: ArrayLike | None = None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """``(D_d, G k_v G^T, D M^-1 M_d, G)`` at ``q`` (default 0) with the plant's damping ``D``."""
     model = design.model
@@ -144,7 +192,7 @@ def _kappa_min(GG: FloatArray, DMM: FloatArray) -> float:
     return hi
 
 
-def check_conditions(design: IdaPbcDesign, *, plant: MechanicalModel | None = None, alpha: float = 0.0,
+def check_conditions(design: IdaPbcInterface, *, plant: MechanicalModel | None = None, alpha: float = 0.0,
                      c: float = 0.0, r: ArrayLike | None = None, dtil: ArrayLike | None = None,
                      Gamma: ArrayLike | None = None, mu: float | None = None, n_samples: int = 20,
                      seed: int = 0, atol: float = 1e-9) -> ConditionsReport:
@@ -253,7 +301,7 @@ def check_conditions(design: IdaPbcDesign, *, plant: MechanicalModel | None = No
     return ConditionsReport(tuple(conds))
 
 
-def linearize_closed_loop(design: IdaPbcDesign, plant: MechanicalModel | None = None, *, x: ArrayLike | None = None,
+def linearize_closed_loop(design: IdaPbcInterface, plant: MechanicalModel | None = None, *, x: ArrayLike | None = None,
                           r: ArrayLike | None = None, dtil: ArrayLike | None = None, k_a: float = 1.0,
                           delta: ArrayLike | None = None) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Linearize the plant in closed loop with ``u = k_a u_ida(x)`` (no tube action) at ``x``.
