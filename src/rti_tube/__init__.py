@@ -51,7 +51,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.feedforward import Feedforward as Feedforward
     from .control.feedforward import solve_feedforward as solve_feedforward
     from .control.rti import RTIController as RTIController
-    from .control.rti import RTILog as RTILog
+    from .control.rti_log import RTILog as RTILog
     from .control.rti import RTISettings as RTISettings
     from .qp.ldl import QuasiDefiniteLDL as QuasiDefiniteLDL
     from .qp.predictor import TangentialPredictor as TangentialPredictor
@@ -62,22 +62,22 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .control.rti_settings import RowSettings as RowSettings
     from .control.rti_settings import SolverSettings as SolverSettings
     from .control.rti_settings import StableRows as StableRows
-    from .control.rti import RTIStatus as RTIStatus
+    from .control.rti_log import RTIStatus as RTIStatus
     from .control.sqp import SQPResult as SQPResult
     from .control.sqp import SQPSettings as SQPSettings
     from .control.sqp import SQPStatus as SQPStatus
     from .control.sqp import solve_sqp as solve_sqp
     from .control.supervisor import Supervisor as Supervisor
-    from .control.supervisor import SupervisorLog as SupervisorLog
-    from .control.supervisor import SupervisorSettings as SupervisorSettings
-    from .control.supervisor import TickEvent as TickEvent
+    from .control.tick_log import SupervisorLog as SupervisorLog
+    from .control.supervisor_settings import SupervisorSettings as SupervisorSettings
+    from .control.tick_log import TickEvent as TickEvent
     from .control.switching import TubeSwitch as TubeSwitch
     from .control.supervisor import tube_width_step as tube_width_step
-    from .control.gate import GateSettings as GateSettings
-    from .control.gate import GateStatus as GateStatus
+    from .control.gate_settings import GateSettings as GateSettings
+    from .control.gate_settings import GateStatus as GateStatus
     from .control.gate import MeasurementGate as MeasurementGate
-    from .control.gate import DeclaredBounds as DeclaredBounds
-    from .control.gate import declared_bounds as declared_bounds
+    from .control.gate_bounds import DeclaredBounds as DeclaredBounds
+    from .control.gate_bounds import declared_bounds as declared_bounds
     from .control.recovery import RecoveryLimiter as RecoveryLimiter
     from .control.recovery import RecoverySettings as RecoverySettings
     from ._threads import limit_blas_threads as limit_blas_threads
@@ -111,9 +111,9 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .transcription.problems import TubeMPCProblem as TubeMPCProblem
     from . import studies as studies
     from .studies.experiment import run_scenario as run_scenario
-    from .studies.scenarios import ReferenceSpec as ReferenceSpec
-    from .studies.scenarios import Scenario as Scenario
     from .studies.system import Envelope as Envelope
+    from .studies.system import ReferenceSpec as ReferenceSpec
+    from .studies.system import Scenario as Scenario
     from .studies.system import System as System
     from .studies.system import Units as Units
 
@@ -146,9 +146,9 @@ _EXPORTS: dict[str, str] = {
     "Feedforward": "control.feedforward",
     "solve_feedforward": "control.feedforward",
     "RTIController": "control.rti",
-    "RTILog": "control.rti",
+    "RTILog": "control.rti_log",
     "RTISettings": "control.rti",
-    "RTIStatus": "control.rti",
+    "RTIStatus": "control.rti_log",
     "QuasiDefiniteLDL": "qp.ldl",
     "TangentialPredictor": "qp.predictor",
     "BudgetSettings": "control.rti_settings",
@@ -163,16 +163,16 @@ _EXPORTS: dict[str, str] = {
     "SQPStatus": "control.sqp",
     "solve_sqp": "control.sqp",
     "Supervisor": "control.supervisor",
-    "SupervisorLog": "control.supervisor",
-    "SupervisorSettings": "control.supervisor",
-    "TickEvent": "control.supervisor",
+    "SupervisorLog": "control.tick_log",
+    "SupervisorSettings": "control.supervisor_settings",
+    "TickEvent": "control.tick_log",
     "TubeSwitch": "control.switching",
     "tube_width_step": "control.supervisor",
-    "GateSettings": "control.gate",
-    "GateStatus": "control.gate",
+    "GateSettings": "control.gate_settings",
+    "GateStatus": "control.gate_settings",
     "MeasurementGate": "control.gate",
-    "DeclaredBounds": "control.gate",
-    "declared_bounds": "control.gate",
+    "DeclaredBounds": "control.gate_bounds",
+    "declared_bounds": "control.gate_bounds",
     "RecoveryLimiter": "control.recovery",
     "RecoverySettings": "control.recovery",
     "limit_blas_threads": "_threads",
@@ -205,8 +205,8 @@ _EXPORTS: dict[str, str] = {
     "Scaling": "transcription.problems",
     "TubeMPCProblem": "transcription.problems",
     "run_scenario": "studies.experiment",
-    "ReferenceSpec": "studies.scenarios",
-    "Scenario": "studies.scenarios",
+    "ReferenceSpec": "studies.system",
+    "Scenario": "studies.system",
     "Envelope": "studies.system",
     "System": "studies.system",
     "Units": "studies.system",
