@@ -1,5 +1,5 @@
 """The public front door: the README example needs `import rti_tube as rt` alone; examples and bench
-import no private names; the layering holds (no import cycles, control/ never imports osqp)."""
+import no private names; control/ never imports osqp (tests/unit/test_package_structure.py: no import cycle)."""
 
 from __future__ import annotations
 
@@ -91,61 +91,3 @@ def test_control_layer_never_imports_osqp() -> None:
         src = path.read_text()
         assert not re.search(r"^\s*(import osqp|from osqp)", src, flags=re.M), path.name
         assert not any("osqp_backend" in m for m in mods), (path.name, mods)
-
-
-def _top_level_graph() -> dict[str, set[str]]:
-    """Module -> the rti_tube modules it imports at module level (imports inside functions are lazy)."""
-    modules = {".".join(p.relative_to(SRC.parent).with_suffix("").parts): p for p in SRC.rglob("*.py")}
-    graph: dict[str, set[str]] = {}
-    for name, path in modules.items():
-        deps: set[str] = set()
-        for node in ast.parse(path.read_text()).body:
-            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("rti_tube")):
-                for m in _imports_of_node(node, name):
-                    cand = m if m in modules else m.rsplit(".", 1)[0]
-                    # a package's __init__ only re-exports: an edge to it is not a dependency on its modules
-                    if cand in modules and cand != name and not cand.endswith("__init__"):
-                        deps.add(cand)
-        graph[name] = deps
-    return graph
-
-
-def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
-    state: dict[str, int] = {}
-    stack: list[str] = []
-
-    def visit(n: str) -> list[str] | None:
-        state[n] = 1
-        stack.append(n)
-        for d in sorted(graph.get(n, ())):
-            if state.get(d) == 1:
-                return stack[stack.index(d):] + [d]
-            if d not in state and (c := visit(d)):
-                return c
-        stack.pop()
-        state[n] = 2
-        return None
-
-    for n in sorted(graph):
-        if n not in state and (c := visit(n)):
-            return c
-    return None
-
-
-def test_no_import_cycles_between_modules() -> None:
-    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]   # the check can fail
-    graph = _top_level_graph()
-    assert "rti_tube.studies.experiment" in graph["rti_tube.studies.realtime"]             # and sees edges
-    assert _find_cycle(graph) is None
-
-
-def _imports_of_node(node: ast.ImportFrom, module: str) -> set[str]:
-    parts = module.split(".")
-    is_pkg_init = parts[-1] == "__init__"
-    pkg = parts[:-1]
-    if node.level:
-        base = pkg[: len(pkg) - (node.level - 1)] if not is_pkg_init else pkg[: len(pkg) - (node.level - 1)]
-        mod = ".".join(base + ([node.module] if node.module else []))
-    else:
-        mod = node.module or ""
-    return {mod} | {f"{mod}.{a.name}" for a in node.names}

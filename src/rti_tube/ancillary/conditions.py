@@ -323,6 +323,7 @@ def linearize_closed_loop(design: IdaPbcInterface, plant: MechanicalModel | None
     lay = model.layout
     xs = np.concatenate([design.q_star(r, dtil), np.zeros(n)]) if x is None else model.check_state(x)
     z = design.point(xs, r=r, dtil=dtil)
+    zl = z.copy()   # the law's point, before the plant's input and acceleration are written into z
     u = k_a * design.kernels.u_ida.value(z, design.theta)
     z[lay.u] = u
     z[lay.dtil] = 0.0 if delta is None else as_vector(delta, "delta", n)
@@ -335,7 +336,6 @@ def linearize_closed_loop(design: IdaPbcInterface, plant: MechanicalModel | None
     A_ol[n:, n:] = -Minv @ J[:, lay.dq]
     B = np.zeros((2 * n, m))
     B[n:, :] = -Minv @ J[:, lay.u]
-    zl = design.point(xs, r=r, dtil=dtil)
     Ju = design.kernels.u_ida.jacobian(zl, design.theta)
     K = k_a * np.hstack([Ju[:, lay.q], Ju[:, lay.dq]])
     return A_ol + B @ K, A_ol, B, K

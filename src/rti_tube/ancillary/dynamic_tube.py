@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 import scipy.linalg
 from numba import njit
 
@@ -285,15 +286,24 @@ class TubeWindow:
         return int(self.Fa.shape[0])
 
 
-def _responses(A: FloatArray, E: FloatArray, h: float, S: int) -> FloatArray:
-    """``(h/S) e^{A s_k} E`` at the midpoints ``s_k = (k + 1/2) h / S``, shape (S, 2n, cols)."""
-    step = scipy.linalg.expm(A * (h / S))
-    cur = scipy.linalg.expm(A * (0.5 * h / S)) @ E
+def _responses(A: FloatArray, E: FloatArray, h: float, S: int, *,
+               steps: tuple[FloatArray, FloatArray] | None = None) -> FloatArray:
+    """``(h/S) e^{A s_k} E`` at the midpoints ``s_k = (k + 1/2) h / S``, shape (S, 2n, cols).
+
+    ``steps``: :func:`_response_steps` of the same ``A, h, S``, when several ``E`` share them.
+    """
+    step, half = _response_steps(A, h, S) if steps is None else steps
+    cur = half @ E
     out = np.empty((S, *E.shape))
     for k in range(S):
         out[k] = (h / S) * cur
         cur = step @ cur
     return out
+
+
+def _response_steps(A: FloatArray, h: float, S: int) -> tuple[FloatArray, FloatArray]:
+    """``(e^{A h/S}, e^{A h/(2S)})``: the two exponentials of :func:`_responses`."""
+    return scipy.linalg.expm(A * (h / S)), scipy.linalg.expm(A * (0.5 * h / S))
 
 
 def _row_space(dAs: Sequence[FloatArray], rtol: float = 1e-9) -> FloatArray:
@@ -424,7 +434,7 @@ class WindowAlongPlan:
         V = w.mismatch_basis
         eps = np.asarray(self.bounds.force, dtype=np.float64)
         q = x[:n]
-        _, A_m, _, K0 = linearize_closed_loop(design, None, x=x, r=r, dtil=dtil, k_a=self.k_a)
+        _, A_m, B_m, K0 = linearize_closed_loop(design, None, x=x, r=r, dtil=dtil, k_a=self.k_a)
         K1 = self.K_fast - K0 if self.K_fast is not None else self.K1_damping
         assert K1 is not None
         w.Cy[i] = _output_rows(model, q)
@@ -434,20 +444,24 @@ class WindowAlongPlan:
             Minv = np.linalg.inv(model.mass_matrix(q))
             E = np.vstack([np.zeros((n, n)), Minv]) * eps[None, :]
             for p, pl in enumerate(self.plants):
-                _, A_p, B_p, _ = linearize_closed_loop(design, pl, x=x, r=r, dtil=dtil, k_a=self.k_a)
+                # the model's own loop (pl None) is the linearization above
+                A_p, B_p = (A_m, B_m) if pl is None else \
+                    linearize_closed_loop(design, pl, x=x, r=r, dtil=dtil, k_a=self.k_a)[1:3]
                 Phi, Gam = _zoh(A_p, B_p, self.h)
                 w.Fa[p, i] = Phi + Gam @ K0
                 w.Fb[p, i] = Gam @ K1
-                w.Zf[p, i] = _responses(A_p, E, self.h, self.S)
+                steps = _response_steps(A_p, self.h, self.S)
+                w.Zf[p, i] = _responses(A_p, E, self.h, self.S, steps=steps)
                 if V.shape[1]:
-                    w.Zm[p, i] = _responses(A_p, (A_p - A_m) @ V, self.h, self.S)
+                    w.Zm[p, i] = _responses(A_p, (A_p - A_m) @ V, self.h, self.S, steps=steps)
         self._lin_x[i] = x
         self._lin_t[i, :model.ny] = r
         self._lin_t[i, model.ny:] = dtil
         self.relinearized += 1
 
-    def _moved(self, a: FloatArray, b: FloatArray) -> bool:
-        return not bool(np.all(np.abs(a - b) <= self.tol * self.x_scale))
+    def _kept(self, a: FloatArray, b: FloatArray) -> npt.NDArray[np.bool_]:
+        """Per row: has the state ``a`` stayed within the tolerance of the linearization point ``b``?"""
+        return np.all(np.abs(a - b) <= self.tol * self.x_scale, axis=1)
 
     def __call__(self, states: FloatArray) -> TubeWindow | None:
         r, dtil = self.data()
@@ -455,20 +469,19 @@ class WindowAlongPlan:
         w = self.window
         tgt = np.concatenate([r, np.broadcast_to(dtil, (N, dtil.shape[0]))], axis=1)
         same_t = np.all(np.abs(tgt - self._lin_t) <= 1e-9 * (1.0 + np.abs(tgt)), axis=1)
-        stay = np.array([same_t[i] and not self._moved(states[i], self._lin_x[i]) for i in range(N)])
+        stay = same_t & self._kept(states, self._lin_x)
         if not stay[:-1].all() and N > 1:
             # the shift of a real-time iteration: node i holds what node i + 1 held
-            tgt_s = np.concatenate([tgt[:-1], tgt[-1:]])
-            shifted = [not self._moved(states[i], self._lin_x[i + 1])
-                       and bool(np.all(np.abs(tgt_s[i] - self._lin_t[i + 1]) <= 1e-9 * (1.0 + np.abs(tgt_s[i]))))
-                       for i in range(N - 1)]
-            if sum(shifted) > sum(stay[:-1]):
+            tgt_s = tgt[:-1]
+            shifted = self._kept(states[:-1], self._lin_x[1:]) & np.all(
+                np.abs(tgt_s - self._lin_t[1:]) <= 1e-9 * (1.0 + np.abs(tgt_s)), axis=1)
+            if int(shifted.sum()) > int(stay[:-1].sum()):
                 for arr in (w.Cy, w.Ku0, w.Ku1, self._lin_x, self._lin_t):
                     arr[:-1] = arr[1:].copy()
                 for arr in (w.Fa, w.Fb, w.Zf, w.Zm):
                     arr[:, :-1] = arr[:, 1:].copy()
                 self._lin_x[-1] = np.nan
-                stay = np.array([same_t[i] and not self._moved(states[i], self._lin_x[i]) for i in range(N)])
+                stay = same_t & self._kept(states, self._lin_x)
         if stay.all():
             return None
         for i in np.flatnonzero(~stay):
