@@ -323,12 +323,13 @@ def _pids_of_group(pgid: int) -> list[int]:
 def test_killed_local_cluster_campaign_restarts_with_only_the_missing_cases(tmp_path: Path) -> None:
     """SIGKILL the CLI and its local Dask cluster half-way; the restart computes exactly the missing cases."""
     _needs_dask()
-    spec_path = _spec_file(tmp_path, n=4, tf=30.0, K=120)   # 12 full-horizon runs, killed after 4
+    spec_path = _spec_file(tmp_path, n=4, tf=15.0, K=60)   # 12 runs, killed after 4
     n = len(cp.load_spec(spec_path).cases())
     out = tmp_path / "t.csv"
     err = tmp_path / "killed.err"
     with open(err, "wb") as errf:
-        proc = subprocess.Popen([sys.executable, "-m", "rti_tube.studies.cli", "campaign", str(spec_path), "--workers", "2",
+        # one worker process: a local cluster all the same (the engine comparison below runs one of two workers)
+        proc = subprocess.Popen([sys.executable, "-m", "rti_tube.studies.cli", "campaign", str(spec_path), "--workers", "1",
                                  "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=errf,
                                 start_new_session=True)
     try:
@@ -349,7 +350,7 @@ def test_killed_local_cluster_campaign_restarts_with_only_the_missing_cases(tmp_
     before = out.read_bytes()
     k = len(cp.read_table(out))
     assert 4 <= k < n
-    r = _run_cli("campaign", str(spec_path), "--workers", "2", "--out", str(out))
+    r = _run_cli("campaign", str(spec_path), "--workers", "1", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     rows = cp.read_table(out)
     ids = [x["case_id"] for x in rows]

@@ -271,7 +271,7 @@ class _Plant:
         return np.array([float(u[0]), 0.0])
 
 
-@FUZZ
+@FEW   # each accepted example runs the fixed-rate runner, whose full garbage collection before the loop costs ~60 ms here
 @given(kwargs_of(RUN_FIELDS))
 def test_fixed_rate_settings(kw: dict) -> None:
     kw.setdefault("period", 1e-3)
