@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
 
-from .._validate import boolean, integer, real
+from .._validate import boolean, integer, one_of, real
 from ..errors import SettingsError
 
-__all__ = ["OSQPSettings"]
+__all__ = ["OSQPSettings", "PATHS"]
+
+#: The values of :attr:`OSQPSettings.path`.
+PATHS = ("python", "compiled")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -16,6 +20,7 @@ class OSQPSettings:
 
     The defaults suit a real-time iteration: moderate tolerances, no polishing, warm starts,
     and a fixed ``adaptive_rho_interval`` so that iterates are repeatable tick to tick.
+    Every field but :attr:`path` is one of OSQP's own settings (:meth:`solver_options`).
     """
 
     eps_abs: float = 1e-4
@@ -42,6 +47,16 @@ class OSQPSettings:
     #: stops much sooner at the same closed loop (bench/README.md has the measurement).
     #: :meth:`accurate` keeps the gap test.
     check_dualgap: bool = False
+    #: How the backend calls OSQP (not an OSQP setting): ``"python"`` (the default) through the
+    #: ``osqp`` package's Python wrapper and its extension, one Python call per update, warm start
+    #: and solve; ``"compiled"`` through OSQP's C API from numba-compiled functions
+    #: (:mod:`rti_tube.qp.osqp_capi`): the same C solver, set up and called with the same data,
+    #: so the same iterates bit for bit. Where that path is unavailable (another ``osqp`` version,
+    #: algebra or build; ``osqp_capi.REASON``) the backend takes the Python path and says so once
+    #: (a ``logging`` warning); ``OSQPBackend.path`` is the path in use. It lives here, with the
+    #: solver's options, because the backend is built from these settings alone
+    #: (``SolverSettings.osqp``), so a controller's settings choose it as they choose the rest.
+    path: Literal["python", "compiled"] = "python"
 
     def __post_init__(self) -> None:
         for name in ("eps_abs", "eps_rel"):
@@ -64,6 +79,16 @@ class OSQPSettings:
         boolean(self.verbose, "verbose")
         boolean(self.rho_is_vec, "rho_is_vec")
         boolean(self.check_dualgap, "check_dualgap")
+        one_of(self.path, "path", PATHS)
+
+    def solver_options(self) -> dict[str, Any]:
+        """OSQP's own settings, as the backend passes them to its setup: every field but :attr:`path`,
+        with ``time_limit = 0`` (none) as ``1e10`` (OSQP's own 0 is not "no limit")."""
+        opts = asdict(self)
+        del opts["path"]
+        if opts["time_limit"] == 0.0:
+            opts["time_limit"] = 1e10
+        return opts
 
     @classmethod
     def accurate(cls) -> OSQPSettings:
