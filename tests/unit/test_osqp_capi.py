@@ -7,7 +7,6 @@ import os
 import subprocess
 import sys
 import textwrap
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +28,8 @@ SETTINGS_IDS = ["default", "accurate", "plain"]
 
 def _wrapper(P, q, A, l, u, settings: OSQPSettings) -> osqp.OSQP:  # type: ignore[no-untyped-def]
     """The Python path, set up as OSQPBackend does it."""
-    opts = asdict(settings)
-    if opts["time_limit"] == 0.0:
-        opts["time_limit"] = 1e10
     s = osqp.OSQP()
-    s.setup(P=sps.csc_matrix(P), q=q, A=sps.csc_matrix(A), l=l, u=u, **opts)
+    s.setup(P=sps.csc_matrix(P), q=q, A=sps.csc_matrix(A), l=l, u=u, **settings.solver_options())
     return s
 
 

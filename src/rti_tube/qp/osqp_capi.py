@@ -39,7 +39,6 @@ from __future__ import annotations
 import ctypes
 import logging
 import weakref
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -52,7 +51,8 @@ from ..errors import SettingsError, SolveError
 from .settings import OSQPSettings
 
 __all__ = ["AVAILABLE", "REASON", "CSolver", "capi_update_vec", "capi_update_mat", "capi_warm_start",
-           "capi_solve", "H_SOLVER", "H_N", "H_M", "H_PNNZ", "H_ANNZ"]
+           "capi_solve", "capi_solve_into", "capi_update_rho", "capi_set_max_iter", "H_SOLVER", "H_N", "H_M",
+           "H_PNNZ", "H_ANNZ"]
 
 _log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ _C_VERSION = "1.0.0"
 
 #: The C functions this module binds (the setup and cleanup ones are called through ctypes only).
 _SYMBOLS = ("osqp_setup", "osqp_cleanup", "osqp_update_rho", "osqp_set_default_settings", "osqp_version",
-            "osqp_update_data_vec", "osqp_update_data_mat", "osqp_warm_start", "osqp_solve")
+            "osqp_update_data_vec", "osqp_update_data_mat", "osqp_warm_start", "osqp_solve", "osqp_update_settings")
 
 # Layouts from OSQP v1.0.0 include/public/osqp_api_types.h (OSQPInt = int, OSQPFloat = double; the
 # wheel is built without OSQP_USE_LONG, OSQP_USE_FLOAT or OSQP_PACK_SETTINGS).
@@ -125,6 +125,10 @@ _OFF_STATUS = _Info.status_val.offset
 _OFF_ITER = _Info.iter.offset
 _OFF_RHO_UPDATES = _Info.rho_updates.offset
 _OFF_OBJ = _Info.obj_val.offset
+_OFF_SOLVE_TIME = _Info.solve_time.offset
+_OFF_UPDATE_TIME = _Info.update_time.offset
+_OFF_MAX_ITER = _Settings.max_iter.offset
+_SETTINGS_SIZE = ctypes.sizeof(_Settings)
 
 #: Settings fields the wrapper does not expose, with their defaults in OSQP v1.0.0's ``osqp_set_default_settings``.
 _UNEXPOSED = {"allocate_solution": 1, "profiler_level": 0}
@@ -177,6 +181,8 @@ _c_update_data_mat = types.ExternalFunction(
                                         types.voidptr, types.voidptr, types.int32))
 _c_warm_start = types.ExternalFunction("osqp_warm_start", types.int32(types.voidptr, types.voidptr, types.voidptr))
 _c_solve = types.ExternalFunction("osqp_solve", types.int32(types.voidptr))
+_c_update_rho = types.ExternalFunction("osqp_update_rho", types.int32(types.voidptr, types.float64))
+_c_update_settings = types.ExternalFunction("osqp_update_settings", types.int32(types.voidptr, types.voidptr))
 
 #: Error codes of the compiled functions (OSQP's own codes are positive).
 E_FREED = -1     # handle of a freed (or never set up) solver
@@ -283,6 +289,49 @@ def capi_solve(h, x, y):  # pragma: no cover - numba
     return flag, status, it, nrho, obj
 
 
+@njit(cache=True)
+def capi_solve_into(h, x, y, out):  # pragma: no cover - numba
+    """:func:`capi_solve`, with ``obj_val, solve_time, update_time`` written into ``out`` (3 floats).
+
+    Returns ``(exitflag, status_val, iter, rho_updates)``. ``out`` is left alone when the solve was
+    not called (an error code of this module).
+    """
+    if out.shape[0] < 3:
+        return E_SHAPE, 0, 0, 0
+    flag, status, it, nrho, obj = capi_solve(h, x, y)
+    if flag < 0:
+        return flag, status, it, nrho
+    info = carray(_i64p(h[H_SOLVER] + _OFF_INFO), (1,))[0]
+    out[0] = obj
+    out[1] = carray(_f64p(info + _OFF_SOLVE_TIME), (1,))[0]
+    out[2] = carray(_f64p(info + _OFF_UPDATE_TIME), (1,))[0]
+    return flag, status, it, nrho
+
+
+@njit(cache=True)
+def capi_update_rho(h, rho):  # pragma: no cover - numba
+    """``osqp_update_rho`` (one KKT refactorization); 0 or an error code."""
+    if h[H_SOLVER] == 0:
+        return E_FREED
+    return _c_update_rho(_vp(h[H_SOLVER]), np.float64(rho))
+
+
+@njit(cache=True)
+def capi_set_max_iter(h, sbuf, max_iter):  # pragma: no cover - numba
+    """``max_iter`` written into the settings structure ``sbuf`` (its bytes), then ``osqp_update_settings(sbuf)``.
+
+    ``sbuf`` is :attr:`CSolver.settings_buf`: the settings the solver was set up with, as the
+    wrapper's ``OSQP.settings`` holds them; the wrapper's own path (``st.max_iter = k;
+    update_settings(st)``) passes the same structure, so OSQP sees the same fields.
+    """
+    if h[H_SOLVER] == 0:
+        return E_FREED
+    if sbuf.shape[0] != _SETTINGS_SIZE or max_iter < 1 or max_iter > 2147483647:
+        return E_SHAPE
+    carray(_i32p(sbuf.ctypes.data + _OFF_MAX_ITER), (1,))[0] = np.int32(max_iter)
+    return _c_update_settings(_vp(h[H_SOLVER]), _vp(sbuf.ctypes.data))
+
+
 # ------------------------------------------------------------------ Python side
 _lib: Any = None
 _INFTY = 1e30   # OSQP_INFTY, read from the extension at import (a frozen constant of the compiled code)
@@ -296,9 +345,7 @@ def _settings_struct(settings: OSQPSettings) -> _Settings:
     """OSQP's defaults with the fields of ``settings``, as the wrapper's ``setup`` writes them."""
     st = _Settings()
     _lib.osqp_set_default_settings(ctypes.byref(st))
-    opts = asdict(settings)
-    if opts["time_limit"] == 0.0:   # as OSQPBackend passes it: OSQP's own 0 is not "no limit"
-        opts["time_limit"] = 1e10
+    opts = settings.solver_options()   # as OSQPBackend passes them (time_limit 0 is 1e10, no `path`)
     for k, v in opts.items():
         if k not in _SETTINGS_NAMES:   # a ctypes structure would take an unknown name as a plain attribute
             raise SettingsError(f"OSQPSettings.{k} has no field in OSQP's C settings structure.")
@@ -380,6 +427,11 @@ class CSolver:
         self.x = np.zeros(n)
         self.y = np.zeros(m)
         self._empty = np.zeros(0)
+        #: The bytes of the settings structure set up from, which :func:`capi_set_max_iter` edits and
+        #: passes to ``osqp_update_settings`` (the structure the wrapper keeps as ``OSQP.settings``).
+        self.settings_buf = np.ctypeslib.as_array((ctypes.c_uint8 * ctypes.sizeof(_Settings)).from_buffer(st))
+        #: ``obj_val, solve_time, update_time`` of the last :func:`capi_solve_into`.
+        self.out = np.zeros(3)
 
     def __reduce__(self) -> Any:
         raise TypeError("a CSolver holds a C solver and cannot be pickled.")
@@ -418,6 +470,20 @@ class CSolver:
         if flag < 0:
             raise SolveError(f"osqp_solve not called: code {flag}.")
         return int(status), int(it), int(nrho), float(obj)
+
+    def set_max_iter(self, max_iter: int) -> None:
+        """``osqp_update_settings`` with ``max_iter`` changed in the settings set up from (:attr:`settings_buf`)."""
+        self._check(int(capi_set_max_iter(self.handle, self.settings_buf, int(max_iter))), "osqp_update_settings")
+
+    def update_rho(self, rho: float) -> None:
+        self._check(int(capi_update_rho(self.handle, float(rho))), "osqp_update_rho")
+
+    def current_rho(self) -> float:
+        """The solver's step size now (its own settings' ``rho``: ``adaptive_rho`` moves it inside a solve)."""
+        if self.closed:
+            raise SettingsError("the solver was freed.")
+        solver = _Solver.from_address(int(self.handle[H_SOLVER]))
+        return float(_Settings.from_address(int(solver.settings or 0)).rho)
 
     def info(self) -> dict[str, Any]:
         """OSQP's info structure of the last solve, every field."""
@@ -526,9 +592,7 @@ def _probe() -> str:
     l = np.array([1.0, -np.inf, -1.0, 0.0])
     u = np.array([1.0, 2.0, 0.7, np.inf])
     settings = OSQPSettings(max_iter=200, eps_abs=1e-9, eps_rel=1e-9, adaptive_rho_interval=10)
-    opts = asdict(settings)
-    if opts["time_limit"] == 0.0:
-        opts["time_limit"] = 1e10
+    opts = settings.solver_options()
     ref = osqp.OSQP()
     ref.setup(P=P, q=q, A=A, l=l, u=u, **opts)
     cs = CSolver(P, q, A, l, u, settings)
@@ -537,8 +601,18 @@ def _probe() -> str:
             {},
             {"q": np.array([0.5, -1.0, 1.0]), "l": np.array([0.9, -np.inf, -1.0, -0.1])},
             {"Px": np.array([5.0, 1.0, 2.5, 0.4, 3.0]), "Ax": np.array([1.0, 0.9, 1.1, 1.0, 1.0, 1.0])},
+            {"max_iter": 7, "rho": 0.5, "q": np.array([0.4, -1.1, 1.2])},
         ]
         for k, kw in enumerate(steps):
+            if "max_iter" in kw:   # a capped solve as OSQPBackend.set_max_iter makes it, and set_rho's update
+                ref.settings.max_iter = kw["max_iter"]
+                ref._solver.update_settings(ref.settings)
+                cs.set_max_iter(kw.pop("max_iter"))
+                ref.update_settings(rho=kw["rho"])
+                cs.update_rho(kw.pop("rho"))
+                if cs.current_rho() != ref._solver.get_settings().rho:
+                    return f"probe solve {k}: rho {cs.current_rho()!r} here, {ref._solver.get_settings().rho!r} " \
+                           "in the wrapper"
             if kw:
                 ref.update(**kw)
                 cs.update(**kw)
@@ -547,7 +621,12 @@ def _probe() -> str:
                 ref.warm_start(x=x0, y=y0)
                 cs.warm_start(x0, y0)
             res = ref.solve(raise_error=False)
-            cs.solve()
+            if k == 3:
+                flag, _, _, _ = capi_solve_into(cs.handle, cs.x, cs.y, cs.out)
+                if flag != 0 or cs.out[0] != res.info.obj_val or not cs.out[1] > 0.0:
+                    return f"probe solve {k}: capi_solve_into returned {flag}, {cs.out.tolist()}"
+            else:
+                cs.solve()
             if res.x.tobytes() != cs.x.tobytes() or res.y.tobytes() != cs.y.tobytes():
                 return f"probe solve {k}: x or y differs from the wrapper's"
             mine = cs.info()
@@ -570,7 +649,8 @@ def _disable() -> None:
     Compiled code calling a name that was never bound crashes the process; a Python function in
     their place makes a caller's ``@njit`` function fail to compile instead (a typing error).
     """
-    for name in ("capi_update_vec", "capi_update_mat", "capi_warm_start", "capi_solve"):
+    for name in ("capi_update_vec", "capi_update_mat", "capi_warm_start", "capi_solve", "capi_solve_into",
+                 "capi_update_rho", "capi_set_max_iter"):
         globals()[name] = _unavailable
 
 
