@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
+import logging
 import math
 import time
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import osqp
@@ -14,6 +15,7 @@ from numba import njit
 
 from .._typing import FloatArray
 from ..errors import SettingsError, SolveError
+from . import osqp_capi
 from .backend import QPResult, QPStatus
 from ..transcription.nlp import INF, INF_THRESHOLD
 from .settings import OSQPSettings
@@ -25,6 +27,51 @@ _INF = INF_THRESHOLD
 #: threshold (``OSQP_INFTY * MIN_SCALING = 1e26``), so OSQP sees an inequality, not a free row.
 _BIG = 1e20
 _FREE = INF  # bounds of a free row (numba reads module globals as constants)
+
+_log = logging.getLogger(__name__)
+#: The fallback from the compiled path to the Python one is reported once per process.
+_fallback_warned = False
+_EMPTY = np.zeros(0)
+
+
+def _choose_path(settings: OSQPSettings) -> str:
+    """The path a backend with ``settings`` takes: ``settings.path``, or ``"python"`` when the C path is unavailable."""
+    global _fallback_warned
+    if settings.path != "compiled":
+        return "python"
+    if osqp_capi.AVAILABLE:
+        return "compiled"
+    if not _fallback_warned:
+        _fallback_warned = True
+        _log.warning("rti_tube: OSQPSettings(path='compiled') asked for, but OSQP's C path is unavailable (%s); "
+                     "the QP backend uses osqp's Python wrapper instead.", osqp_capi.REASON)
+    return "python"
+
+
+def _c_array(a: FloatArray | None) -> np.ndarray:
+    """``a`` as the compiled functions take it (contiguous float64; an empty array for ``None``)."""
+    return _EMPTY if a is None else np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _c_check(flag: int, what: str) -> None:
+    if flag != 0:
+        raise SolveError(f"OSQP {what} failed with code {flag}"
+                         + (f" ({_OSQP_ERRORS[flag]})." if flag in _OSQP_ERRORS else "."))
+
+
+class _CInfo:
+    """OSQP's info structure of a C-path solver, read on access (as the extension's ``info`` is a live view)."""
+
+    __slots__ = ("_cs",)
+
+    def __init__(self, cs: osqp_capi.CSolver) -> None:
+        self._cs = cs   # kept alive with the view: its structure is read, never a freed one
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._cs.info()[name]
+        except (KeyError, SettingsError):
+            raise AttributeError(name) from None
 
 
 @njit(cache=True, nogil=True)
@@ -290,6 +337,16 @@ class OSQPBackend:
     :meth:`_rebuild` sets a new solver up. Pickling rebuilds the pickled backend's own solver in
     the same way, so the original and the copy continue from the same solver state and run the
     same iterations, bit for bit, in this or another process (one KKT factorization each).
+
+    ``settings.path`` chooses how OSQP is called (:attr:`OSQPSettings.path`, :attr:`path`):
+    through its Python wrapper's extension, or, with ``"compiled"``, through OSQP's C API from the
+    compiled functions of :mod:`.osqp_capi` (the solver owned by a :class:`~.osqp_capi.CSolver`).
+    Both paths set the solver up with the same data and settings and make the same C calls in the
+    same order (vector and matrix-value updates, warm starts, solves, ``osqp_update_rho`` for
+    :meth:`set_rho`, ``osqp_update_settings`` with the settings set up from for
+    :meth:`set_max_iter`), so every feature of the one is on the other and the results are the
+    same bit for bit. A C call that fails raises :class:`~rti_tube.SolveError` where the
+    extension raises ``ValueError``; a failed solve is a ``QPStatus.ERROR`` result on both.
     """
 
     def __init__(self, settings: OSQPSettings | None = None) -> None:
@@ -325,8 +382,9 @@ class OSQPBackend:
         #: :meth:`update_vectors` calls that went to OSQP in the fused pass (the others went through ``update``).
         self.fused_updates = 0
         self._nokeep = np.zeros(0, dtype=np.int64)
-        #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals).
-        self.last_info = None
+        #: OSQP's info object of the last solve (diagnostics: ``rho_estimate``, residuals): the
+        #: extension's live view on the Python path, one reading the C structure on the compiled path.
+        self.last_info: Any = None
         #: Solvers set up again from the held data (pickling, :meth:`_rebuild`); not in :attr:`setups`.
         self.rebuilds = 0
         # what OSQP holds, in its own (reduced, clipped) space: the data as last pushed and the
@@ -340,30 +398,48 @@ class OSQPBackend:
         self._it_y = np.zeros(0)
         self._it_valid = False
         self._rho_now = float(self.settings.rho)
+        self._path = _choose_path(self.settings)
+        #: The C-path solver (``path == "compiled"``, once set up); ``_solver`` stays None then.
+        self._cs: osqp_capi.CSolver | None = None
+        self._c_info: _CInfo | None = None
+
+    @property
+    def path(self) -> str:
+        """The path in use: ``"python"`` or ``"compiled"`` (``settings.path``, unless the C path is unavailable)."""
+        return self._path
+
+    @property
+    def is_setup(self) -> bool:
+        return self._solver is not None or self._cs is not None
 
     # --------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, object]:
         """The backend without OSQP's solver object (which cannot be pickled): the data, iterate and
         ``rho`` that OSQP holds. A set-up solver is rebuilt from them here as well, so the pickled
         backend and its copy continue identically (class docstring)."""
-        if self._solver is not None:
+        if self.is_setup:
             self._rho_now = self._current_rho()
             self._rebuild()
         state = self.__dict__.copy()
-        state["_was_setup"] = self._solver is not None
+        state["_was_setup"] = self.is_setup
         state["_solver"] = None
         state["_ext"] = None
+        state["_cs"] = None
+        state["_c_info"] = None
         state["last_info"] = None
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:
         was_setup = bool(state.pop("_was_setup", False))
         self.__dict__.update(state)
+        self._path = _choose_path(self.settings)   # this process's C path may be unavailable
         if was_setup:
             self._rebuild()
 
     def _current_rho(self) -> float:
         """OSQP's step size now (``adaptive_rho`` moves it inside a solve)."""
+        if self._cs is not None:
+            return self._cs.current_rho()
         ext = self._ext
         get = getattr(ext, "get_settings", None)
         if get is not None:
@@ -374,11 +450,21 @@ class OSQPBackend:
         """Set a new OSQP solver up from the held data, ``rho`` and iterate (one KKT factorization)."""
         if self._cur_P is None or self._cur_A is None:
             raise SettingsError("call `setup` before rebuilding the backend.")
-        opts = asdict(self.settings)
-        if opts["time_limit"] == 0.0:
-            opts["time_limit"] = 1e10
+        rho = min(max(self._rho_now, 1e-6), 1e6)
+        if self._path == "compiled":
+            try:
+                cs = osqp_capi.CSolver(self._cur_P, self._cur_q, self._cur_A, self._cur_l, self._cur_u,
+                                       replace(self.settings, max_iter=self._max_iter, rho=rho))
+            except SolveError as exc:
+                raise SolveError(f"OSQP setup from the held data failed: {exc}") from exc
+            self._set_c_solver(cs)
+            if self._it_valid:
+                _c_check(int(osqp_capi.capi_warm_start(cs.handle, self._it_x, self._it_y)), "warm start")
+            self.rebuilds += 1
+            return
+        opts = self.settings.solver_options()
         opts["max_iter"] = self._max_iter
-        opts["rho"] = min(max(self._rho_now, 1e-6), 1e6)
+        opts["rho"] = rho
         solver = osqp.OSQP()
         try:
             solver.setup(P=self._cur_P, q=self._cur_q, A=self._cur_A, l=self._cur_l, u=self._cur_u, **opts)
@@ -451,16 +537,30 @@ class OSQPBackend:
         _check_data("A", sps.csc_matrix(A).data)
         _check_data("l", l, allow_inf=True)
         _check_data("u", u, allow_inf=True)
-        opts = asdict(self.settings)
-        if opts["time_limit"] == 0.0:
-            opts["time_limit"] = 1e10
-        solver = osqp.OSQP()
-        try:
-            solver.setup(P=sps.csc_matrix(P), q=np.asarray(q, dtype=np.float64), A=sps.csc_matrix(A),
-                         l=np.asarray(l, dtype=np.float64), u=np.asarray(u, dtype=np.float64), **opts)
-        except Exception as exc:  # OSQP raises ValueError/OSQPException for bad data
-            raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
-        self._solver = solver
+        if self._path == "compiled":
+            try:
+                cs = osqp_capi.CSolver(sps.csc_matrix(P), np.asarray(q, dtype=np.float64), sps.csc_matrix(A),
+                                       np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64),
+                                       self.settings)
+            except SolveError as exc:
+                raise SolveError(f"OSQP setup failed: {exc}") from exc
+            self._solver = None
+            self._ext = None
+            self._set_c_solver(cs)
+            self._infty = osqp_capi._INFTY
+        else:
+            solver = osqp.OSQP()
+            try:
+                solver.setup(P=sps.csc_matrix(P), q=np.asarray(q, dtype=np.float64), A=sps.csc_matrix(A),
+                             l=np.asarray(l, dtype=np.float64), u=np.asarray(u, dtype=np.float64),
+                             **self.settings.solver_options())
+            except Exception as exc:  # OSQP raises ValueError/OSQPException for bad data
+                raise SolveError(f"OSQP setup failed: {_osqp_error(exc)}") from exc
+            self._solver = solver
+            # OSQP's compiled solver: updates and solves go to it directly (the Python wrapper copies the
+            # bounds, builds a namespace of every info field and keeps a derivative cache at each call)
+            self._ext = getattr(solver, "_solver", None)
+            self._infty = float(solver.constant("OSQP_INFTY"))
         self._cur_P = sps.csc_matrix(P, copy=True)
         self._cur_A = sps.csc_matrix(A, copy=True)
         self._cur_q = np.array(q, dtype=np.float64)
@@ -470,10 +570,6 @@ class OSQPBackend:
         self._it_y = np.zeros(A.shape[0])
         self._it_valid = False
         self._rho_now = float(self.settings.rho)
-        # OSQP's compiled solver: updates and solves go to it directly (the Python wrapper copies the
-        # bounds, builds a namespace of every info field and keeps a derivative cache at each call)
-        self._ext = getattr(solver, "_solver", None)
-        self._infty = float(solver.constant("OSQP_INFTY"))
         self._lclip = np.zeros(l.shape[0])
         self._uclip = np.zeros(l.shape[0])
         self.setups += 1
@@ -483,14 +579,25 @@ class OSQPBackend:
         self._x = np.zeros(A.shape[1])
         self._y = np.zeros(m_full)
 
+    def _set_c_solver(self, cs: osqp_capi.CSolver) -> None:
+        self._cs = cs
+        self.last_info = None
+        self._c_info = _CInfo(cs)
+
     def _need(self) -> osqp.OSQP:
         if self._solver is None:
             raise SettingsError("call `setup` before using the backend.")
         return self._solver
 
+    def _need_c(self) -> osqp_capi.CSolver | None:
+        """The C-path solver, or None on the Python path (which must be set up)."""
+        if self._cs is None:
+            self._need()
+        return self._cs
+
     def update(self, *, Px: FloatArray | None = None, Ax: FloatArray | None = None, q: FloatArray | None = None,
                l: FloatArray | None = None, u: FloatArray | None = None) -> None:
-        s = self._need()
+        cs = self._need_c()
         _check_data("Px", Px)
         _check_data("Ax", Ax)
         _check_data("q", q)
@@ -538,15 +645,17 @@ class OSQPBackend:
         if kw:
             t0 = time.perf_counter()
             ext = self._ext
-            if ext is None:
-                s.update(**kw)
+            if cs is not None:
+                self._c_update(cs, q, l, u, Px, Ax)
+            elif ext is None:
+                self._need().update(**kw)
             else:
                 lc = uc = None
                 if l is not None and u is not None:
                     _clip_into(l, u, self._infty, self._lclip, self._uclip)
                     lc, uc = self._lclip, self._uclip
                 elif l is not None or u is not None:
-                    s.update(**{k: v for k, v in kw.items() if k in ("l", "u")})
+                    self._need().update(**{k: v for k, v in kw.items() if k in ("l", "u")})
                 if q is not None or lc is not None:
                     ext.update_data_vec(q=q, l=lc, u=uc)
                 if matrix:
@@ -554,6 +663,23 @@ class OSQPBackend:
             if matrix:
                 self.t_factor += time.perf_counter() - t0
             self._hold(q, l, u, Px, Ax)
+
+    def _c_update(self, cs: osqp_capi.CSolver, q: FloatArray | None, l: FloatArray | None, u: FloatArray | None,
+                  Px: FloatArray | None, Ax: FloatArray | None) -> None:
+        """The pushes of :meth:`update` on the C path, the same C calls in the same order as the Python path's."""
+        h = cs.handle
+        if (l is None) != (u is None):
+            # the Python path: the wrapper's update with the one bound (clipped), then q alone
+            _c_check(int(osqp_capi.capi_update_vec(h, _EMPTY, _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
+                     "vector update")
+            if q is not None:
+                _c_check(int(osqp_capi.capi_update_vec(h, _c_array(q), _EMPTY, _EMPTY, cs.lbuf, cs.ubuf)),
+                         "vector update")
+        elif q is not None or l is not None:
+            _c_check(int(osqp_capi.capi_update_vec(h, _c_array(q), _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
+                     "vector update")
+        if Px is not None or Ax is not None:
+            _c_check(int(osqp_capi.capi_update_mat(h, _c_array(Px), _c_array(Ax))), "matrix update")
 
     def _hold(self, q: FloatArray | None, l: FloatArray | None, u: FloatArray | None, Px: FloatArray | None,
               Ax: FloatArray | None) -> None:
@@ -583,7 +709,8 @@ class OSQPBackend:
         and stable rows, go through :meth:`update` itself.
         """
         ext = self._ext
-        if ext is None or l is None or u is None:
+        cs = self._cs
+        if (ext is None and cs is None) or l is None or u is None:
             self.update(q=q, l=l, u=u)
             return
         ex = self._ex
@@ -599,7 +726,11 @@ class OSQPBackend:
         if code != 0:
             self.update(q=q, l=l, u=u)
             return
-        ext.update_data_vec(q=q, l=self._lclip, u=self._uclip)
+        if cs is not None:
+            _c_check(int(osqp_capi.capi_update_vec(cs.handle, _c_array(q), self._lclip, self._uclip, cs.lbuf,
+                                                   cs.ubuf)), "vector update")
+        else:
+            ext.update_data_vec(q=q, l=self._lclip, u=self._uclip)
         self.fused_updates += 1
         if q is not None:
             np.copyto(self._cur_q, q)
@@ -611,11 +742,15 @@ class OSQPBackend:
         if ex is not None:
             _reduce_dual(y, ex.keep, ex.active, ex.y_red)
             y = ex.y_red
-        s = self._need()
-        if self._ext is not None:
+        cs = self._need_c()
+        if cs is not None:
+            x = _c_array(x)
+            y = _c_array(y)
+            _c_check(int(osqp_capi.capi_warm_start(cs.handle, x, y)), "warm start")
+        elif self._ext is not None:
             self._ext.warm_start(x, y)
         else:
-            s.warm_start(x=x, y=y)
+            self._need().warm_start(x=x, y=y)
         np.copyto(self._it_x, x)
         np.copyto(self._it_y, y)
         self._it_valid = True
@@ -625,7 +760,11 @@ class OSQPBackend:
         r = float(rho)
         if not (math.isfinite(r) and 1e-6 <= r <= 1e6):
             raise SettingsError(f"`rho` must lie in [1e-6, 1e6], got {rho}.")
-        self._need().update_settings(rho=r)
+        cs = self._need_c()
+        if cs is not None:   # the wrapper's update_settings(rho=...) is its extension's update_rho
+            _c_check(int(osqp_capi.capi_update_rho(cs.handle, r)), "rho update")
+        else:
+            self._need().update_settings(rho=r)
         self.rho_updates += 1
 
     def set_max_iter(self, max_iter: int) -> None:
@@ -633,6 +772,14 @@ class OSQPBackend:
         if it < 1:
             raise SettingsError(f"`max_iter` must be >= 1, got {max_iter}.")
         if it != self._max_iter:
+            cs = self._need_c()
+            if cs is not None:
+                # the Python path's call: osqp_update_settings with the settings set up from, max_iter changed
+                flag = int(osqp_capi.capi_set_max_iter(cs.handle, cs.settings_buf, it))
+                if flag != 0:
+                    raise SolveError(f"OSQP refused max_iter = {it}: code {flag}")
+                self._max_iter = it
+                return
             w = self._need()
             ext, st = self._ext, getattr(w, "settings", None)
             if ext is not None and st is not None:
@@ -647,6 +794,9 @@ class OSQPBackend:
             self._max_iter = it
 
     def solve(self) -> QPResult:
+        cs = self._need_c()
+        if cs is not None:
+            return self._c_solve(cs)
         s = self._need()
         ext = self._ext
         t0 = time.perf_counter()
@@ -664,12 +814,29 @@ class OSQPBackend:
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
         self.t_solve += time.perf_counter() - t0
         self.last_info = info
+        return self._result(x, y, int(info.status_val), int(info.iter), float(info.obj_val), float(info.solve_time),
+                            float(getattr(info, "update_time", 0.0)), int(getattr(info, "rho_updates", 0)))
+
+    def _c_solve(self, cs: osqp_capi.CSolver) -> QPResult:
+        """:meth:`solve` on the C path: one compiled call (solve, solution and info fields read)."""
+        t0 = time.perf_counter()
+        flag, status, it, nrho = osqp_capi.capi_solve_into(cs.handle, cs.x, cs.y, cs.out)
+        self.t_solve += time.perf_counter() - t0
+        if flag != 0:   # the extension raises there, which the Python path turns into this result
+            return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
+        self.last_info = self._c_info
+        out = cs.out
+        return self._result(cs.x, cs.y, int(status), int(it), float(out[0]), float(out[1]), float(out[2]), int(nrho))
+
+    def _result(self, x: np.ndarray | None, y: np.ndarray | None, status_val: int, iters: int, obj: float,
+                solve_time: float, update_time: float, nrho: int) -> QPResult:
+        """The solution of a solve held and mapped back to the full problem (both paths)."""
         # OSQP's iterate carries over to the next solve: held for pickling (in OSQP's space)
         if x is not None and y is not None and x.shape == self._it_x.shape and y.shape == self._it_y.shape:
             np.copyto(self._it_x, x)
             np.copyto(self._it_y, y)
             self._it_valid = _bad_entry(self._it_x, False) < 0 and _bad_entry(self._it_y, False) < 0
-        status = _STATUS.get(int(info.status_val), QPStatus.ERROR)
+        status = _STATUS.get(status_val, QPStatus.ERROR)
         if x is not None and x.shape == self._x.shape and _bad_entry(x, False) < 0:
             np.copyto(self._x, x)
         elif status.ok:
@@ -679,7 +846,5 @@ class OSQPBackend:
             _expand_dual(y, ex.keep, ex.ex, ex.active, self._y)
         elif y is not None and y.shape == self._y.shape and _bad_entry(y, False) < 0:
             np.copyto(self._y, y)
-        nrho = int(getattr(info, "rho_updates", 0))
         self.rho_updates += nrho
-        return QPResult(status, int(info.iter), self._x, self._y, float(info.obj_val), float(info.solve_time),
-                        float(getattr(info, "update_time", 0.0)), nrho)
+        return QPResult(status, iters, self._x, self._y, obj, solve_time, update_time, nrho)
