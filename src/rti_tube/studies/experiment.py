@@ -8,9 +8,9 @@ and ticks, input effort, tube width range, per-tick solve times).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from .._validate import one_of, optional_real
 from ..ancillary.ida_pbc import IdaPbcDesign
 from ..ancillary.dynamic_tube import TubeGain
 from ..qp.osqp_backend import OSQPSettings
+from ..qp.settings import PATHS
 from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
 from ..control.feedforward import Feedforward, solve_feedforward
@@ -267,7 +268,7 @@ def tube_bounds(setup: Setup, *, predicted: bool = False) -> tuple[TubeBounds, t
 
 
 def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float | None = None,
-                    settings: RTISettings | None = None) -> RTIController | None:
+                    settings: RTISettings | None = None, qp_path: str | None = None) -> RTIController | None:
     """The RTI controller of a scenario (``None`` for ``"ff"``): P2, P3, P3 with a fixed alpha, the coupled P3
     or P3 with the sampled tube.
 
@@ -279,6 +280,8 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
     a soft terminal, and the observer's estimate
     in the prediction when the scenario has an observer. A scenario that bounds none of these is
     refused for ``"p3_tube"`` (``SettingsError``): its tube would have zero width.
+    ``qp_path``, when given, replaces :attr:`OSQPSettings.path` in the settings used (given or built
+    here): how the QP backend calls OSQP, with the same results on either path.
     """
     sc = setup.scenario
     check_controller(sc, kind)
@@ -347,7 +350,12 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
         # without; on longer windows the refinement's factorizations cost 3-5x the tick at the same closed loop, and
         # the tube is wider: 20-node flexible-joint and elastic-drive windows keep their promise with ADMM alone)
         settings = RTISettings(solver=SolverSettings(exact_kkt=N <= 12, osqp=OSQPSettings(eps_rel=1e-6)))
-    return RTIController(prob, settings or RTISettings())
+    settings = settings or RTISettings()
+    if qp_path is not None:
+        sv = settings.solver
+        path = cast(Any, one_of(qp_path, "qp_path", PATHS))
+        settings = replace(settings, solver=replace(sv, osqp=replace(sv.osqp, path=path)))
+    return RTIController(prob, settings)
 
 
 @dataclass
@@ -363,7 +371,8 @@ class Loop:
 
 def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = False, k_m: float | None = None,
          k_a: float | None = None, rti_settings: RTISettings | None = None, capacity: int | None = None,
-         gate: GateSettings | None = None, fallback: str = "auto", shadow: bool = False) -> Loop:
+         gate: GateSettings | None = None, fallback: str = "auto", shadow: bool = False,
+         qp_path: str | None = None) -> Loop:
     """The supervisor (Algorithm 1 around the controller), the true plant and the observer of a scenario.
 
     The supervisor's measurement gate takes the system's :class:`~rti_tube.studies.system.Envelope`
@@ -371,14 +380,14 @@ def wire(setup: Setup, controller: str | None = None, *, mpc_always: bool = Fals
     inner ancillary loop (``gate``, when given, replaces all of it); its actuator limit is the
     scenario's ``u_max``, ``fallback`` is :attr:`SupervisorSettings.fallback`
     (docs/robustness.md) and ``shadow`` :attr:`SupervisorSettings.shadow`. ``controller=None`` is
-    the scenario's own (:func:`default_controller`).
+    the scenario's own (:func:`default_controller`). ``qp_path``: :func:`make_controller`'s.
     """
     sc = setup.scenario
     controller = default_controller(sc) if controller is None else controller
     k_m0, k_a0 = sc.policy_gains(controller)
     km = k_m0 if k_m is None else float(k_m)
     ka = k_a0 if k_a is None else float(k_a)
-    ctrl = make_controller(setup, controller, km, ka, rti_settings)
+    ctrl = make_controller(setup, controller, km, ka, rti_settings, qp_path)
     if controller == "p2":
         km, ka = 1.0, 0.0  # P2 has no ancillary law: pi = u
     obs = None
