@@ -7,8 +7,8 @@ directly and numba can still cache that code: each C function is declared as a
 ``numba.types.ExternalFunction`` and its name is bound to the address found in the extension's
 shared library with ``llvmlite.binding.add_symbol`` at import.
 
-It is, with :mod:`.osqp_backend`, the only module that knows OSQP. Nothing in the library uses it
-yet: the RTI loop still takes the Python path.
+It is, with :mod:`.osqp_backend`, the only module that knows OSQP. :class:`~.osqp_backend.OSQPBackend`
+calls OSQP through it with ``OSQPSettings(path="compiled")`` (the default stays the Python path).
 
 At import it checks, in this order, that
 
