@@ -6,7 +6,7 @@ import logging
 import math
 import time
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import osqp
@@ -15,10 +15,12 @@ from numba import njit
 
 from .._typing import FloatArray
 from ..errors import SettingsError, SolveError
-from . import osqp_capi
 from .backend import QPResult, QPStatus
 from ..transcription.nlp import INF, INF_THRESHOLD
 from .settings import OSQPSettings
+
+if TYPE_CHECKING:
+    from . import osqp_capi
 
 __all__ = ["OSQPSettings", "OSQPBackend"]
 
@@ -34,17 +36,25 @@ _fallback_warned = False
 _EMPTY = np.zeros(0)
 
 
+def _capi() -> Any:
+    """The C path's module (:mod:`.osqp_capi`), imported on first use: its import checks and probe solve cost
+    about 0.5 s, which a process on the default Python path does not pay."""
+    from . import osqp_capi
+
+    return osqp_capi
+
+
 def _choose_path(settings: OSQPSettings) -> str:
     """The path a backend with ``settings`` takes: ``settings.path``, or ``"python"`` when the C path is unavailable."""
     global _fallback_warned
     if settings.path != "compiled":
         return "python"
-    if osqp_capi.AVAILABLE:
+    if _capi().AVAILABLE:
         return "compiled"
     if not _fallback_warned:
         _fallback_warned = True
         _log.warning("rti_tube: OSQPSettings(path='compiled') asked for, but OSQP's C path is unavailable (%s); "
-                     "the QP backend uses osqp's Python wrapper instead.", osqp_capi.REASON)
+                     "the QP backend uses osqp's Python wrapper instead.", _capi().REASON)
     return "python"
 
 
@@ -453,13 +463,13 @@ class OSQPBackend:
         rho = min(max(self._rho_now, 1e-6), 1e6)
         if self._path == "compiled":
             try:
-                cs = osqp_capi.CSolver(self._cur_P, self._cur_q, self._cur_A, self._cur_l, self._cur_u,
-                                       replace(self.settings, max_iter=self._max_iter, rho=rho))
+                cs = _capi().CSolver(self._cur_P, self._cur_q, self._cur_A, self._cur_l, self._cur_u,
+                                     replace(self.settings, max_iter=self._max_iter, rho=rho))
             except SolveError as exc:
                 raise SolveError(f"OSQP setup from the held data failed: {exc}") from exc
             self._set_c_solver(cs)
             if self._it_valid:
-                _c_check(int(osqp_capi.capi_warm_start(cs.handle, self._it_x, self._it_y)), "warm start")
+                _c_check(int(_capi().capi_warm_start(cs.handle, self._it_x, self._it_y)), "warm start")
             self.rebuilds += 1
             return
         opts = self.settings.solver_options()
@@ -539,15 +549,15 @@ class OSQPBackend:
         _check_data("u", u, allow_inf=True)
         if self._path == "compiled":
             try:
-                cs = osqp_capi.CSolver(sps.csc_matrix(P), np.asarray(q, dtype=np.float64), sps.csc_matrix(A),
-                                       np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64),
+                cs = _capi().CSolver(sps.csc_matrix(P), np.asarray(q, dtype=np.float64), sps.csc_matrix(A),
+                                     np.asarray(l, dtype=np.float64), np.asarray(u, dtype=np.float64),
                                        self.settings)
             except SolveError as exc:
                 raise SolveError(f"OSQP setup failed: {exc}") from exc
             self._solver = None
             self._ext = None
             self._set_c_solver(cs)
-            self._infty = osqp_capi._INFTY
+            self._infty = _capi()._INFTY
         else:
             solver = osqp.OSQP()
             try:
@@ -670,16 +680,16 @@ class OSQPBackend:
         h = cs.handle
         if (l is None) != (u is None):
             # the Python path: the wrapper's update with the one bound (clipped), then q alone
-            _c_check(int(osqp_capi.capi_update_vec(h, _EMPTY, _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
+            _c_check(int(_capi().capi_update_vec(h, _EMPTY, _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
                      "vector update")
             if q is not None:
-                _c_check(int(osqp_capi.capi_update_vec(h, _c_array(q), _EMPTY, _EMPTY, cs.lbuf, cs.ubuf)),
+                _c_check(int(_capi().capi_update_vec(h, _c_array(q), _EMPTY, _EMPTY, cs.lbuf, cs.ubuf)),
                          "vector update")
         elif q is not None or l is not None:
-            _c_check(int(osqp_capi.capi_update_vec(h, _c_array(q), _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
+            _c_check(int(_capi().capi_update_vec(h, _c_array(q), _c_array(l), _c_array(u), cs.lbuf, cs.ubuf)),
                      "vector update")
         if Px is not None or Ax is not None:
-            _c_check(int(osqp_capi.capi_update_mat(h, _c_array(Px), _c_array(Ax))), "matrix update")
+            _c_check(int(_capi().capi_update_mat(h, _c_array(Px), _c_array(Ax))), "matrix update")
 
     def _hold(self, q: FloatArray | None, l: FloatArray | None, u: FloatArray | None, Px: FloatArray | None,
               Ax: FloatArray | None) -> None:
@@ -727,8 +737,8 @@ class OSQPBackend:
             self.update(q=q, l=l, u=u)
             return
         if cs is not None:
-            _c_check(int(osqp_capi.capi_update_vec(cs.handle, _c_array(q), self._lclip, self._uclip, cs.lbuf,
-                                                   cs.ubuf)), "vector update")
+            _c_check(int(_capi().capi_update_vec(cs.handle, _c_array(q), self._lclip, self._uclip, cs.lbuf,
+                                                 cs.ubuf)), "vector update")
         else:
             ext.update_data_vec(q=q, l=self._lclip, u=self._uclip)
         self.fused_updates += 1
@@ -746,7 +756,7 @@ class OSQPBackend:
         if cs is not None:
             x = _c_array(x)
             y = _c_array(y)
-            _c_check(int(osqp_capi.capi_warm_start(cs.handle, x, y)), "warm start")
+            _c_check(int(_capi().capi_warm_start(cs.handle, x, y)), "warm start")
         elif self._ext is not None:
             self._ext.warm_start(x, y)
         else:
@@ -762,7 +772,7 @@ class OSQPBackend:
             raise SettingsError(f"`rho` must lie in [1e-6, 1e6], got {rho}.")
         cs = self._need_c()
         if cs is not None:   # the wrapper's update_settings(rho=...) is its extension's update_rho
-            _c_check(int(osqp_capi.capi_update_rho(cs.handle, r)), "rho update")
+            _c_check(int(_capi().capi_update_rho(cs.handle, r)), "rho update")
         else:
             self._need().update_settings(rho=r)
         self.rho_updates += 1
@@ -775,7 +785,7 @@ class OSQPBackend:
             cs = self._need_c()
             if cs is not None:
                 # the Python path's call: osqp_update_settings with the settings set up from, max_iter changed
-                flag = int(osqp_capi.capi_set_max_iter(cs.handle, cs.settings_buf, it))
+                flag = int(_capi().capi_set_max_iter(cs.handle, cs.settings_buf, it))
                 if flag != 0:
                     raise SolveError(f"OSQP refused max_iter = {it}: code {flag}")
                 self._max_iter = it
@@ -820,7 +830,7 @@ class OSQPBackend:
     def _c_solve(self, cs: osqp_capi.CSolver) -> QPResult:
         """:meth:`solve` on the C path: one compiled call (solve, solution and info fields read)."""
         t0 = time.perf_counter()
-        flag, status, it, nrho = osqp_capi.capi_solve_into(cs.handle, cs.x, cs.y, cs.out)
+        flag, status, it, nrho = _capi().capi_solve_into(cs.handle, cs.x, cs.y, cs.out)
         self.t_solve += time.perf_counter() - t0
         if flag != 0:   # the extension raises there, which the Python path turns into this result
             return QPResult(QPStatus.ERROR, 0, self._x, self._y, float("nan"), 0.0, 0.0)
