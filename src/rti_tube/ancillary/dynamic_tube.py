@@ -77,9 +77,11 @@ class TubeGain:
     kappa_max : float, optional
         Largest gain a node may choose. ``None``: 1 for ``"fast"``; ``k_v`` for ``"damping"`` (the
         paper's ``alpha c <= k_v``).
-    weight : float
+    weight : float or "tube"
         Cost of the gain, ``weight * sum_i kappa_i^2 h`` (the paper's ``gamma_obj alpha^2``)
-        [1/s per kappa^2].
+        [1/s per kappa^2]. ``"tube"``: the tracking weight times the squared one-step tube,
+        ``tracking_Q |beta_1|^2``, so that the whole gain costs what an output error as wide as the
+        one-step tube costs (scaled with the problem; docs/decisions.md D4, "the gain's price").
     output_weight : float, optional
         ``"fast"``: the LQR's weight ratio ``q_y / r_u`` in the units of the output and the input
         [(input unit / output unit)^2]. ``None``: the largest on a log grid whose worst-case
@@ -107,7 +109,7 @@ class TubeGain:
 
     kind: Literal["fast", "damping"] = "fast"
     kappa_max: float | None = None
-    weight: float = 0.1
+    weight: float | Literal["tube"] = 0.1
     output_weight: float | None = None
     reserve: float = 0.5
     step_weight: float = 0.0
@@ -121,7 +123,8 @@ class TubeGain:
         if self.kind == "fast" and self.kappa_max is not None and self.kappa_max > 1.0:
             raise SettingsError(f"`kappa_max` of the 'fast' gain interpolates from the law (0) to the fast gain (1); "
                                 f"got {self.kappa_max} > 1.")
-        real(self.weight, "weight", lo=0.0, hi=1e12)
+        if self.weight != "tube":
+            real(self.weight, "weight", lo=0.0, hi=1e12)
         optional_real(self.output_weight, "output_weight", lo=0.0, lo_open=True, hi=1e16)
         real(self.reserve, "reserve", lo=0.0, lo_open=True, hi=1.0)
         real(self.step_weight, "step_weight", lo=0.0, hi=1e12)

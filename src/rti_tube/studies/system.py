@@ -480,9 +480,9 @@ class Scenario:
         ``"p3_tube"`` needs at least one of ``tube_force``, ``tube_measurement``,
         ``tube_prediction`` > 0 or a ``tube_plant_params`` entry: with none its tube has zero width
         and it is refused.
-    tube_gain_weight : float
+    tube_gain_weight : float or "tube"
         Cost of the dynamic tube's gain, ``weight sum_i kappa_i^2 h`` (``TubeGain.weight``), for
-        ``"p3_dynamic"`` [1/s].
+        ``"p3_dynamic"`` [1/s]; ``"tube"``: derived from the tracking weight and the one-step tube.
     tube_gain_step : float
         Proximal weight of a gain's change per tick (``TubeGain.step_weight``), for ``"p3_dynamic"``
         [-].
@@ -537,7 +537,7 @@ class Scenario:
     tube_prediction: tuple[float, ...] = ()
     tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
-    tube_gain_weight: float = 0.1
+    tube_gain_weight: float | Literal["tube"] = 0.1
     tube_gain_step: float = 0.0
     switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -580,7 +580,8 @@ class Scenario:
             real(self.k_m, "k_m", lo=-1e6, hi=1e6)
         real(self.k_a, "k_a", lo=-1e6, hi=1e6)
         for name in ("R", "gamma_obj", "ff_Q", "ff_R", "p2_Q", "p2_R", "tube_gain_weight", "tube_gain_step"):
-            real(getattr(self, name), name, lo=0.0, hi=1e12)
+            if not (name == "tube_gain_weight" and self.tube_gain_weight == "tube"):
+                real(getattr(self, name), name, lo=0.0, hi=1e12)
         real(self.alpha_min, "alpha_min", lo=0.0, lo_open=True, hi=1e6)
         real(self.fixed_alpha, "fixed_alpha", lo=0.0, lo_open=True, hi=1e6)
         if self.fixed_alpha < self.alpha_min:

@@ -517,7 +517,7 @@ class Transcription:
             nlp.lo[rt_], nlp.hi[rt_] = 0.0, 0.0
         rr = nlp.res_rows.index("kappa")[:, 0]
         nlp.res_lin.add(rr, kap, 1.0)
-        nlp.res_weight[rr] = np.sqrt(h * float(prob.tube_gain.weight))
+        nlp.res_weight[rr] = np.sqrt(h * self.gain_weight)
         nlp.var_prox[kap] = float(prob.tube_gain.step_weight)
 
     def _check_tube_fits(self, prob: TubeMPCProblem) -> None:
@@ -530,6 +530,11 @@ class Transcription:
         assert self.tube_window is not None and self.gains is not None
         N = self.N
         cands = [evaluate_tightening(self.tube_window, np.full(N, k * self.gains.kappa_max))[:2] for k in (0.0, 0.5, 1.0)]
+        # the gain's price (TubeGain.weight); "tube": tracking_Q |beta_1|^2 (beta_1 depends on no gain, D1)
+        w = prob.tube_gain.weight if prob.tube_gain is not None else 0.0
+        beta1 = cands[0][0][1] if N >= 2 else np.zeros(self.model.ny)
+        #: the gain's cost weight in force [1/s per kappa^2]: TubeGain.weight, or the derived one of "tube"
+        self.gain_weight = float(prob.tracking_Q) * float(np.sum(beta1 ** 2)) if w == "tube" else float(w)
         if prob.u_max is not None:
             need = [float(np.max(bu[1:])) for _, bu in cands]
             if min(need) >= float(prob.u_max):
