@@ -135,6 +135,9 @@ class Transcription:
         self.tight_kernel: TighteningKernel | None = None
         #: the dynamic tube: the nodes over which its narrowest tube fits inside the output limits (N: all)
         self.tube_fits_nodes = int(N)
+        #: the dynamic tube: the gains' cost weight in force, TubeGain.weight or the derived one of "tube"
+        #: [1/s per kappa^2] (0 without the dynamic tube)
+        self.gain_weight = 0.0
         self._n_zeta = 0
         self.N, self.h = int(N), float(h)
         self.dynamic = False
@@ -533,7 +536,6 @@ class Transcription:
         # the gain's price (TubeGain.weight); "tube": tracking_Q |beta_1|^2 (beta_1 depends on no gain, D1)
         w = prob.tube_gain.weight if prob.tube_gain is not None else 0.0
         beta1 = cands[0][0][1] if N >= 2 else np.zeros(self.model.ny)
-        #: the gain's cost weight in force [1/s per kappa^2]: TubeGain.weight, or the derived one of "tube"
         self.gain_weight = float(prob.tracking_Q) * float(np.sum(beta1 ** 2)) if w == "tube" else float(w)
         if prob.u_max is not None:
             need = [float(np.max(bu[1:])) for _, bu in cands]
