@@ -167,3 +167,27 @@ def simulate(plant: Plant, law, xi0: np.ndarray, dt: float, n_steps: int) -> tup
         xs.append(x)
         xis.append(xi)
     return np.array(ts), np.array(xs), np.array(xis)
+
+
+#: A closed loop of a wired :class:`rti_tube.studies.Loop` for ``ticks`` periods, as source text: the tests that
+#: compare two runs bit for bit ``exec`` it here and send the same text to a child interpreter. ``run_loop`` returns
+#: every record of the supervisor's log, the RTI log's iterations, status, cost and refreshes, and the last plan.
+RUN_LOOP = '''
+import numpy as np
+
+def run_loop(loop, ticks):
+    sup, plant = loop.supervisor, loop.plant
+    sc = loop.setup.scenario
+    x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
+    for k in range(ticks):
+        u = sup.step(x, t=k * sc.h)
+        x = plant.step(u, sc.h)
+        sup.input_applied(u)
+        sup.prepare_next()
+    rec = sup.log.view()
+    ctrl = sup.ctrl
+    for name in ("qp_iter", "status", "cost", "refreshed"):
+        rec["rti_" + name] = np.asarray(getattr(ctrl.log, name)).copy()
+    rec["plan"] = np.array(ctrl.plan)
+    return rec
+'''

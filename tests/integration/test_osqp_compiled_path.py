@@ -25,6 +25,7 @@ import pytest
 import scipy.sparse as sps
 
 import rti_tube as rt
+from helpers import RUN_LOOP
 from rti_tube.control.rti_settings import IterationSettings, PresolveSettings
 from rti_tube.qp import osqp_backend, osqp_capi
 from rti_tube.qp.osqp_backend import OSQPBackend
@@ -33,25 +34,7 @@ ROOT = Path(__file__).resolve().parents[2]
 needs_c = pytest.mark.skipif(not osqp_capi.AVAILABLE, reason=f"OSQP C path unavailable: {osqp_capi.REASON}")
 
 #: The loop every comparison runs (the child process of the pickling test executes this same text).
-LOOP = '''
-import numpy as np
-
-def run_loop(loop, ticks):
-    sup, plant = loop.supervisor, loop.plant
-    sc = loop.setup.scenario
-    x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
-    for k in range(ticks):
-        u = sup.step(x, t=k * sc.h)
-        x = plant.step(u, sc.h)
-        sup.input_applied(u)
-        sup.prepare_next()
-    rec = sup.log.view()
-    ctrl = sup.ctrl
-    for name in ("qp_iter", "status", "cost", "refreshed"):
-        rec["rti_" + name] = np.asarray(getattr(ctrl.log, name)).copy()
-    rec["plan"] = np.array(ctrl.plan)
-    return rec
-'''
+LOOP = RUN_LOOP
 exec(LOOP)
 
 

@@ -21,29 +21,12 @@ import numpy as np
 import pytest
 
 import rti_tube as rt
+from helpers import RUN_LOOP
 
 ROOT = Path(__file__).resolve().parents[2]
 
 #: The loop both processes run (the child executes this same text).
-LOOP = '''
-import numpy as np
-
-def run_loop(loop, ticks):
-    sup, plant = loop.supervisor, loop.plant
-    sc = loop.setup.scenario
-    x = plant.reset(np.asarray(sc.x0, dtype=np.float64))
-    for k in range(ticks):
-        u = sup.step(x, t=k * sc.h)
-        x = plant.step(u, sc.h)
-        sup.input_applied(u)
-        sup.prepare_next()
-    rec = sup.log.view()
-    ctrl = sup.ctrl
-    for name in ("qp_iter", "status", "cost", "refreshed"):
-        rec["rti_" + name] = np.asarray(getattr(ctrl.log, name)).copy()
-    rec["plan"] = np.array(ctrl.plan)
-    return rec
-'''
+LOOP = RUN_LOOP
 exec(LOOP)
 
 CHILD = LOOP + '''
