@@ -27,7 +27,7 @@ def as_vector(value: ArrayLike, name: str, size: int | None = None, *, error: ty
         raise error(f"`{name}` must be a vector, got shape {arr.shape}.")
     if size is not None and arr.shape[0] != size:
         raise error(f"`{name}` must have length {size}, got {arr.shape[0]}.")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise error(f"`{name}` must be finite, got {arr}.")
     return np.ascontiguousarray(arr)
 
@@ -42,7 +42,7 @@ def as_matrix(value: ArrayLike, name: str, shape: tuple[int, int] | None = None,
         raise error(f"`{name}` must be a matrix, got shape {arr.shape}.")
     if shape is not None and arr.shape != shape:
         raise error(f"`{name}` must have shape {shape}, got {arr.shape}.")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise error(f"`{name}` must be finite.")
     return np.ascontiguousarray(arr)
 

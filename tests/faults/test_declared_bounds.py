@@ -113,3 +113,27 @@ def test_the_two_mass_damper_range_is_inside_the_gate(b: float) -> None:
     sup = _run(setup, lambda k: np.zeros(2), np.random.default_rng(0), meas=None, plant_params={"b": b})
     rej, mism, ratio = _ratios(sup)
     assert rej == 0 and mism == 0 and ratio <= 1.0, (b, rej, mism, ratio)
+
+
+def test_declared_bounds_are_computed_once_per_inputs_and_returned_as_copies() -> None:
+    """The gate's declared bounds are a pure function of the model (kernels and parameters), the period, the
+    nominal motion and the bounds: a second gate on the same inputs gets equal arrays of its own, and a change
+    of any input (here the damper of a plant at the end of the set) gives the bound of the new inputs."""
+    from rti_tube.control import gate_bounds as GB
+
+    st = _setup("two_mass")
+    model = st.model  # type: ignore[attr-defined]
+    X = np.asarray(st.feedforward.x[:K + 1])  # type: ignore[attr-defined]
+    U = np.asarray(st.feedforward.u[:K])  # type: ignore[attr-defined]
+    b = model.param("b")
+    args = dict(force=[0.05, 0.0], measurement=[1e-4] * 4)
+    d1 = GB.declared_bounds(model, 0.25, X, U, plants=[model.with_params(b=b + 2.0)], **args)
+    d2 = GB.declared_bounds(model, 0.25, X, U, plants=[model.with_params(b=b + 2.0)], **args)
+    for a1, a2 in ((d1.meas1, d2.meas1), (d1.G_force, d2.G_force), (d1.G_mismatch, d2.G_mismatch)):
+        assert np.array_equal(a1, a2) and a1 is not a2
+    d1.G_mismatch[:] = -1.0                                  # a caller's change does not reach the next gate
+    d3 = GB.declared_bounds(model, 0.25, X, U, plants=[model.with_params(b=b + 2.0)], **args)
+    assert np.array_equal(d3.G_mismatch, d2.G_mismatch)
+    fresh = GB._declared_bounds(model, 0.25, X, U, plants=[model.with_params(b=b + 4.0)], points=16, **args)
+    d4 = GB.declared_bounds(model, 0.25, X, U, plants=[model.with_params(b=b + 4.0)], **args)
+    assert np.array_equal(d4.G_mismatch, fresh.G_mismatch) and not np.array_equal(d4.G_mismatch, d2.G_mismatch)

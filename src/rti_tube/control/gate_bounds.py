@@ -20,8 +20,9 @@ with a threshold per state component. Its parts are derived here, once, at const
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
@@ -163,6 +164,53 @@ def declared_bounds(model: MechanicalModel, h: float, x_nominal: ArrayLike, u_no
     SettingsError
         A bound has the wrong length (``force``: n values, ``measurement``: 2n).
     """
+    key = _cache_key(model, h, x_nominal, u_nominal, force, measurement, plants, points)
+    if key is None:
+        return _declared_bounds(model, h, x_nominal, u_nominal, force=force, measurement=measurement,
+                                plants=plants, points=points)
+    store = _CACHE.setdefault(model.kernels, {})
+    if key not in store:
+        if len(store) >= _CACHE_SIZE:
+            store.pop(next(iter(store)))
+        store[key] = _declared_bounds(model, h, x_nominal, u_nominal, force=force, measurement=measurement,
+                                      plants=plants, points=points)
+    return _copy(store[key])
+
+
+#: Results of :func:`declared_bounds` per model structure (its kernels) and inputs: a pure function of them,
+#: computed once (0.05-0.1 s of matrix exponentials) for the many loops wired on one setup.
+_CACHE: weakref.WeakKeyDictionary[object, dict[tuple[object, ...], DeclaredBounds]] = weakref.WeakKeyDictionary()
+_CACHE_SIZE = 32
+
+
+def _copy(d: DeclaredBounds) -> DeclaredBounds:
+    return replace(d, meas1=d.meas1.copy(), G_force=d.G_force.copy(), G_mismatch=d.G_mismatch.copy(),
+                   force=d.force.copy())
+
+
+def _bytes(v: object) -> tuple[object, ...]:
+    a = np.asarray(v, dtype=np.float64)
+    return (a.shape, a.tobytes())
+
+
+def _cache_key(model: MechanicalModel, h: float, x_nominal: ArrayLike, u_nominal: ArrayLike,
+               force: Sequence[float] | None, measurement: Sequence[float] | None,
+               plants: Sequence[MechanicalModel], points: int) -> tuple[object, ...] | None:
+    """The inputs that determine the result; ``None`` (not cached) where a plant has other kernels or an input
+    is not numeric (the computation then raises its own error)."""
+    if any(pl.kernels is not model.kernels for pl in plants):
+        return None
+    try:
+        return (_bytes(model.theta), float(h), _bytes(x_nominal), _bytes(u_nominal),
+                None if force is None else _bytes(force), None if measurement is None else _bytes(measurement),
+                tuple(_bytes(pl.theta) for pl in plants), int(points))
+    except (TypeError, ValueError):
+        return None
+
+
+def _declared_bounds(model: MechanicalModel, h: float, x_nominal: ArrayLike, u_nominal: ArrayLike, *,
+                     force: Sequence[float] | None, measurement: Sequence[float] | None,
+                     plants: Sequence[MechanicalModel], points: int) -> DeclaredBounds:
     n = model.n
     fv = np.zeros(n) if force is None else np.asarray(force, dtype=np.float64).reshape(-1)
     mv = np.zeros(2 * n) if measurement is None else np.asarray(measurement, dtype=np.float64).reshape(-1)
