@@ -37,11 +37,12 @@ def test_printed_tuning_diverges_right_after_the_mpc_switches_on(name: str) -> N
 
 
 @pytest.mark.parametrize("name,q1_min,off_at_end", [("inertia_wheel", None, True), ("inertia_wheel_q1_02", 0.2, True),
-                                                     ("inertia_wheel_q1_1", 1.0, False)])
+                                                     ("inertia_wheel_q1_1", 1.0, True)])
 def test_working_tuning_keeps_the_pendulum_up_and_q2_within_tolerance_after_the_mpc(name: str, q1_min: float | None,
                                                                                     off_at_end: bool) -> None:
-    """The sampled-tube P3 (F3) with the working tuning (F4). Measured max |e| 0.00180 / 0.00201 / 0.00222
-    rad (1.2 / 1.3 / 1.5x the tolerance); for Fig. 12's start the MPC is still on at the end."""
+    """The sampled-tube P3 (F3) with the working tuning (F4), its effort measured from the feed-forward (D7).
+    Measured max |e| 0.00147 / 0.00121 / 0.00125 rad, each inside the paper's 0.0015, and the MPC off at the end;
+    with the paper's R u^2 Fig. 12's start ends at 0.00192 rad with the MPC still on (docs/decisions.md D7)."""
     res = run(name, "p3_tube")
     m = res.metrics
     assert m["finished"]

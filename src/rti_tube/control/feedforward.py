@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,7 +13,10 @@ from ..transcription.problems import FeedforwardProblem
 from ..transcription.transcribe import transcribe
 from .sqp import SQPResult, SQPSettings, solve_sqp
 
-__all__ = ["Feedforward", "solve_feedforward"]
+if TYPE_CHECKING:
+    from ..ancillary.ida_pbc import IdaPbcDesign
+
+__all__ = ["Feedforward", "solve_feedforward", "policy_input_reference"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,3 +102,24 @@ def solve_feedforward(problem: FeedforwardProblem, settings: SQPSettings | None 
     u = tr.node_values(res.x, "u").copy()
     y = np.array([problem.model.output(qi) for qi in q])
     return Feedforward(tr.times, u, np.hstack([q, dq]), y, tr.reference_window, res, problem.model, problem.input_hold)
+
+
+def policy_input_reference(design: IdaPbcDesign, ff: Feedforward, k_m: float, k_a: float) -> FloatArray:
+    """The MPC input that makes the policy apply the feed-forward along its own motion, shape (K, m) (D7).
+
+    Under the policy of eq. (52) with ``u_aux + u = u_ida(x)`` the plant receives
+    ``pi = k_m u + k_a u_aux = (k_m - k_a) u + k_a u_ida(x)``; on the feed-forward's nominal state ``x_ff,k``
+    (the law's target at ``y_ref,k``, no estimate, ``alpha = c = 0``) ``pi = u_ff,k`` needs
+    ``u_ref,k = (u_ff,k - k_a u_ida(x_ff,k)) / (k_m - k_a)`` [input unit]. Zero when ``k_m = k_a`` (the MPC
+    input then has no authority, A8).
+    """
+    K, m = ff.u.shape
+    out = np.zeros((K, m))
+    if k_m == k_a:
+        return out
+    n = design.model.n
+    zero = np.zeros(n)
+    for k in range(K):
+        z = design.point(ff.x[min(k, ff.x.shape[0] - 1)], r=ff.y_ref[min(k, ff.y_ref.shape[0] - 1)], dtil=zero)
+        out[k] = (ff.u[k] - k_a * design.kernels.u_ida.value(z, design.theta)) / (k_m - k_a)
+    return out

@@ -22,7 +22,7 @@ from ..qp.osqp_backend import OSQPSettings
 from ..qp.settings import PATHS
 from ..ancillary.sampled_tube import TubeBounds
 from ..ancillary.observer import DisturbanceObserver, observer_gain
-from ..control.feedforward import Feedforward, solve_feedforward
+from ..control.feedforward import Feedforward, policy_input_reference, solve_feedforward
 from ..control.gate import GateSettings
 from ..control.recovery import RecoverySettings
 from ..control.rti import RTIController, RTISettings, RTIStatus, SolverSettings
@@ -308,13 +308,17 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
             # the slack at zero wherever it can (the quadratic one alone lets an active limit be exceeded)
             limits["limit_l1"] = limits["limit_weight"]
         gain = TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step) if kind == "p3_dynamic" else None
+        # the plan pays for departing from the feed-forward, not for following it (D7)
+        uref = (tuple(map(tuple, policy_input_reference(setup.design, setup.feedforward, k_m, k_a)))
+                if sc.effort_reference == "feedforward" else None)
 
         def tube_problem(predicted: bool) -> TubeMPCProblem:
             bounds, plants = tube_bounds(setup, predicted=predicted)
             return TubeMPCProblem(design=setup.design, reference=setup.reference, horizon=hz, R=sc.R,
                                   scaling=setup.scaling, tube="sampled", prediction="policy", terminal="soft",
                                   tracking_Q=sc.tracking_weight(), tube_bounds=bounds, tube_plants=plants,
-                                  predict_disturbance=predicted, tube_gain=gain, k_m=k_m, k_a=k_a, **limits)
+                                  predict_disturbance=predicted, tube_gain=gain, k_m=k_m, k_a=k_a,
+                                  input_reference=uref, **limits)
 
         prob = tube_problem(sc.observer_gamma > 0.0)
         if kind == "p3_dynamic" and sc.observer_gamma > 0.0 and (sc.u_max is not None or sc.y_limits is not None):

@@ -486,6 +486,11 @@ class Scenario:
     tube_gain_step : float
         Proximal weight of a gain's change per tick (``TubeGain.step_weight``), for ``"p3_dynamic"``
         [-].
+    effort_reference : {"feedforward", "zero"}
+        What the sampled tube-MPCs' (``"p3_tube"``, ``"p3_dynamic"``) effort term is measured from:
+        ``"feedforward"`` (default), the MPC input that makes the policy apply the feed-forward along its own
+        motion (:func:`~rti_tube.control.feedforward.policy_input_reference`), so that the plan pays only for
+        departing from it; ``"zero"``: ``R u^2`` as in the paper (docs/decisions.md D7) [-].
     switch_lookahead : int, optional
         Periods over which the feed-forward alone must keep the output limits (with its own tube) for
         Algorithm 1 to leave the MPC off, for the sampled tubes with ``y_limits`` [-]; ``None``: the
@@ -539,6 +544,7 @@ class Scenario:
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
     tube_gain_weight: float | Literal["tube"] = 0.1
     tube_gain_step: float = 0.0
+    effort_reference: Literal["feedforward", "zero"] = "feedforward"
     switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -593,6 +599,7 @@ class Scenario:
                                 f"{self.reference.times[-1]}] s and does not cover the horizon [0, {self.tf}] s (`tf`).")
         one_of(self.plant_integrator, "plant_integrator", ("Radau", "BDF", "DOP853", "genalpha"))
         one_of(self.terminal, "terminal", ("hard", "soft"))
+        one_of(self.effort_reference, "effort_reference", ("feedforward", "zero"))
         one_of(self.horizon, "horizon", ("shrinking", "receding"))
         one_of(self.ff_ic, "ff_ic", ("fixed", "free"))
         one_of(self.input_hold, "input_hold", ("zoh", "foh"))

@@ -510,6 +510,12 @@ class TubeMPCProblem:
         the exact worst case along the chosen gains, ``beta_i(kappa)``; with ``u_max`` the input keeps
         the worst-case ancillary action in reserve. ``None``: the static sampled tube (``kappa = 0``,
         the tightening is data).
+    input_reference : array_like, shape (K, m), optional
+        The MPC input per sample of the reference's grid that the effort term is measured from: the cost
+        becomes ``sum (u_i - u_ref,k0+i)^T R (u_i - u_ref,k0+i) h`` (nodes past the last sample take the
+        last row) [input unit]. With :func:`~rti_tube.control.feedforward.policy_input_reference` the plan
+        pays only for departing from the feed-forward (docs/decisions.md D7). ``None``: ``u_ref = 0``, the
+        paper's ``R u^2``.
     input_hold, substeps : as in :class:`FeedforwardProblem`.
     rho_inf : float
     scaling : Scaling
@@ -542,6 +548,7 @@ class TubeMPCProblem:
     tube_bounds: TubeBounds | None = None
     tube_plants: tuple[MechanicalModel, ...] = ()
     tube_gain: TubeGain | None = None
+    input_reference: tuple[tuple[float, ...], ...] | None = None
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
     rho_inf: float = 0.9
@@ -550,6 +557,7 @@ class TubeMPCProblem:
     def __post_init__(self) -> None:
         one_of(self.pseudo_acceleration, "pseudo_acceleration", ("reset", "carry"))
         one_of(self.tube, "tube", TUBE_MODES)
+        self._check_input_reference()
         self._check_sampled()
         one_of(self.prediction, "prediction", ("nominal", "policy"))
         for name in ("k_m", "k_a"):
@@ -585,6 +593,23 @@ class TubeMPCProblem:
                 raise SettingsError(f"`fixed_alpha` ({a}) is below `alpha_min` ({self.alpha_min}).")
         _check_terminal(self.terminal, self.terminal_weight, self.min_hard_nodes, self.rho_inf)
         _check_hold(self.input_hold, self.substeps)
+
+    def _check_input_reference(self) -> None:
+        """``input_reference``: finite, shape (K, m) with K >= 1; kept as a tuple of rows (the problem stays hashable)."""
+        if self.input_reference is None:
+            return
+        m = self.design.model.m
+        try:
+            a = np.asarray(self.input_reference, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SettingsError("`input_reference` must be a numeric array of shape (K, m).") from None
+        if a.ndim == 1 and m == 1:
+            a = a.reshape(-1, 1)
+        if a.ndim != 2 or a.shape[1] != m or a.shape[0] < 1:
+            raise SettingsError(f"`input_reference` must have shape (K, m = {m}) with K >= 1, got {a.shape}.")
+        if not np.isfinite(a).all():
+            raise SettingsError("`input_reference` must be finite.")
+        object.__setattr__(self, "input_reference", tuple(tuple(float(v) for v in row) for row in a))
 
     def _check_sampled(self) -> None:
         """The settings of ``tube="sampled"`` (and that its own settings are not given otherwise)."""

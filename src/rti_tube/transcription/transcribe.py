@@ -132,6 +132,10 @@ class Transcription:
         #: tightening block; None otherwise
         self.gains: GainDirections | None = None
         self.tube_window: TubeWindow | None = None
+        #: P3 with an input reference (D7): minus the reference per grid sample, the effort rows, a node index buffer
+        self._uref_neg: FloatArray | None = None
+        self._effort_rows = np.zeros((0, 0), dtype=np.intp)
+        self._uref_idx = np.zeros(0, dtype=np.intp)
         self.tight_kernel: TighteningKernel | None = None
         #: the dynamic tube: the nodes over which its narrowest tube fits inside the output limits (N: all)
         self.tube_fits_nodes = int(N)
@@ -847,6 +851,11 @@ class Transcription:
             for j in range(model.m):
                 nlp.res_lin.add(re[:, j], var.index("u")[:, j], 1.0)
             nlp.res_weight[re] = np.sqrt(h * R)[None, :]
+            uref = getattr(prob, "input_reference", None)
+            if uref is not None:   # the effort is measured from a reference input per grid sample (D7)
+                self._effort_rows = np.ascontiguousarray(re)
+                self._uref_neg = -np.asarray(uref, dtype=np.float64)
+                self._uref_idx = np.zeros(re.shape[0], dtype=np.intp)
         if "rate" in rr:
             rrate = rr.index("rate")
             for j in range(model.m):
@@ -906,6 +915,12 @@ class Transcription:
         rr = nlp.res_rows
         if getattr(self, "_zeta_affine", False):   # the dynamic tube's interior velocity rows follow the targets
             self._set_zeta_offsets()
+        if self._uref_neg is not None:
+            # node i's input is held over grid interval k0 + i; past the reference's last sample, its last row
+            idx = self._uref_idx
+            np.add(self._node_numbers, k0, out=idx)
+            np.minimum(idx, self._uref_neg.shape[0] - 1, out=idx)
+            nlp.res_offset[self._effort_rows] = self._uref_neg[idx]
         if self._window_pattern == (iT, soft):
             # the same terminal node and kind as the last window (every tick of a receding horizon): the
             # bound and weight patterns below are unchanged; only the values that follow y_d are rewritten
