@@ -136,6 +136,7 @@ class Transcription:
         self._uref_neg: FloatArray | None = None
         self._effort_rows = np.zeros((0, 0), dtype=np.intp)
         self._uref_idx = np.zeros(0, dtype=np.intp)
+        self._uref_buf: FloatArray = np.zeros((0, 0))
         self.tight_kernel: TighteningKernel | None = None
         #: the dynamic tube: the nodes over which its narrowest tube fits inside the output limits (N: all)
         self.tube_fits_nodes = int(N)
@@ -856,6 +857,7 @@ class Transcription:
                 self._effort_rows = np.ascontiguousarray(re)
                 self._uref_neg = -np.asarray(uref, dtype=np.float64)
                 self._uref_idx = np.zeros(re.shape[0], dtype=np.intp)
+                self._uref_buf = np.zeros((re.shape[0], re.shape[1]))
         if "rate" in rr:
             rrate = rr.index("rate")
             for j in range(model.m):
@@ -920,7 +922,8 @@ class Transcription:
             idx = self._uref_idx
             np.add(self._node_numbers, k0, out=idx)
             np.minimum(idx, self._uref_neg.shape[0] - 1, out=idx)
-            nlp.res_offset[self._effort_rows] = self._uref_neg[idx]
+            np.take(self._uref_neg, idx, axis=0, out=self._uref_buf)
+            nlp.res_offset[self._effort_rows] = self._uref_buf
         if self._window_pattern == (iT, soft):
             # the same terminal node and kind as the last window (every tick of a receding horizon): the
             # bound and weight patterns below are unchanged; only the values that follow y_d are rewritten
