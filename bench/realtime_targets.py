@@ -34,10 +34,14 @@ def _num(pattern: str, text: str) -> float:
 def run(args: list[str], rate_scale: float) -> dict[str, float | str]:
     cmd = [sys.executable, "-m", "rti_tube.studies.cli", "realtime", *args, "--rate-scale", f"{rate_scale:g}"]
     load = os.getloadavg()[0]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode not in (0, 3):   # 3: the run diverged (its verdict says so); anything else is an error
+        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
+    out = proc.stdout
+    verdict = [ln for ln in proc.stderr.splitlines() if ln.startswith("verdict:")]
     m = re.search(r"deadline misses\s+(\d+) / (\d+)", out)
     return {
-        "load": load, "text": out,
+        "load": load, "text": out + "".join(f"  {v}\n" for v in verdict),
         "misses": float(m.group(1)) if m else float("nan"), "ticks": float(m.group(2)) if m else float("nan"),
         "compute_p50": _num(r"compute \[ms\]\s+p50\s+([\d.]+)", out),
         "compute_p99": _num(r"compute \[ms\]\s+p50\s+[\d.]+\s+p99\s+([\d.]+)", out),

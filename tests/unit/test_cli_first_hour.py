@@ -451,3 +451,26 @@ def test_the_lazy_namespaces_agree_with_their_type_checking_imports(package: str
     assert set(mod.__all__) <= set(exports) and set(mod.__all__) <= set(dir(mod))
     with pytest.raises(AttributeError):
         getattr(mod, "no_such_name")
+
+
+def test_a_realtime_run_whose_plant_state_turns_non_finite_says_diverged_and_exits_3(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plant integration that returns NaN (seen on the inertia wheel at N = 120 after missed deadlines) ends with
+    the DIVERGED verdict and exit 3; its NaN states used to reach the output map and exit 2 with "`q` must be
+    finite"."""
+    from rti_tube.studies import realtime
+
+    real_step = realtime._ScenarioPlant.step
+    calls = {"n": 0}
+
+    def step(self: realtime._ScenarioPlant, u: np.ndarray, h: float) -> np.ndarray:
+        calls["n"] += 1
+        x = real_step(self, u, h)
+        return np.full_like(x, np.nan) if calls["n"] > 30 else x
+
+    monkeypatch.setattr(realtime._ScenarioPlant, "step", step)
+    rc = main(["realtime", "inertia_wheel", "--rate-scale", "50", "--ticks", "60"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert calls["n"] > 30
+    assert rc == cli.EXIT_DIVERGED
+    assert err[-1].startswith("verdict: inertia_wheel / p3_dynamic realtime: DIVERGED"), err[-3:]

@@ -406,7 +406,10 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
               f"(the last {1e3 * pred.t_compute:.3g} ms, {pred.method or '-'}; a usual one {1e3 * pred.t_expected:.3g} ms)")
     units = sc.system_def.units
     pu = units.position
-    e = sup.ff.y_ref[: res.x.shape[0]] - np.array([sup.model.output(x[: sup.model.n]) for x in res.x])
+    # a diverged run's later states are not finite: their error is NaN (the verdict says DIVERGED), not an error
+    ny = sup.ff.y_ref.shape[1]
+    y = np.array([sup.model.output(x[: sup.model.n]) if np.isfinite(x).all() else np.full(ny, np.nan) for x in res.x])
+    e = sup.ff.y_ref[: res.x.shape[0]] - y.reshape(len(res.x), ny)
     fin = np.all(np.isfinite(e), axis=1)
     ef = np.abs(e[fin])
     if ef.size:
