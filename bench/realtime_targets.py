@@ -6,7 +6,7 @@ misses: the reference loop), parses the summary lines and prints, pooled over th
 deadline misses, compute p99, feedback (measurement to input) p99, the per-tick split, the tracking
 error against the 50x-slower run, and the slowest MPC switch-on tick.
 
-    python bench/realtime_targets.py [--repeats 3] [--only printed tube tube120]
+    python bench/realtime_targets.py [--repeats 3] [--only printed printed_p3 tube tube120]
 
 Run it on an otherwise idle machine (check ``uptime`` first); the load average is printed per run.
 """
@@ -20,7 +20,10 @@ import subprocess
 import sys
 
 CASES = {
+    # issue 23's command as quoted; it runs the scenario's own controller, the dynamic tube since it became the default
     "printed": ["inertia_wheel_printed", "--mpc-always", "--k-m", "1", "--k-a", "0"],
+    # the literal P3 that the printed target was set for
+    "printed_p3": ["inertia_wheel_printed", "--mpc-always", "--k-m", "1", "--k-a", "0", "--controller", "p3"],
     "tube": ["inertia_wheel"],
     "tube120": ["inertia_wheel", "--set", "N_receding=120"],
 }
