@@ -49,6 +49,7 @@ if TYPE_CHECKING:   # the names below, for type checkers; at run time each loads
     from .ancillary.tube import TubeSettings as TubeSettings
     from .ancillary.tube import backward_euler_width as backward_euler_width
     from .control.feedforward import Feedforward as Feedforward
+    from .control.feedforward import policy_input_reference as policy_input_reference
     from .control.feedforward import solve_feedforward as solve_feedforward
     from .control.rti import RTIController as RTIController
     from .control.rti_log import RTILog as RTILog
@@ -145,6 +146,7 @@ _EXPORTS: dict[str, str] = {
     "backward_euler_width": "ancillary.tube",
     "Feedforward": "control.feedforward",
     "solve_feedforward": "control.feedforward",
+    "policy_input_reference": "control.feedforward",
     "RTIController": "control.rti",
     "RTILog": "control.rti_log",
     "RTISettings": "control.rti",
@@ -222,7 +224,7 @@ __all__ = [
     # problems
     "Horizon", "Reference", "Scaling", "FeedforwardProblem", "BaselineMPCProblem", "TubeMPCProblem",
     # solvers and controllers
-    "Feedforward", "solve_feedforward", "SQPSettings", "SQPResult", "SQPStatus", "solve_sqp",
+    "Feedforward", "solve_feedforward", "policy_input_reference", "SQPSettings", "SQPResult", "SQPStatus", "solve_sqp",
     "RTISettings", "SolverSettings", "IterationSettings", "FrozenJacobian", "PresolveSettings", "BudgetSettings",
     "RowSettings", "StableRows", "RTIStatus", "RTILog", "RTIController", "SupervisorSettings", "SupervisorLog", "Supervisor",
     "TubeSwitch",
