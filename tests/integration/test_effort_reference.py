@@ -58,8 +58,8 @@ def test_the_effort_rows_are_measured_from_the_reference_of_each_window(two_mass
 
 
 def test_the_reference_input_makes_the_policy_apply_the_feed_forward(two_mass) -> None:  # type: ignore[no-untyped-def]
-    """On the feed-forward's own states the policy with ``u_ref`` hands the plant ``u_ff`` (checked through the
-    supervisor's law evaluation, not the formula), and ``k_m = k_a`` gives zeros."""
+    """On the feed-forward's own states the policy with ``u_ref`` hands the plant ``u_ff`` (the law evaluated by the
+    design's exact kernel, not the smooth one the function uses), and ``k_m = k_a`` gives zeros."""
     sc = rt.studies.get_scenario("two_mass")
     st = rt.studies.build(sc.with_(tf=5.0, n_intervals=20))
     ff = st.feedforward

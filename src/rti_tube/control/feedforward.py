@@ -113,13 +113,11 @@ def policy_input_reference(design: IdaPbcDesign, ff: Feedforward, k_m: float, k_
     ``u_ref,k = (u_ff,k - k_a u_ida(x_ff,k)) / (k_m - k_a)`` [input unit]. Zero when ``k_m = k_a`` (the MPC
     input then has no authority, A8).
     """
-    K, m = ff.u.shape
-    out = np.zeros((K, m))
+    out = np.zeros_like(ff.u)
     if k_m == k_a:
         return out
-    n = design.model.n
-    zero = np.zeros(n)
-    for k in range(K):
-        z = design.point(ff.x[min(k, ff.x.shape[0] - 1)], r=ff.y_ref[min(k, ff.y_ref.shape[0] - 1)], dtil=zero)
-        out[k] = (ff.u[k] - k_a * design.kernels.u_ida.value(z, design.theta)) / (k_m - k_a)
+    zero = np.zeros(design.model.n)
+    for k in range(ff.u.shape[0]):
+        u_ida = design.u_ida(ff.x[k], r=ff.y_ref[k], dtil=zero, smooth=True)   # the law the plan predicts with
+        out[k] = (ff.u[k] - k_a * u_ida) / (k_m - k_a)
     return out

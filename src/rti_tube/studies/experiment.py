@@ -309,7 +309,7 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
             limits["limit_l1"] = limits["limit_weight"]
         gain = TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step) if kind == "p3_dynamic" else None
         # the plan pays for departing from the feed-forward, not for following it (D7)
-        uref = (tuple(map(tuple, policy_input_reference(setup.design, setup.feedforward, k_m, k_a)))
+        uref = (policy_input_reference(setup.design, setup.feedforward, k_m, k_a)
                 if sc.effort_reference == "feedforward" else None)
 
         def tube_problem(predicted: bool) -> TubeMPCProblem:

@@ -548,7 +548,7 @@ class TubeMPCProblem:
     tube_bounds: TubeBounds | None = None
     tube_plants: tuple[MechanicalModel, ...] = ()
     tube_gain: TubeGain | None = None
-    input_reference: tuple[tuple[float, ...], ...] | None = None
+    input_reference: ArrayLike | None = None
     input_hold: Literal["zoh", "foh"] = "zoh"
     substeps: int = 1
     rho_inf: float = 0.9
