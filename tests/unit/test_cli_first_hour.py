@@ -249,6 +249,24 @@ def test_realtime_prints_units_a_verdict_and_why_deadlines_were_missed(
     assert "a quieter machine" in text and "prepare p99" in text and "feedback p99" in text
 
 
+def test_the_realtime_verdict_with_the_mpc_forced_on_judges_the_final_error() -> None:
+    """With ``--mpc-always`` the MPC is on at the end by request; the verdict then reads the last sample's error
+    (it said "FAILED -- the MPC is still on at the end" for a run that ended at 0.1x its tolerance)."""
+    sc = SimpleNamespace(name="s", tolerance=0.01, system_def=SimpleNamespace(units=SimpleNamespace(position="m")))
+    res = SimpleNamespace(summary=SimpleNamespace(misses=0, ticks=4), stop_reason=None)
+    on = np.ones(4, dtype=bool)
+    good, code = cli._realtime_verdict(sc, "c", res, on, np.array([0.05, 0.02, 0.008, 0.001]), mpc_always=True)
+    assert code == 0 and good.startswith("s / c realtime: OK -- ") and "the error at the end 0.001 m is within" in good
+    bad, _ = cli._realtime_verdict(sc, "c", res, on, np.array([0.001, 0.001, 0.001, 0.02]), mpc_always=True)
+    assert bad.startswith("s / c realtime: FAILED -- ") and "the error at the end 0.02 m is outside" in bad
+    # Algorithm 1's reading is unchanged: on at the end is not settled
+    alg1, _ = cli._realtime_verdict(sc, "c", res, on, np.array([0.05, 0.02, 0.008, 0.001]))
+    assert "FAILED" in alg1 and "still on at the end" in alg1
+    missed = SimpleNamespace(summary=SimpleNamespace(misses=2, ticks=4), stop_reason=None)
+    late, _ = cli._realtime_verdict(sc, "c", missed, on, np.array([0.05, 0.02, 0.008, 0.001]), mpc_always=True)
+    assert late.startswith("s / c realtime: FAILED -- 2 of 4 deadlines missed")
+
+
 def test_deadline_hints_name_the_split_the_load_and_a_rate_scale(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(os, "getloadavg", lambda: (0.1, 0.1, 0.1))
     fast = SimpleNamespace(misses=3, ticks=100, wall_period=1e-3, period=1e-3, compute_p50=2e-4, compute_p99=5e-4,

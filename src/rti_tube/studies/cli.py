@@ -423,17 +423,21 @@ def _cmd_realtime(args: argparse.Namespace) -> int:
         print(f"wrote {fig}")
     for line in _deadline_hints(res.summary, args.rate_scale):
         print(line, file=sys.stderr)
-    verdict, code = _realtime_verdict(sc, controller, res, on, np.abs(e).max(axis=1) if e.size else np.zeros(0))
+    verdict, code = _realtime_verdict(sc, controller, res, on, np.abs(e).max(axis=1) if e.size else np.zeros(0),
+                                      mpc_always=bool(args.mpc_always))
     print("verdict: " + verdict, file=sys.stderr)
     return code
 
 
-def _realtime_verdict(sc: Any, controller: str, res: Any, on: Any, err: Any) -> tuple[str, int]:
+def _realtime_verdict(sc: Any, controller: str, res: Any, on: Any, err: Any, *,
+                      mpc_always: bool = False) -> tuple[str, int]:
     """The realtime run's verdict line and exit code: deadlines, tracking against the tolerance, divergence.
 
     ``err[k]`` is ``|y_d - y|`` at the state measured at tick ``k`` (NaN where not finite); ``on`` the
     MPC's on/off per tick. As ``run``'s verdict, the error must end inside the tolerance after the
-    MPC's last tick, with the MPC off at the end.
+    MPC's last tick, with the MPC off at the end. With ``mpc_always`` (``--mpc-always``: the MPC on at
+    every tick by request, so it is on at the end by construction) the error at the last sample must be
+    inside the tolerance.
     """
     pu = sc.system_def.units.position
     summ = res.summary
@@ -445,6 +449,13 @@ def _realtime_verdict(sc: Any, controller: str, res: Any, on: Any, err: Any) -> 
     if diverged:
         head = "DIVERGED" + (f" ({res.stop_reason})" if res.stop_reason else "")
         return f"{sc.name} / {controller} realtime: {head} -- " + "; ".join(parts), EXIT_DIVERGED
+    if mpc_always:
+        settled = bool(err.size and float(err[-1]) <= sc.tolerance)
+        end = f"{float(err[-1]):.4g} {pu}" if err.size else "(no sample)"
+        parts.append(f"the MPC on at every tick (--mpc-always); the error at the end {end} is "
+                     + ("within" if settled else "outside") + " the tolerance")
+        ok = settled and summ.misses == 0
+        return f"{sc.name} / {controller} realtime: {'OK' if ok else 'FAILED'} -- " + "; ".join(parts), 0
     idx = np.flatnonzero(on)
     after = err[idx[-1] + 1:] if idx.size else err
     on_at_end = bool(on.size and on[-1])
