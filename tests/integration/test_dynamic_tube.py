@@ -204,7 +204,7 @@ def test_the_dynamic_tube_settings_are_checked(two_mass) -> None:
 
 
 def test_the_gains_price_derived_from_the_one_step_tube(two_mass) -> None:
-    """``TubeGain(weight="tube")``, the default: the gain's cost weight is ``tracking_Q |beta_1|^2`` (D4, the gain's price),
+    """``TubeGain(weight="tube")``: the gain's cost weight is ``tracking_Q |beta_1|^2`` (D4, the gain's price),
     ``beta_1`` recomputed here from the window at zero gain; a number stays the number; a wrong word is refused."""
     from rti_tube.ancillary.dynamic_tube import evaluate_tightening
 
@@ -214,10 +214,9 @@ def test_the_gains_price_derived_from_the_one_step_tube(two_mass) -> None:
     assert tr.gain_weight == pytest.approx(100.0 * float(np.sum(beta1 ** 2)), rel=1e-12)
     rr = tr.nlp.res_rows.index("kappa")[:, 0]
     assert np.allclose(tr.nlp.res_weight[rr], np.sqrt(H_TM * tr.gain_weight), rtol=1e-12)
-    # the default is the derived price; a number stays the number
-    default = transcribe(_problem(two_mass.model, two_mass.design, tube_gain=rt.TubeGain(nodes_per_gain=2)))
-    assert default.gain_weight == tr.gain_weight
-    fixed = rt.TubeGain(nodes_per_gain=2, weight=0.1)
-    assert transcribe(_problem(two_mass.model, two_mass.design, tube_gain=fixed)).gain_weight == 0.1
+    # a number stays the number; the default is 0.1 (D4: the derived price broke the real-time preset)
+    fixed = rt.TubeGain(nodes_per_gain=2, weight=0.5)
+    assert transcribe(_problem(two_mass.model, two_mass.design, tube_gain=fixed)).gain_weight == 0.5
+    assert transcribe(_problem(two_mass.model, two_mass.design)).gain_weight == 0.1
     with pytest.raises(rt.SettingsError, match="weight"):
         rt.TubeGain(weight="tubes")  # type: ignore[arg-type]

@@ -79,7 +79,7 @@ class TubeGain:
         paper's ``alpha c <= k_v``).
     weight : float or "tube"
         Cost of the gain, ``weight * sum_i kappa_i^2 h`` (the paper's ``gamma_obj alpha^2``)
-        [1/s per kappa^2]. ``"tube"`` (default): the tracking weight times the squared one-step tube,
+        [1/s per kappa^2]. ``"tube"``: the tracking weight times the squared one-step tube,
         ``tracking_Q |beta_1|^2``, so that the whole gain costs what an output error as wide as the
         one-step tube costs (scaled with the problem; docs/decisions.md D4, "the gain's price").
     output_weight : float, optional
@@ -109,7 +109,7 @@ class TubeGain:
 
     kind: Literal["fast", "damping"] = "fast"
     kappa_max: float | None = None
-    weight: float | Literal["tube"] = "tube"
+    weight: float | Literal["tube"] = 0.1
     output_weight: float | None = None
     reserve: float = 0.5
     step_weight: float = 0.0

@@ -482,7 +482,7 @@ class Scenario:
         and it is refused.
     tube_gain_weight : float or "tube"
         Cost of the dynamic tube's gain, ``weight sum_i kappa_i^2 h`` (``TubeGain.weight``), for
-        ``"p3_dynamic"`` [1/s]; ``"tube"`` (default): derived from the tracking weight and the one-step tube.
+        ``"p3_dynamic"`` [1/s]; ``"tube"``: derived from the tracking weight and the one-step tube.
     tube_gain_step : float
         Proximal weight of a gain's change per tick (``TubeGain.step_weight``), for ``"p3_dynamic"``
         [-].
@@ -542,7 +542,7 @@ class Scenario:
     tube_prediction: tuple[float, ...] = ()
     tube_Q: float | None = None
     tube_plant_params: tuple[tuple[tuple[str, float], ...], ...] = ()
-    tube_gain_weight: float | Literal["tube"] = "tube"
+    tube_gain_weight: float | Literal["tube"] = 0.1
     tube_gain_step: float = 0.0
     effort_reference: Literal["feedforward", "zero"] = "feedforward"
     switch_lookahead: int | None = None
