@@ -74,6 +74,8 @@ def test_attacked_rows_record_the_attack_the_limits_and_the_promise(tmp_path: Pa
     assert all(r["finished"] and r["violations"] == 0 for r in tube)
     assert all(r["mpc_ticks"] > 0 and r["tube_promise_broken"] == 0 and 0.0 < r["tube_promise_max"] <= 1.0
                for r in tube)
+    # the QP's work is recorded for attacked rows too (a tick stopped at the iteration limit shows here, D6)
+    assert all(isinstance(r["qp_iter_max"], int) and 0 < r["qp_iter_max"] <= 4000 for r in tube)
     # P2 has no tube: no promise recorded; its rows have the same metrics (the check could fail there)
     p2 = [r for r in rows if r["controller"] == "p2"]
     assert all(r["tube_promise_max"] is None and r["violations"] is not None for r in p2)

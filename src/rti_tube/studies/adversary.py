@@ -120,7 +120,9 @@ class AttackResult:
     y_ref : ndarray, shape (K + 1, ny)
         The reference ``y_d`` at the sample times.
     extra : dict
-        ``qp_failures``: ticks whose QP failed.
+        ``qp_failures``: ticks whose QP failed; ``qp_inaccurate``: ticks that applied an inexact QP iterate
+        (``RTIStatus.INACCURATE``: solved to reduced accuracy or stopped at the iteration limit, D6);
+        ``qp_iter_max``: the most ADMM iterations of one tick (``None`` without an MPC).
     """
 
     attack: Attack
@@ -325,4 +327,6 @@ def run_attack(sc: Scenario, controller: str, attack: Attack, *, setup: Setup | 
     y_ref = np.asarray(st.feedforward.y_ref[: K + 1], dtype=np.float64)
     return AttackResult(attack=attack, controller=controller, t=h * np.arange(K + 1), y=ys, u=us, used_mpc=used,
                         limit_excess=excess, promise=promise, finished=finished, x=xs, y_ref=y_ref,
-                        extra={"qp_failures": int(np.sum(status == int(RTIStatus.FAILED)))})
+                        extra={"qp_failures": int(np.sum(status == int(RTIStatus.FAILED))),
+                               "qp_inaccurate": int(np.sum(status == int(RTIStatus.INACCURATE))),
+                               "qp_iter_max": int(np.max(ctrl.log.qp_iter)) if ctrl is not None and ctrl.log.n else None})

@@ -226,7 +226,7 @@ def _attack_metrics(res: Any, lim: dict[str, Any]) -> dict[str, Any]:
         "final_abs_error": float(abs(e[-1])) if e.size else None,
         "mpc_ticks": int(np.sum(res.used_mpc)),
         "input_effort": float(np.sum(u ** 2) * h), "max_abs_input": float(u.max()) if u.size else None,
-        "qp_failures": int(res.extra.get("qp_failures", 0)),
+        "qp_failures": int(res.extra.get("qp_failures", 0)), "qp_iter_max": res.extra.get("qp_iter_max"),
         "tube_promise_max": res.worst_promise if np.isfinite(res.worst_promise) else None,
         "tube_promise_broken": res.broken_promises}
     if e.size and np.any(res.used_mpc):
