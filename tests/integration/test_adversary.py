@@ -139,6 +139,31 @@ def test_at_the_inertia_wheels_binding_limit_p2_crosses_and_the_tube_does_not() 
     assert r.extra["qp_failures"] == 0
 
 
+def test_the_derived_limit_penalty_keeps_the_binding_limit_strictly_with_solved_qps() -> None:
+    """``tube_limit_penalty="derived"`` (D6): the sampled tube's slack weights on the tracking's scale. At the inertia
+    wheel's binding limit, with the scenario's ``limit_weight`` of 2e6, the slack sets the QP's cost scale and ticks
+    near the limit apply inexact iterates. With the derived weights, the same bang-bang attack applies none and
+    crosses nowhere, not even inside the counting band, and the one-step promise holds."""
+    rt.limit_blas_threads(1)
+    sc = rt.studies.get_scenario("inertia_wheel").with_(u_max=0.2, y_limits=(0.0, 0.098), limit_weight=2e6,
+                                                       terminal="soft", tube_limit_penalty="derived")
+    st = rt.studies.build(sc)
+    tr = rt.studies.make_controller(st, "p3_dynamic").tr
+    w, span = sc.tracking_weight(), 0.098
+    rr, s = tr.nlp.res_rows.index("limit_slack").ravel(), tr.var.index("s_y").ravel()
+    assert np.allclose(tr.nlp.res_weight[rr] ** 2, tr.h * w, rtol=1e-12)            # quadratic: the tracking weight
+    assert np.allclose(tr.nlp.lin_cost[s], tr.h * 2.0 * w * span * tr.N, rtol=1e-12)  # exact: 2 W span N
+    up = [a for a in AD.attacks_for(sc) if a.name.startswith("bang-bang") and a.direction > 0][0]
+    r = AD.run_attack(sc, "p3_dynamic", up, setup=st)
+    assert r.finished and float(r.limit_excess.max()) == 0.0
+    assert r.extra["qp_inaccurate"] == 0 and r.worst_promise <= 1.0
+    # the scenario's weights stay the default, and a wrong word is refused
+    base = rt.studies.make_controller(rt.studies.build(sc.with_(tube_limit_penalty="scenario")), "p3_dynamic").tr
+    assert np.allclose(base.nlp.res_weight[rr] ** 2, base.h * 2e6, rtol=1e-12)
+    with pytest.raises(rt.SettingsError, match="tube_limit_penalty"):
+        sc.with_(tube_limit_penalty="tracking")
+
+
 def test_algorithm_1_at_the_papers_tolerance_keeps_the_limits(setups) -> None:  # type: ignore[no-untyped-def]
     """With the tube in the switch (D3): the error inside the tolerance no longer turns the MPC off near a limit."""
     sc, st = setups["two_mass"]

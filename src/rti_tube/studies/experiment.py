@@ -307,6 +307,12 @@ def make_controller(setup: Setup, kind: str, km: float | None = None, ka: float 
             # the tube's promise holds where the plan meets the tightened limits: an exact penalty keeps
             # the slack at zero wherever it can (the quadratic one alone lets an active limit be exceeded)
             limits["limit_l1"] = limits["limit_weight"]
+            if sc.tube_limit_penalty == "derived" and sc.y_limits is not None:
+                # weights on the tracking's scale (D6): the quadratic one the tracking weight, the exact one the
+                # tracking cost of an output a whole limit span off at every node of the window
+                w = float(sc.tracking_weight())
+                limits["limit_weight"] = w
+                limits["limit_l1"] = 2.0 * w * (float(sc.y_limits[1]) - float(sc.y_limits[0])) * N
         gain = TubeGain(weight=sc.tube_gain_weight, step_weight=sc.tube_gain_step) if kind == "p3_dynamic" else None
         # the plan pays for departing from the feed-forward, not for following it (D7)
         uref = (policy_input_reference(setup.design, setup.feedforward, k_m, k_a)

@@ -491,6 +491,14 @@ class Scenario:
         ``"feedforward"`` (default), the MPC input that makes the policy apply the feed-forward along its own
         motion (:func:`~rti_tube.control.feedforward.policy_input_reference`), so that the plan pays only for
         departing from it; ``"zero"``: ``R u^2`` as in the paper (docs/decisions.md D7) [-].
+    tube_limit_penalty : {"scenario", "derived"}
+        The elastic output limits' penalty of the sampled tube-MPCs (``"p3_tube"``, ``"p3_dynamic"``) [-].
+        ``"scenario"`` (default): ``limit_weight`` for both the quadratic and the exact (linear) penalty.
+        ``"derived"``: the quadratic weight is the tracking weight (:meth:`tracking_weight`), and the linear
+        one is ``2 W (y_hi - y_lo) N``, the tracking cost of an output pinned a whole limit span from its
+        reference at each of the window's ``N`` nodes. That bounds the limit rows' multipliers, so the penalty
+        stays exact, and keeps the QP's cost scale the tracking's (docs/decisions.md D6, "Why those QPs stop
+        at the limit"). P2 keeps ``limit_weight``.
     switch_lookahead : int, optional
         Periods over which the feed-forward alone must keep the output limits (with its own tube) for
         Algorithm 1 to leave the MPC off, for the sampled tubes with ``y_limits`` [-]; ``None``: the
@@ -545,6 +553,7 @@ class Scenario:
     tube_gain_weight: float | Literal["tube"] = 0.1
     tube_gain_step: float = 0.0
     effort_reference: Literal["feedforward", "zero"] = "feedforward"
+    tube_limit_penalty: Literal["scenario", "derived"] = "scenario"
     switch_lookahead: int | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -600,6 +609,7 @@ class Scenario:
         one_of(self.plant_integrator, "plant_integrator", ("Radau", "BDF", "DOP853", "genalpha"))
         one_of(self.terminal, "terminal", ("hard", "soft"))
         one_of(self.effort_reference, "effort_reference", ("feedforward", "zero"))
+        one_of(self.tube_limit_penalty, "tube_limit_penalty", ("scenario", "derived"))
         one_of(self.horizon, "horizon", ("shrinking", "receding"))
         one_of(self.ff_ic, "ff_ic", ("fixed", "free"))
         one_of(self.input_hold, "input_hold", ("zoh", "foh"))
