@@ -496,8 +496,8 @@ class Scenario:
         ``"scenario"`` (default): ``limit_weight`` for both the quadratic and the exact (linear) penalty.
         ``"derived"``: the quadratic weight is the tracking weight (:meth:`tracking_weight`), and the linear
         one is ``2 W (y_hi - y_lo) N``, the tracking cost of an output pinned a whole limit span from its
-        reference at each of the window's ``N`` nodes. That bounds the limit rows' multipliers, so the penalty
-        stays exact, and keeps the QP's cost scale the tracking's (docs/decisions.md D6, "Why those QPs stop
+        reference at each of the window's ``N`` nodes. Where the error stays within that span, this bounds the
+        limit rows' multipliers, so the penalty stays exact, and it keeps the QP's cost scale the tracking's (docs/decisions.md D6, "Why those QPs stop
         at the limit"). P2 keeps ``limit_weight``.
     switch_lookahead : int, optional
         Periods over which the feed-forward alone must keep the output limits (with its own tube) for
