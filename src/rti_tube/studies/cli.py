@@ -454,18 +454,17 @@ def _realtime_verdict(sc: Any, controller: str, res: Any, on: Any, err: Any, *,
         end = f"{float(err[-1]):.4g} {pu}" if err.size else "(no sample)"
         parts.append(f"the MPC on at every tick (--mpc-always); the error at the end {end} is "
                      + ("within" if settled else "outside") + " the tolerance")
-        ok = settled and summ.misses == 0
-        return f"{sc.name} / {controller} realtime: {'OK' if ok else 'FAILED'} -- " + "; ".join(parts), 0
-    idx = np.flatnonzero(on)
-    after = err[idx[-1] + 1:] if idx.size else err
-    on_at_end = bool(on.size and on[-1])
-    settled = bool(not on_at_end and after.size and float(np.max(after)) <= sc.tolerance)
-    if settled:
-        parts.append("within the tolerance " + ("over the whole run" if not idx.size else "after the MPC phase"))
-    elif on_at_end:
-        parts.append("the MPC is still on at the end: the error did not return inside the tolerance")
     else:
-        parts.append("outside the tolerance after the MPC phase")
+        idx = np.flatnonzero(on)
+        after = err[idx[-1] + 1:] if idx.size else err
+        on_at_end = bool(on.size and on[-1])
+        settled = bool(not on_at_end and after.size and float(np.max(after)) <= sc.tolerance)
+        if settled:
+            parts.append("within the tolerance " + ("over the whole run" if not idx.size else "after the MPC phase"))
+        elif on_at_end:
+            parts.append("the MPC is still on at the end: the error did not return inside the tolerance")
+        else:
+            parts.append("outside the tolerance after the MPC phase")
     ok = settled and summ.misses == 0
     return f"{sc.name} / {controller} realtime: {'OK' if ok else 'FAILED'} -- " + "; ".join(parts), 0
 
